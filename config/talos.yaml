@@ -1,0 +1,112 @@
+# Talos (PAL Robotics), talos_reduced.urdf from example-robot-data: 90.3 kg, 32 joints.
+# IMU on torso_2_link (imu_link, mounted upside down); soles left_sole_link / right_sole_link.
+humanoid_estimator:
+  ros__parameters:
+    # Robot URDF: a path (relative to the config file) or package://PKG/... resolved against installed packages (read-only; default package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf)
+    urdf: package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf
+    # URDF frame of the floating base; it must be rigidly attached to the root link (read-only; default base_link)
+    base_frame: base_link
+    # URDF joints locked at locked_positions and removed from the model (e.g. to reduce Talos to a TORO-like 25-joint layout); [""] for none (read-only; default [''])
+    locked_joints: ['']
+    # Positions [rad] of locked_joints, same order; [0.0] when none are locked (read-only; default [0.0])
+    locked_positions: [0.0]
+    # Magnitude of gravity [m/s^2], along -z of the world (range [9.0, 10.5]; read-only; default 9.81)
+    gravity: 9.81
+    # Estimator: ins (inertial-kinematic EKF) or dynamics (multibody dynamics EKF) (one of ins, dynamics; default ins)
+    estimator: ins
+    joint_states:
+      # sensor_msgs/JointState topic (read-only; default /joint_states)
+      topic: /joint_states
+    imu:
+      # sensor_msgs/Imu topic (read-only; default /imu)
+      topic: /imu
+      # URDF frame of the IMU (Imu.header.frame_id) (read-only; default imu_link)
+      frame: imu_link
+      # Gyro white-noise density [rad/s/sqrt(Hz)] (range [0.0, 1.0]; default 0.002)
+      gyro_noise: 0.002
+      # Accelerometer white-noise density [m/s^2/sqrt(Hz)] (range [0.0, 10.0]; default 0.02)
+      accel_noise: 0.02
+      # Gyro bias random walk [rad/s^2/sqrt(Hz)] (range [0.0, 1.0]; default 1.0e-05)
+      gyro_bias_walk: 1.0e-05
+      # Accelerometer bias random walk [m/s^3/sqrt(Hz)] (range [0.0, 10.0]; default 0.0001)
+      accel_bias_walk: 0.0001
+      # Initial gyro bias standard deviation [rad/s] (range [0.0, 1.0]; default 0.01)
+      gyro_bias_prior: 0.01
+      # Initial accelerometer bias standard deviation [m/s^2] (range [0.0, 10.0]; default 0.1)
+      accel_bias_prior: 0.1
+      # Gyro range [rad/s]; |value| at or above it counts as saturated and the sample is rejected (range [0.0, 1000.0]; default 34.9)
+      saturation_gyro: 34.9
+      # Accelerometer range [m/s^2]; |value| at or above it counts as saturated (range [0.0, 10000.0]; default 156.9)
+      saturation_accel: 156.9
+    feet:
+      left:
+        # URDF sole frame of the left foot (contact frame, z normal to the sole) (read-only; default left_sole_link)
+        frame: left_sole_link
+        # geometry_msgs/WrenchStamped topic of the left foot (ground-on-foot wrench) (read-only; default /left_foot/wrench)
+        wrench_topic: /left_foot/wrench
+      right:
+        # URDF sole frame of the right foot (read-only; default right_sole_link)
+        frame: right_sole_link
+        # geometry_msgs/WrenchStamped topic of the right foot (read-only; default /right_foot/wrench)
+        wrench_topic: /right_foot/wrench
+      # Foot force/torque sensor force noise [N] (range [0.0, 1000.0]; default 5.0)
+      force_noise: 5.0
+      # Foot force/torque sensor torque noise [N m] (range [0.0, 1000.0]; default 0.5)
+      torque_noise: 0.5
+      # Largest plausible foot force [N]; a larger wrench is rejected as absurd (range [1.0, 1000000.0]; default 10000.0)
+      max_force: 10000.0
+    ground_truth:
+      # nav_msgs/Odometry ground truth (replay scoring only) (read-only; default /ground_truth/odom)
+      topic: /ground_truth/odom
+    output:
+      # nav_msgs/Odometry output topic (read-only; default /estimator/odom)
+      topic: /estimator/odom
+      # Odometry header.frame_id (REP-105 odom frame) (read-only; default odom)
+      frame_id: odom
+    qos:
+      # Input subscription reliability (sensor-data QoS is best_effort) (one of best_effort, reliable; read-only; default best_effort)
+      reliability: best_effort
+      # Input subscription queue depth [messages] (range [1, 1000]; read-only; default 10)
+      depth: 10
+    joints:
+      # Encoder position noise [rad] (range [0.0, 1.0]; default 5.0e-05)
+      position_noise: 5.0e-05
+      # Joint velocity noise [rad/s] (range [0.0, 10.0]; default 0.005)
+      velocity_noise: 0.005
+      # Joint torque noise [N m] (range [0.0, 1000.0]; default 0.5)
+      torque_noise: 0.5
+    contact:
+      # Normal force to enter contact, as a fraction of the robot weight [-] (range [0.0, 2.0]; default 0.25)
+      on_threshold: 0.25
+      # Normal force to leave contact, as a fraction of the robot weight [-] (below on_threshold: hysteresis) (range [0.0, 2.0]; default 0.1)
+      off_threshold: 0.1
+      # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.01)
+      min_dwell: 0.01
+      # Random walk of a stance foot position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 0.001)
+      foot_position_walk: 0.001
+      # Random walk of a stance foot orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.001)
+      foot_orientation_walk: 0.001
+      # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.002)
+      kinematics_noise: 0.002
+    filter:
+      # Chi-square probability of the innovation gate; an update whose NIS exceeds the quantile is rejected and counted (range [0.5, 1.0]; default 0.9999)
+      nis_gate: 0.9999
+      # Dynamics EKF: generalised-acceleration model noise [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 1.0)
+      dynamics_model_noise: 1.0
+    init:
+      # Initial base position in the odom frame [m]; z < 0 means "from leg kinematics, feet on the ground at z = 0" (default [0.0, 0.0, 0.0])
+      position: [0.0, 0.0, 0.0]
+      # Initial base yaw in the odom frame [rad] (range [-3.141592653589793, 3.141592653589793]; default 0.0)
+      yaw: 0.0
+      # Time at rest averaged to initialise tilt and biases [s] (range [0.0, 10.0]; default 0.2)
+      duration: 0.2
+    time:
+      # Samples are buffered and ordered by stamp within this window; a later sample older than it is dropped and counted [s] (range [0.0, 1.0]; default 0.005)
+      tolerance: 0.005
+      # A stream silent for longer is reported stopped [s] (range [0.001, 60.0]; default 0.5)
+      stream_timeout: 0.5
+      # Longest IMU interval integrated in one step; a longer gap is bridged in steps of this size [s] (range [0.0001, 1.0]; default 0.05)
+      max_dt: 0.05
+      # An IMU stamp this far behind the filter time is a clock jump: the filter resets with a warning [s] (range [0.0, 3600.0]; default 0.5)
+      jump_back_reset: 0.5
+

@@ -1,0 +1,376 @@
+"""Estimator configuration: the one schema of every key, and loading of ROS 2 parameter files.
+
+The schema below is the single place where a key is declared: its type, default, unit, range and
+meaning. The YAML loader, the ROS 2 node's parameter declarations (with descriptors) and the
+documentation of ``config/*.yaml`` are all driven by it.
+
+A config file is a ROS 2 parameter file::
+
+    humanoid_estimator:
+      ros__parameters:
+        urdf: package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf
+        imu:
+          frame: imu_link
+
+Nested keys are flattened with dots (``imu.frame``), as ROS 2 does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from humanoid_estimator.core.errors import ConfigError
+
+NODE_NAME = 'humanoid_estimator'
+
+
+@dataclass(frozen=True)
+class Param:
+    """Declaration of one configuration key.
+
+    Attributes:
+        name: Dotted key, as in the YAML file and the ROS 2 parameter name.
+        default: Default value; its Python type is the key's type (float keys accept ints).
+        description: Meaning of the key, with its unit.
+        low: Smallest allowed value (numbers; each element for lists), or None.
+        high: Largest allowed value, or None.
+        choices: Allowed values for string keys, or None.
+        read_only: True for keys fixed at start-up (robot model, frames, topics).
+        length: Required length for list keys, or None.
+
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+    length: int | None = None
+
+    @property
+    def kind(self) -> type:
+        """Return the Python type of the value (bool, int, float, str or list)."""
+        return type(self.default)
+
+
+TALOS_URDF = 'package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf'
+
+SCHEMA: tuple[Param, ...] = (
+    # --- robot model and frames (read-only) ---
+    Param('urdf', TALOS_URDF,
+          'Robot URDF: a path (relative to the config file) or package://PKG/... resolved '
+          'against installed packages', read_only=True),
+    Param('base_frame', 'base_link',
+          'URDF frame of the floating base; it must be rigidly attached to the root link',
+          read_only=True),
+    Param('locked_joints', [''],
+          'URDF joints locked at locked_positions and removed from the model (e.g. to reduce '
+          'Talos to a TORO-like 25-joint layout); [""] for none', read_only=True),
+    Param('locked_positions', [0.0],
+          'Positions [rad] of locked_joints, same order; [0.0] when none are locked',
+          read_only=True),
+    Param('gravity', 9.81, 'Magnitude of gravity [m/s^2], along -z of the world', 9.0, 10.5,
+          read_only=True),
+    Param('estimator', 'ins', 'Estimator: ins (inertial-kinematic EKF) or dynamics (multibody '
+          'dynamics EKF)', choices=('ins', 'dynamics')),
+    # --- ROS wiring: topics and frames ---
+    Param('joint_states.topic', '/joint_states', 'sensor_msgs/JointState topic', read_only=True),
+    Param('imu.topic', '/imu', 'sensor_msgs/Imu topic', read_only=True),
+    Param('imu.frame', 'imu_link', 'URDF frame of the IMU (Imu.header.frame_id)',
+          read_only=True),
+    Param('feet.left.frame', 'left_sole_link', 'URDF sole frame of the left foot (contact '
+          'frame, z normal to the sole)', read_only=True),
+    Param('feet.left.wrench_topic', '/left_foot/wrench', 'geometry_msgs/WrenchStamped topic of '
+          'the left foot (ground-on-foot wrench)', read_only=True),
+    Param('feet.right.frame', 'right_sole_link', 'URDF sole frame of the right foot',
+          read_only=True),
+    Param('feet.right.wrench_topic', '/right_foot/wrench', 'geometry_msgs/WrenchStamped topic '
+          'of the right foot', read_only=True),
+    Param('ground_truth.topic', '/ground_truth/odom', 'nav_msgs/Odometry ground truth (replay '
+          'scoring only)', read_only=True),
+    Param('output.topic', '/estimator/odom', 'nav_msgs/Odometry output topic', read_only=True),
+    Param('output.frame_id', 'odom', 'Odometry header.frame_id (REP-105 odom frame)',
+          read_only=True),
+    Param('qos.reliability', 'best_effort', 'Input subscription reliability (sensor-data QoS '
+          'is best_effort)', choices=('best_effort', 'reliable'), read_only=True),
+    Param('qos.depth', 10, 'Input subscription queue depth [messages]', 1, 1000,
+          read_only=True),
+    # --- sensor noise (continuous-time densities and discrete sigmas) ---
+    Param('imu.gyro_noise', 2.0e-3, 'Gyro white-noise density [rad/s/sqrt(Hz)]', 0.0, 1.0),
+    Param('imu.accel_noise', 2.0e-2, 'Accelerometer white-noise density [m/s^2/sqrt(Hz)]',
+          0.0, 10.0),
+    Param('imu.gyro_bias_walk', 1.0e-5, 'Gyro bias random walk [rad/s^2/sqrt(Hz)]', 0.0, 1.0),
+    Param('imu.accel_bias_walk', 1.0e-4, 'Accelerometer bias random walk [m/s^3/sqrt(Hz)]',
+          0.0, 10.0),
+    Param('imu.gyro_bias_prior', 1.0e-2, 'Initial gyro bias standard deviation [rad/s]',
+          0.0, 1.0),
+    Param('imu.accel_bias_prior', 1.0e-1, 'Initial accelerometer bias standard deviation '
+          '[m/s^2]', 0.0, 10.0),
+    Param('imu.saturation_gyro', 34.9, 'Gyro range [rad/s]; |value| at or above it counts as '
+          'saturated and the sample is rejected', 0.0, 1.0e3),
+    Param('imu.saturation_accel', 156.9, 'Accelerometer range [m/s^2]; |value| at or above it '
+          'counts as saturated', 0.0, 1.0e4),
+    Param('joints.position_noise', 5.0e-5, 'Encoder position noise [rad]', 0.0, 1.0),
+    Param('joints.velocity_noise', 5.0e-3, 'Joint velocity noise [rad/s]', 0.0, 10.0),
+    Param('joints.torque_noise', 0.5, 'Joint torque noise [N m]', 0.0, 1.0e3),
+    Param('feet.force_noise', 5.0, 'Foot force/torque sensor force noise [N]', 0.0, 1.0e3),
+    Param('feet.torque_noise', 0.5, 'Foot force/torque sensor torque noise [N m]', 0.0, 1.0e3),
+    Param('feet.max_force', 1.0e4, 'Largest plausible foot force [N]; a larger wrench is '
+          'rejected as absurd', 1.0, 1.0e6),
+    # --- contact ---
+    Param('contact.on_threshold', 0.25, 'Normal force to enter contact, as a fraction of the '
+          'robot weight [-]', 0.0, 2.0),
+    Param('contact.off_threshold', 0.10, 'Normal force to leave contact, as a fraction of the '
+          'robot weight [-] (below on_threshold: hysteresis)', 0.0, 2.0),
+    Param('contact.min_dwell', 0.01, 'Time a threshold crossing must persist before the '
+          'contact state changes [s]', 0.0, 1.0),
+    Param('contact.foot_position_walk', 1.0e-3, 'Random walk of a stance foot position (slip) '
+          '[m/sqrt(s)]', 0.0, 1.0),
+    Param('contact.foot_orientation_walk', 1.0e-3, 'Random walk of a stance foot orientation '
+          '[rad/sqrt(s)]', 0.0, 1.0),
+    Param('contact.kinematics_noise', 2.0e-3, 'Extra noise of the foot pose from leg kinematics '
+          '(model error, sole compliance) [m]; rotational part in rad', 0.0, 1.0),
+    # --- filter ---
+    Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
+          'whose NIS exceeds the quantile is rejected and counted', 0.5, 1.0),
+    Param('filter.dynamics_model_noise', 1.0, 'Dynamics EKF: generalised-acceleration model '
+          'noise [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
+    Param('init.position', [0.0, 0.0, 0.0], 'Initial base position in the odom frame [m]; '
+          'z < 0 means "from leg kinematics, feet on the ground at z = 0"', length=3),
+    Param('init.yaw', 0.0, 'Initial base yaw in the odom frame [rad]', -math.pi, math.pi),
+    Param('init.duration', 0.2, 'Time at rest averaged to initialise tilt and biases [s]',
+          0.0, 10.0),
+    # --- time handling ---
+    Param('time.tolerance', 0.005, 'Samples are buffered and ordered by stamp within this '
+          'window; a later sample older than it is dropped and counted [s]', 0.0, 1.0),
+    Param('time.stream_timeout', 0.5, 'A stream silent for longer is reported stopped [s]',
+          0.001, 60.0),
+    Param('time.max_dt', 0.05, 'Longest IMU interval integrated in one step; a longer gap is '
+          'bridged in steps of this size [s]', 1.0e-4, 1.0),
+    Param('time.jump_back_reset', 0.5, 'An IMU stamp this far behind the filter time is a '
+          'clock jump: the filter resets with a warning [s]', 0.0, 3600.0),
+)
+
+# Parameters every ROS 2 node has; a parameter file may set them, the core ignores them.
+ROS_RESERVED = frozenset({'use_sim_time', 'start_type_description_service'})
+
+_BY_NAME: dict[str, Param] = {p.name: p for p in SCHEMA}
+
+
+def schema_param(name: str) -> Param:
+    """Return the declaration of key ``name``.
+
+    Raises:
+        ConfigError: No such key.
+
+    """
+    try:
+        return _BY_NAME[name]
+    except KeyError:
+        raise ConfigError(f'unknown config key {name!r}') from None
+
+
+def validate_value(name: str, value: Any) -> Any:
+    """Check ``value`` against the declaration of ``name`` and return it normalised.
+
+    Ints are accepted for float keys; lists are returned as tuples are not (ROS 2 keeps lists).
+
+    Raises:
+        ConfigError: Unknown key, wrong type, out of range or not an allowed choice; the
+            message names the key.
+
+    """
+    param = schema_param(name)
+    kind = param.kind
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if kind is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f'config key {name!r}: expected a list, got {value!r}')
+        value = list(value)
+        if param.length is not None and len(value) != param.length:
+            raise ConfigError(
+                f'config key {name!r}: expected {param.length} elements, got {len(value)}')
+        elem = type(param.default[0])
+        if elem is float:
+            value = [float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+                     for v in value]
+        for item in value:
+            if type(item) is not elem:
+                raise ConfigError(
+                    f'config key {name!r}: elements must be {elem.__name__}, got {item!r}')
+            if elem is float:
+                _check_number(name, item, param)
+        return value
+    if type(value) is not kind:
+        raise ConfigError(
+            f'config key {name!r}: expected {kind.__name__}, got {type(value).__name__} '
+            f'{value!r}')
+    if kind in (int, float):
+        _check_number(name, value, param)
+    if param.choices is not None and value not in param.choices:
+        raise ConfigError(f'config key {name!r}: {value!r} is not one of {list(param.choices)}')
+    return value
+
+
+def _check_number(name: str, value: float, param: Param) -> None:
+    if not math.isfinite(value):
+        raise ConfigError(f'config key {name!r}: {value!r} is not finite')
+    if param.low is not None and value < param.low:
+        raise ConfigError(f'config key {name!r}: {value!r} is below the minimum {param.low}')
+    if param.high is not None and value > param.high:
+        raise ConfigError(f'config key {name!r}: {value!r} is above the maximum {param.high}')
+
+
+class Config(Mapping[str, Any]):
+    """A validated, immutable set of all configuration keys.
+
+    Read values by dotted key: ``config['imu.frame']``. Every key of the schema is present
+    (defaults fill what the file leaves out).
+
+    Args:
+        values: Dotted key to value; unknown keys and bad values raise ConfigError.
+        base_dir: Directory that relative paths (the URDF) are resolved against.
+
+    """
+
+    def __init__(self, values: Mapping[str, Any] | None = None, base_dir: Path | None = None):
+        merged = {p.name: p.default for p in SCHEMA}
+        for name, value in (values or {}).items():
+            merged[name] = validate_value(name, value)
+        if merged['contact.off_threshold'] > merged['contact.on_threshold']:
+            raise ConfigError(
+                "config key 'contact.off_threshold': must not exceed contact.on_threshold")
+        locked = [j for j in merged['locked_joints'] if j]
+        if locked and len(locked) != len(merged['locked_positions']):
+            raise ConfigError("config key 'locked_positions': needs one value per locked joint")
+        self._values = merged
+        self.base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+
+    def __getitem__(self, key: str) -> Any:
+        return self._values[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def replace(self, **changes: Any) -> Config:
+        """Return a copy with keys changed; pass dotted keys via ``**{'imu.frame': 'x'}``."""
+        values = dict(self._values)
+        values.update(changes)
+        return Config(values, self.base_dir)
+
+    def __repr__(self) -> str:
+        return f'Config({self._values!r})'
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Flatten nested mappings into dotted keys, as ROS 2 names nested parameters."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Load and validate a ROS 2 parameter file.
+
+    Args:
+        path: YAML file with a ``humanoid_estimator: ros__parameters:`` section (or ``/**``).
+        overrides: Dotted keys that replace the file's values.
+
+    Returns:
+        The validated config; relative paths resolve against the file's directory.
+
+    Raises:
+        ConfigError: The file cannot be read or parsed, lacks the section, or holds an
+            unknown or invalid key (named in the message).
+
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f'cannot read config file {path}: {err.strerror}') from err
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f'config file {path} is not valid YAML: {err}') from err
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f'config file {path}: expected a mapping at the top level')
+    section = doc.get(NODE_NAME, doc.get('/**'))
+    if not isinstance(section, Mapping) or not isinstance(
+            section.get('ros__parameters'), Mapping):
+        raise ConfigError(f'config file {path}: no "{NODE_NAME}: ros__parameters:" section')
+    values = {k: v for k, v in flatten(section['ros__parameters']).items()
+              if k not in ROS_RESERVED}
+    values.update(overrides or {})
+    try:
+        return Config(values, path.resolve().parent)
+    except ConfigError as err:
+        raise ConfigError(f'{path}: {err}') from err
+
+
+def render_yaml(values: Mapping[str, Any] | None = None, header: str = '') -> str:
+    """Render a commented ROS 2 parameter file of every key (a template for a new robot).
+
+    Args:
+        values: Dotted keys whose values replace the defaults.
+        header: Comment lines put at the top (without the leading '# ').
+
+    Returns:
+        YAML text: each key preceded by a comment with its meaning, unit, range and default.
+
+    """
+    values = dict(values or {})
+    lines = [f'# {line}'.rstrip() for line in header.splitlines()]
+    lines += [f'{NODE_NAME}:', '  ros__parameters:']
+    # Group keys under their parents (first appearance order) so no mapping repeats.
+    tree: dict[str, Any] = {}
+    for param in SCHEMA:
+        *parents, leaf = param.name.split('.')
+        node = tree
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = param
+    _render(tree, values, 2, lines)
+    return '\n'.join(lines) + '\n'
+
+
+def _render(tree: dict[str, Any], values: dict[str, Any], depth: int, lines: list[str]) -> None:
+    indent = '  ' * depth
+    for key, node in tree.items():
+        if isinstance(node, dict):
+            lines.append(f'{indent}{key}:')
+            _render(node, values, depth + 1, lines)
+            continue
+        param: Param = node
+        extra = []
+        if param.choices:
+            extra.append('one of ' + ', '.join(param.choices))
+        if param.low is not None or param.high is not None:
+            extra.append(f'range [{param.low}, {param.high}]')
+        if param.read_only:
+            extra.append('read-only')
+        extra.append(f'default {_yaml_value(param.default)}')
+        lines.append(f'{indent}# {param.description} ({"; ".join(extra)})')
+        lines.append(f'{indent}{key}: {_yaml_value(values.get(param.name, param.default))}')
+
+
+def _yaml_value(value: Any) -> str:
+    text = yaml.safe_dump(value, default_flow_style=True, width=1000).strip()
+    return text.removesuffix('...').strip()

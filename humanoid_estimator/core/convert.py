@@ -1,0 +1,157 @@
+"""Message to measurement conversion, shared by the node and the bag-replay harness.
+
+The functions read message fields by name only (``msg.header.stamp.sec``, ``msg.name``...), so
+they accept rclpy messages and rosbags' deserialised messages alike and import neither.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from humanoid_estimator.core.errors import (
+    JointNameError,
+    MeasurementError,
+    ModelError,
+    NonFiniteError,
+)
+from humanoid_estimator.core.measurements import ImuSample, JointSample, WrenchSample
+from humanoid_estimator.core.robot import RobotModel
+
+
+def stamp_to_sec(stamp: Any) -> float:
+    """Return a builtin_interfaces/Time as float seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def sec_to_stamp(t: float) -> tuple[int, int]:
+    """Return (sec, nanosec) of a float time in seconds."""
+    ns = int(round(t * 1e9))
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def _vec3(v: Any) -> np.ndarray:
+    return np.array((v.x, v.y, v.z), dtype=float)
+
+
+def _finite(name: str, *arrays: np.ndarray) -> None:
+    for arr in arrays:
+        if not np.all(np.isfinite(arr)):
+            raise NonFiniteError(f'{name} holds NaN or Inf')
+
+
+def imu_sample(msg: Any, saturation_gyro: float = np.inf,
+               saturation_accel: float = np.inf) -> ImuSample:
+    """Convert a sensor_msgs/Imu into an ImuSample.
+
+    Raises:
+        NonFiniteError: NaN or Inf in the stamp, angular velocity or acceleration.
+        MeasurementError: A value at or beyond the sensor's range (saturated).
+
+    """
+    t = stamp_to_sec(msg.header.stamp)
+    gyro = _vec3(msg.angular_velocity)
+    accel = _vec3(msg.linear_acceleration)
+    _finite('Imu', gyro, accel)
+    if np.max(np.abs(gyro)) >= saturation_gyro or np.max(np.abs(accel)) >= saturation_accel:
+        raise MeasurementError('Imu saturated')
+    return ImuSample(t, gyro, accel)
+
+
+class JointStateConverter:
+    """Map sensor_msgs/JointState into the model's joint order, matching names.
+
+    Joints the model does not have are ignored (``ignored`` lists them); a message lacking a
+    model joint is rejected. The name-to-index mapping is cached per distinct name list.
+
+    Args:
+        robot: The robot model.
+
+    """
+
+    def __init__(self, robot: RobotModel):
+        self.robot = robot
+        self.ignored: set[str] = set()
+        self._cache: dict[tuple[str, ...], np.ndarray] = {}
+
+    def _indices(self, names: tuple[str, ...]) -> np.ndarray:
+        index = self._cache.get(names)
+        if index is not None:
+            return index
+        where = {name: i for i, name in enumerate(names)}
+        if len(where) != len(names):
+            raise JointNameError('JointState names are not unique')
+        missing = [j for j in self.robot.joint_names if j not in where]
+        if missing:
+            shown = ', '.join(missing[:5]) + (' ...' if len(missing) > 5 else '')
+            raise JointNameError(f'JointState lacks {len(missing)} model joint(s): {shown}')
+        self.ignored |= set(names) - set(self.robot.joint_names)
+        index = np.array([where[j] for j in self.robot.joint_names], dtype=int)
+        self._cache[names] = index
+        return index
+
+    def __call__(self, msg: Any) -> JointSample:
+        """Convert one JointState.
+
+        Raises:
+            JointNameError: Missing model joint, duplicate names, or array lengths that do not
+                match the names (effort may be empty: no torques).
+            NonFiniteError: NaN or Inf in the stamp, positions, velocities or efforts.
+
+        """
+        names = tuple(msg.name)
+        n = len(names)
+        pos = np.asarray(msg.position, dtype=float)
+        vel = np.asarray(msg.velocity, dtype=float)
+        eff = np.asarray(msg.effort, dtype=float)
+        if pos.size != n or vel.size != n or eff.size not in (0, n):
+            raise JointNameError(
+                f'JointState arrays do not match its {n} names (position {pos.size}, '
+                f'velocity {vel.size}, effort {eff.size})')
+        index = self._indices(names)
+        q, v = pos[index], vel[index]
+        tau = eff[index] if eff.size else None
+        _finite('JointState', q, v, *(() if tau is None else (tau,)))
+        return JointSample(stamp_to_sec(msg.header.stamp), q, v, tau)
+
+
+class WrenchConverter:
+    """Express a geometry_msgs/WrenchStamped in the sole frame of its foot.
+
+    Args:
+        robot: The robot model (frames).
+        foot: 'left' or 'right'.
+        max_force: Largest plausible force norm [N]; beyond it the sample is rejected.
+
+    """
+
+    def __init__(self, robot: RobotModel, foot: str, max_force: float = np.inf):
+        self.robot = robot
+        self.foot = foot
+        self.max_force = max_force
+        self.sole_frame = robot.feet[foot].frame
+
+    def __call__(self, msg: Any) -> WrenchSample:
+        """Convert one WrenchStamped (frame_id empty means the sole frame).
+
+        Raises:
+            NonFiniteError: NaN or Inf.
+            MeasurementError: Force beyond max_force, or a frame not on the foot
+                (ModelError is re-raised as a MeasurementError).
+
+        """
+        force = _vec3(msg.wrench.force)
+        torque = _vec3(msg.wrench.torque)
+        _finite('WrenchStamped', force, torque)
+        if np.linalg.norm(force) > self.max_force:
+            raise MeasurementError(f'{self.foot} foot force beyond {self.max_force:g} N')
+        frame = msg.header.frame_id or self.sole_frame
+        if frame != self.sole_frame:
+            try:
+                X = self.robot.wrench_to_foot(frame, self.foot)
+            except ModelError as err:
+                raise MeasurementError(str(err)) from err
+            w = X @ np.concatenate((force, torque))
+            force, torque = w[:3], w[3:]
+        return WrenchSample(stamp_to_sec(msg.header.stamp), self.foot, force, torque)

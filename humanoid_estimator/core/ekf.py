@@ -1,0 +1,55 @@
+"""Kalman update shared by the estimators: Joseph form, Cholesky solves, chi-square gating."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.stats import chi2
+
+from humanoid_estimator.core.measurements import UpdateInfo
+
+
+@lru_cache(maxsize=256)
+def chi2_gate(probability: float, dof: int) -> float:
+    """Return the chi-square quantile for ``probability`` with ``dof`` degrees of freedom."""
+    return float(chi2.ppf(probability, dof))
+
+
+def kalman_update(P: np.ndarray, H: np.ndarray, residual: np.ndarray, R: np.ndarray,
+                  group: str, gate_probability: float | None
+                  ) -> tuple[np.ndarray | None, UpdateInfo]:
+    """Compute one EKF correction in Joseph form and apply it to P in place.
+
+    Args:
+        P: Error-state covariance (n, n); overwritten with the posterior when accepted.
+        H: Measurement Jacobian with respect to the error state (m, n).
+        residual: Innovation, measured minus predicted (m,).
+        R: Measurement noise covariance (m, m).
+        group: Name of the measurement group (for diagnostics).
+        gate_probability: Chi-square gate probability, or None for no gate.
+
+    Returns:
+        The error-state correction dx (n,), or None when the update was rejected (gate, or S
+        not positive definite), and the update's diagnostics.
+
+    """
+    PHt = P @ H.T
+    S = H @ PHt + R
+    S = 0.5 * (S + S.T)
+    try:
+        factor = cho_factor(S, lower=True, check_finite=False)
+    except LinAlgError:
+        return None, UpdateInfo(group, residual, S, float('inf'), False)
+    nis = float(residual @ cho_solve(factor, residual, check_finite=False))
+    if not np.isfinite(nis) or (
+            gate_probability is not None and nis > chi2_gate(gate_probability, residual.size)):
+        return None, UpdateInfo(group, residual, S, nis, False)
+    K = cho_solve(factor, PHt.T, check_finite=False).T
+    dx = K @ residual
+    IKH = -K @ H
+    IKH[np.diag_indices_from(IKH)] += 1.0
+    P_new = IKH @ P @ IKH.T + K @ R @ K.T
+    P[:] = 0.5 * (P_new + P_new.T)
+    return dx, UpdateInfo(group, residual, S, nis, True)

@@ -1,0 +1,99 @@
+"""The interface every estimator implements, and the factory that builds one by name."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections import Counter
+from dataclasses import dataclass, field
+
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.measurements import (
+    BaseState,
+    ImuSample,
+    JointSample,
+    UpdateInfo,
+    WrenchSample,
+)
+from humanoid_estimator.core.robot import RobotModel
+
+
+@dataclass
+class EstimatorStats:
+    """Counters and the last update of each measurement group.
+
+    Attributes:
+        accepted: Accepted updates per group.
+        rejected: Updates rejected by the chi-square gate (or a non-positive-definite S).
+        last: Last update per group (innovation, S, NIS).
+        contacts: Current contact state per foot.
+        events: Notable events (contact changes, re-initialisations) as (t, text).
+
+    """
+
+    accepted: Counter[str] = field(default_factory=Counter)
+    rejected: Counter[str] = field(default_factory=Counter)
+    last: dict[str, UpdateInfo] = field(default_factory=dict)
+    contacts: dict[str, bool] = field(default_factory=dict)
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    def record(self, info: UpdateInfo) -> None:
+        """Count one update and keep it as the group's last."""
+        (self.accepted if info.accepted else self.rejected)[info.group] += 1
+        self.last[info.group] = info
+
+
+class Estimator(ABC):
+    """A floating-base estimator fed with time-ordered samples.
+
+    The caller (``Pipeline``) guarantees strictly increasing IMU stamps and hands joint and
+    wrench samples in stamp order; each is applied at the filter's current time, which is the
+    stamp of the last IMU sample. ``estimate()`` is None until the filter has initialised.
+
+    Args:
+        robot: The robot model.
+        config: The estimator config.
+
+    """
+
+    name = 'base'
+
+    def __init__(self, robot: RobotModel, config: Config):
+        self.robot = robot
+        self.config = config
+        self.stats = EstimatorStats()
+
+    @abstractmethod
+    def process_imu(self, imu: ImuSample) -> None:
+        """Propagate the state to ``imu.t`` (and apply IMU corrections, if the model has any)."""
+
+    @abstractmethod
+    def process_joints(self, joints: JointSample) -> None:
+        """Apply encoder readings (kinematic and joint updates) at the current time."""
+
+    @abstractmethod
+    def process_wrench(self, wrench: WrenchSample) -> None:
+        """Apply a foot wrench (contact detection; inputs of the dynamics model)."""
+
+    @abstractmethod
+    def estimate(self) -> BaseState | None:
+        """Return the current base estimate, or None before initialisation."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Forget the state; the filter re-initialises from the next samples at rest."""
+
+
+def make_estimator(name: str, robot: RobotModel, config: Config) -> Estimator:
+    """Build the estimator called ``name`` ('ins' or 'dynamics').
+
+    Raises:
+        ValueError: Unknown name.
+
+    """
+    if name == 'ins':
+        from humanoid_estimator.core.ins import InsEstimator
+        return InsEstimator(robot, config)
+    if name == 'dynamics':
+        from humanoid_estimator.core.dynamics import DynamicsEstimator
+        return DynamicsEstimator(robot, config)
+    raise ValueError(f'unknown estimator {name!r}: expected ins or dynamics')
