@@ -6,7 +6,7 @@ they accept rclpy messages and rosbags' deserialised messages alike and import n
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from humanoid_estimator.core.errors import (
     ModelError,
     NonFiniteError,
 )
-from humanoid_estimator.core.measurements import ImuSample, JointSample, WrenchSample
+from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample, WrenchSample
 from humanoid_estimator.core.robot import RobotModel
 
 
@@ -155,3 +155,38 @@ class WrenchConverter:
             w = X @ np.concatenate((force, torque))
             force, torque = w[:3], w[3:]
         return WrenchSample(stamp_to_sec(msg.header.stamp), self.foot, force, torque)
+
+
+class OdometryValues(NamedTuple):
+    """The fields of a nav_msgs/Odometry for one estimate, ready to put into a message.
+
+    Attributes:
+        sec: Stamp seconds.
+        nanosec: Stamp nanoseconds.
+        position: Base position in the odom frame [m] (3,).
+        quaternion: Orientation (x, y, z, w) (4,).
+        pose_covariance: Row-major 6x6 pose covariance (36,).
+        linear: Linear velocity in the base (child) frame [m/s] (3,).
+        angular: Angular velocity in the base frame [rad/s] (3,).
+        twist_covariance: Row-major 6x6 twist covariance (36,).
+
+    """
+
+    sec: int
+    nanosec: int
+    position: np.ndarray
+    quaternion: np.ndarray
+    pose_covariance: np.ndarray
+    linear: np.ndarray
+    angular: np.ndarray
+    twist_covariance: np.ndarray
+
+
+def odometry_values(state: BaseState) -> OdometryValues:
+    """Return the Odometry fields of an estimate (REP-105: twist in the child frame)."""
+    sec, nanosec = sec_to_stamp(state.t)
+    return OdometryValues(
+        sec, nanosec, state.position, state.quaternion,
+        np.ascontiguousarray(state.pose_covariance, dtype=float).reshape(36),
+        state.linear_velocity, state.angular_velocity,
+        np.ascontiguousarray(state.twist_covariance, dtype=float).reshape(36))
