@@ -148,6 +148,9 @@ SCHEMA: tuple[Param, ...] = (
     Param('init.yaw', 0.0, 'Initial base yaw in the odom frame [rad]', -math.pi, math.pi),
     Param('init.duration', 0.2, 'Time at rest averaged to initialise tilt and biases [s]',
           0.0, 10.0),
+    # --- keys added for the ins estimator (core/ins.py, core/contact.py) ---
+    # --- keys added for the dynamics estimator (core/dynamics.py, core/observability.py) ---
+    # --- keys added for the ROS 2 node (ros/) ---
     # --- time handling ---
     Param('time.tolerance', 0.005, 'Samples are buffered and ordered by stamp within this '
           'window; a later sample older than it is dropped and counted [s]', 0.0, 1.0),
