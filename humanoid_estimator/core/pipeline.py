@@ -8,8 +8,11 @@ Rules (documented in the README's input catalogue):
   or once they are older than the newest stamp seen minus ``time.tolerance``.
 - At one stamp the IMU sample is processed first (propagation to that time), then the joint and
   wrench samples of that stamp; the estimate is emitted after all of them.
-- A sample older than what has already been released is dropped and counted as late; a sample
-  with the same stamp as the previous one of its stream is dropped as a duplicate.
+- Each stream is expected in stamp order (as a sensor publishes); a stream may lag the others
+  by up to ``time.tolerance`` and is merged in order. A sample older than what has already been
+  released (a stream lagging beyond the tolerance, or a sample out of order within its stream)
+  is dropped and counted as late; a sample with the same stamp as the previous one of its
+  stream is dropped as a duplicate.
 - An IMU stamp more than ``time.jump_back_reset`` behind the filter time is a clock jump (a bag
   looping): the estimator and the buffer are reset and a warning event is recorded.
 """
@@ -106,6 +109,10 @@ class Pipeline:
         self._seq = itertools.count()
         self._released_t = float('-inf')
         self._last_imu_t = float('-inf')
+
+    def set_streams(self, streams: tuple[str, ...]) -> None:
+        """Change the streams that hold back release (drop a stopped one, re-add it later)."""
+        self.streams = tuple(streams)
 
     def count_rejection(self, stream: str, reason: str) -> None:
         """Count a message of ``stream`` that could not be converted (NaN, bad names...)."""

@@ -59,6 +59,11 @@ def test_bad_file(tmp_path):
     bad.write_text('other_node:\n  ros__parameters: {}\n')
     with pytest.raises(ConfigError, match='ros__parameters'):
         load_config(bad)
+    twice = tmp_path / 'twice.yaml'
+    twice.write_text('humanoid_estimator:\n  ros__parameters:\n    imu: {topic: /a}\n'
+                     '    imu: {frame: b}\n')
+    with pytest.raises(ConfigError, match="'imu' appears twice"):
+        load_config(twice)
 
 
 @pytest.mark.parametrize(('key', 'value', 'words'), [
