@@ -48,7 +48,6 @@ setup(
     maintainer_email='maintainers@humanoid-estimator.dev',
     description='Floating-base state estimation for humanoid robots (EKFs on Pinocchio, ROS 2).',
     license='BSD-3-Clause',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'humanoid-estimator = humanoid_estimator.cli:main',
