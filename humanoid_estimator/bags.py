@@ -60,8 +60,11 @@ def bag_topics(path: str | Path) -> dict[str, str]:
         BagError: Not a readable rosbag2 bag.
 
     """
-    with _open_reader(path) as reader:
+    reader = _open_reader(path)
+    try:
         return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
 
 
 def _open_reader(path: str | Path) -> Reader:
