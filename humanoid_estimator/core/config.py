@@ -149,7 +149,34 @@ SCHEMA: tuple[Param, ...] = (
     Param('init.duration', 0.2, 'Time at rest averaged to initialise tilt and biases [s]',
           0.0, 10.0),
     # --- keys added for the ins estimator (core/ins.py, core/contact.py) ---
+    Param('contact.kinematics_rotation_noise', 2.0e-3, 'Extra noise of the sole orientation '
+          'from leg kinematics (model error, sole compliance) [rad]', 0.0, 1.0),
+    Param('contact.slip_timeout', 0.1, 'Kinematic updates rejected for this long re-anchor the '
+          'stance feet at their measured pose (slip) [s]', 0.0, 10.0),
+    Param('init.position_std', 2.0e-3, 'Initial base position standard deviation [m]', 0.0,
+          10.0),
+    Param('init.velocity_std', 1.0e-2, 'Initial base velocity standard deviation (at rest) '
+          '[m/s]', 0.0, 10.0),
+    Param('init.yaw_std', 1.0e-3, 'Initial base yaw standard deviation [rad]', 0.0, math.pi),
     # --- keys added for the dynamics estimator (core/dynamics.py, core/observability.py) ---
+    Param('dynamics.accel_model_noise', 0.5, 'Dynamics EKF: error of the IMU acceleration '
+          'predicted by the dynamics model (mass, friction, compliance), added to the '
+          'accelerometer noise [m/s^2]', 0.0, 100.0),
+    Param('dynamics.foot_velocity_noise', 0.01, 'Dynamics EKF: linear velocity noise of a '
+          'stance sole (the zero-velocity constraint) [m/s]', 1.0e-6, 10.0),
+    Param('dynamics.foot_angular_velocity_noise', 0.02, 'Dynamics EKF: angular velocity '
+          'noise of a stance sole [rad/s]', 1.0e-6, 10.0),
+    Param('dynamics.foot_pose', True, 'Dynamics EKF: use the foot pose constraint (a stance '
+          'sole stays at the pose where its contact began; the anchor is estimated)'),
+    Param('dynamics.relinearise_process', True, 'Dynamics EKF: evaluate the process Jacobian '
+          'at the corrected state (one more ABA-derivative call per tick); false reuses the '
+          'derivatives of the predicted state'),
+    Param('dynamics.init_position_sigma', 1.0e-3, 'Dynamics EKF: initial base position '
+          'standard deviation [m]', 0.0, 100.0),
+    Param('dynamics.init_attitude_sigma', 0.02, 'Dynamics EKF: initial base orientation '
+          'standard deviation (tilt and yaw) [rad]', 0.0, 3.2),
+    Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '
+          'deviation at rest [m/s, rad/s]', 0.0, 100.0),
     # --- keys added for the ROS 2 node (ros/) ---
     # --- time handling ---
     Param('time.tolerance', 0.005, 'Samples are buffered and ordered by stamp within this '

@@ -1,0 +1,812 @@
+"""The multibody-dynamics EKF: the whole robot's rigid-body dynamics as the process model.
+
+State x = (q, v): q the free-flyer pose (root joint, xyz + quaternion xyzw) and the joint
+positions, v the root twist in the root-joint frame and the joint velocities (Pinocchio's
+convention). The error state is dx = (dq, dv) with q_true = pin.integrate(q, dq) and
+v_true = v + dv (2 nv), augmented by one 6-d anchor error per stance foot (see below).
+
+Process model, per IMU interval dt (semi-implicit Euler)::
+
+    a  = ABA(q, v, tau, fext)          tau: measured joint torques (zero on the base)
+    v+ = v + a dt                      fext: measured foot wrenches in the foot joints' frames
+    q+ = integrate(q, v+ dt)
+
+The measured foot wrenches are applied whether or not the detector reports contact: they are
+the external force the sensors see, and dropping the loading and unloading phases below the
+contact threshold (a quarter of the weight) would make the model wrong exactly when forces
+change fastest. Contact state gates only the kinematic constraints.
+
+Measurements (each with an analytic Jacobian, batched into one Kalman update per tick):
+``joint_position``, ``joint_velocity`` (encoders), ``gyro`` (angular velocity of the IMU frame
+in the IMU frame), ``accel`` (specific force at the IMU frame: classical linear acceleration
+minus gravity, in the IMU frame; it depends on a(q, v, tau, fext), so its Jacobian chains the
+ABA derivatives), ``foot_velocity`` (zero spatial velocity of a stance sole) and ``foot_pose``
+(a stance sole stays where its contact began).
+
+Foot anchors: at contact onset the sole pose of the current estimate is stored as the foot's
+anchor. The anchor is uncertain (it inherits the estimate's error at onset), so it is kept as an
+estimated constant with its own 6-d error (random walk ``contact.foot_*_walk`` for slip) and its
+cross-covariance with x; treating it as exactly known would make world x, y, z and yaw look
+observable and the covariance overconfident after every step (see core/observability.py).
+
+Every Jacobian comes from Pinocchio's analytic derivatives (computeABADerivatives with external
+forces, computeForwardKinematicsDerivatives, getFrame{Velocity,Acceleration}Derivatives,
+dIntegrate, Jlog6); test/core/test_dynamics_jacobians.py checks each against central finite
+differences.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.ekf import chi2_gate, kalman_update
+from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.measurements import (
+    BaseState,
+    ImuSample,
+    JointSample,
+    UpdateInfo,
+    WrenchSample,
+)
+from humanoid_estimator.core.robot import FEET, RobotModel
+
+GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
+TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
+_LOCAL = pin.ReferenceFrame.LOCAL
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """Return the 3x3 cross-product matrix of ``w`` (skew(w) @ u == cross(w, u))."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+@dataclass
+class Linearisation:
+    """Dynamics and frame kinematics of one state, with their analytic derivatives.
+
+    All frame quantities are in the frame's own (LOCAL) coordinates; derivatives with respect
+    to q are along the tangent space (q (+) dq = pin.integrate(q, dq)).
+
+    Attributes:
+        q: Configuration (nq,).
+        v: Generalised velocity (nv,).
+        a: Generalised acceleration from ABA [m/s^2, rad/s^2] (nv,).
+        a_dq: d a / d q (nv, nv).
+        a_dv: d a / d v (nv, nv).
+        minv: M(q)^-1 = d a / d tau (nv, nv).
+        oMi: World placement of the IMU frame.
+        imu_v: IMU frame spatial velocity (linear, angular) (6,).
+        imu_a: IMU frame spatial acceleration (6,).
+        imu_v_dq: d imu_v / d q (6, nv).
+        imu_a_dq: d imu_a / d q (6, nv).
+        imu_a_dv: d imu_a / d v (6, nv).
+        imu_jac: IMU frame Jacobian (= d imu_v / d v = d imu_a / d a) (6, nv).
+        oMf: World placement of each sole.
+        foot_v: Spatial velocity of each sole (6,).
+        foot_v_dq: d foot_v / d q per foot (6, nv).
+        foot_jac: Sole frame Jacobian per foot (6, nv).
+
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    a_dq: np.ndarray
+    a_dv: np.ndarray
+    minv: np.ndarray
+    oMi: pin.SE3  # noqa: N815 (Pinocchio naming: world-from-IMU)
+    imu_v: np.ndarray
+    imu_a: np.ndarray
+    imu_v_dq: np.ndarray
+    imu_a_dq: np.ndarray
+    imu_a_dv: np.ndarray
+    imu_jac: np.ndarray
+    oMf: dict[str, pin.SE3]  # noqa: N815 (world-from-sole)
+    foot_v: dict[str, np.ndarray]
+    foot_v_dq: dict[str, np.ndarray]
+    foot_jac: dict[str, np.ndarray]
+
+
+class DynamicsModel:
+    """Process and measurement functions of the dynamics EKF, with analytic Jacobians.
+
+    Stateless apart from Pinocchio's work data: the estimator, the tests and the observability
+    analysis all use it.
+
+    Args:
+        robot: The robot model (gravity, IMU and sole frames).
+
+    """
+
+    def __init__(self, robot: RobotModel):
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.create_data()
+        self.nv = robot.nv
+        self.nj = robot.nj
+        self.gravity = self.model.gravity.linear.copy()
+        # Wrench (force, torque) in the sole frame -> force in the foot joint's frame.
+        self._sole_to_joint = {
+            foot: self.model.frames[f.frame_id].placement.toDualActionMatrix().copy()
+            for foot, f in robot.feet.items()}
+        self._zero_forces = [pin.Force.Zero() for _ in range(self.model.njoints)]
+
+    def generalised_torque(self, tau_joints: np.ndarray) -> np.ndarray:
+        """Return tau (nv,) from joint torques (nj,): zero on the six base coordinates."""
+        tau = np.zeros(self.nv)
+        tau[6:] = tau_joints
+        return tau
+
+    def external_forces(self, wrenches: dict[str, np.ndarray]) -> list[pin.Force]:
+        """Return Pinocchio's fext (one force per joint, in the joint frame).
+
+        Args:
+            wrenches: Foot -> ground-on-foot wrench (force [N], torque [N m]) in the sole
+                frame (6,). Feet left out exert nothing.
+
+        """
+        fext = list(self._zero_forces)
+        for foot, w in wrenches.items():
+            jid = self.robot.feet[foot].joint_id
+            fext[jid] = fext[jid] + pin.Force(self._sole_to_joint[foot] @ w)
+        return fext
+
+    def acceleration(self, q: np.ndarray, v: np.ndarray, tau_joints: np.ndarray,
+                     wrenches: dict[str, np.ndarray]) -> np.ndarray:
+        """Return the forward-dynamics acceleration a = ABA(q, v, tau, fext) (nv,)."""
+        return pin.aba(self.model, self.data, q, v, self.generalised_torque(tau_joints),
+                       self.external_forces(wrenches)).copy()
+
+    def linearise(self, q: np.ndarray, v: np.ndarray, tau_joints: np.ndarray,
+                  wrenches: dict[str, np.ndarray]) -> Linearisation:
+        """Evaluate the dynamics and the IMU and sole kinematics at (q, v) with derivatives.
+
+        Args:
+            q: Configuration (nq,).
+            v: Generalised velocity (nv,).
+            tau_joints: Joint torques [N m] (nj,).
+            wrenches: Foot -> ground-on-foot wrench in the sole frame (6,).
+
+        Returns:
+            The linearisation (copies; valid after later calls).
+
+        """
+        model, data = self.model, self.data
+        pin.computeABADerivatives(model, data, q, v, self.generalised_torque(tau_joints),
+                                  self.external_forces(wrenches))
+        a = data.ddq.copy()
+        a_dq = data.ddq_dq.copy()
+        a_dv = data.ddq_dv.copy()
+        minv = data.Minv.copy()
+        pin.computeForwardKinematicsDerivatives(model, data, q, v, a)
+        robot = self.robot
+        iid = robot.imu_frame_id
+        imu_v_dq, imu_a_dq, imu_a_dv, imu_jac = pin.getFrameAccelerationDerivatives(
+            model, data, iid, _LOCAL)
+        oMi = pin.updateFramePlacement(model, data, iid).copy()
+        imu_v = pin.getFrameVelocity(model, data, iid, _LOCAL).vector.copy()
+        imu_a = pin.getFrameAcceleration(model, data, iid, _LOCAL).vector.copy()
+        oMf, foot_v, foot_v_dq, foot_jac = {}, {}, {}, {}
+        for foot, frames in robot.feet.items():
+            fid = frames.frame_id
+            foot_v_dq[foot], foot_jac[foot] = pin.getFrameVelocityDerivatives(
+                model, data, fid, _LOCAL)
+            oMf[foot] = pin.updateFramePlacement(model, data, fid).copy()
+            foot_v[foot] = pin.getFrameVelocity(model, data, fid, _LOCAL).vector.copy()
+        return Linearisation(q.copy(), v.copy(), a, a_dq, a_dv, minv, oMi, imu_v, imu_a,
+                             imu_v_dq, imu_a_dq, imu_a_dv, imu_jac, oMf, foot_v, foot_v_dq,
+                             foot_jac)
+
+    # --- process model ---
+
+    def step(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Return (q+, v+) of one semi-implicit Euler step of length ``dt`` [s]."""
+        v1 = v + a * dt
+        return pin.integrate(self.model, q, v1 * dt), v1
+
+    def transition(self, lin: Linearisation, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return the step's error-state Jacobian F (2nv, 2nv) and noise map L (2nv, nv).
+
+        L maps a perturbation of v+ (the integrated acceleration) into the error state.
+        """
+        nv = self.nv
+        v1 = lin.v + lin.a * dt
+        dq_dq = pin.dIntegrate(self.model, lin.q, v1 * dt, pin.ArgumentPosition.ARG0)
+        dq_du = pin.dIntegrate(self.model, lin.q, v1 * dt, pin.ArgumentPosition.ARG1)
+        dv_dq = lin.a_dq * dt
+        dv_dv = lin.a_dv * dt
+        dv_dv[np.diag_indices(nv)] += 1.0
+        F = np.empty((2 * nv, 2 * nv))
+        L = np.empty((2 * nv, nv))
+        L[:nv] = dq_du * dt
+        L[nv:] = np.eye(nv)
+        F[:nv, :nv] = dq_dq + L[:nv] @ dv_dq
+        F[:nv, nv:] = L[:nv] @ dv_dv
+        F[nv:, :nv] = dv_dq
+        F[nv:, nv:] = dv_dv
+        return F, L
+
+    def input_covariance(self, lin: Linearisation, torque_sigma: float, force_sigma: float,
+                         torque_sigma_foot: float) -> np.ndarray:
+        """Return the covariance (nv, nv) of the acceleration caused by input noise.
+
+        Joint-torque noise enters through M^-1 S^T, foot-wrench noise through M^-1 J_sole^T
+        (J_sole in the sole frame, matching the wrench's frame).
+        """
+        nv = self.nv
+        minv_s = lin.minv[:, 6:]
+        cov = (torque_sigma ** 2) * (minv_s @ minv_s.T)
+        w_sd = np.array([force_sigma] * 3 + [torque_sigma_foot] * 3)
+        for foot in self.robot.feet:
+            G = lin.minv @ (lin.foot_jac[foot].T * w_sd)
+            cov += G @ G.T
+        cov = 0.5 * (cov + cov.T)
+        assert cov.shape == (nv, nv)
+        return cov
+
+    # --- measurement models: h(x) and dh/dx = (dh/dq, dh/dv) ---
+
+    def gyro(self, lin: Linearisation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the IMU-frame angular velocity [rad/s] and its Jacobians (3, nv) x 2."""
+        return lin.imu_v[3:], lin.imu_v_dq[3:], lin.imu_jac[3:]
+
+    def accel(self, lin: Linearisation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the IMU specific force [m/s^2, IMU frame] and its Jacobians (3, nv) x 2.
+
+        f = a_lin + w x v_lin - R^T g (classical acceleration minus gravity), with
+        a = ABA(q, v, tau, fext) chained in through d a / d (q, v).
+        """
+        vl, w = lin.imu_v[:3], lin.imu_v[3:]
+        R = lin.oMi.rotation
+        g_i = R.T @ self.gravity
+        f = lin.imu_a[:3] + np.cross(w, vl) - g_i
+        Sv, Sw = skew(vl), skew(w)
+        J_lin = lin.imu_jac[:3]
+        # Partial derivatives at fixed a, then the chain through a(q, v).
+        h_q = (lin.imu_a_dq[:3] - Sv @ lin.imu_v_dq[3:] + Sw @ lin.imu_v_dq[:3]
+               - skew(g_i) @ lin.imu_jac[3:])
+        h_v = lin.imu_a_dv[:3] - Sv @ lin.imu_jac[3:] + Sw @ J_lin
+        return f, h_q + J_lin @ lin.a_dq, h_v + J_lin @ lin.a_dv
+
+    def foot_velocity(self, lin: Linearisation, foot: str
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the sole's spatial velocity (linear, angular; sole frame) and Jacobians."""
+        return lin.foot_v[foot], lin.foot_v_dq[foot], lin.foot_jac[foot]
+
+    @staticmethod
+    def foot_pose(lin: Linearisation, foot: str, anchor: pin.SE3
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the sole pose in its anchor, log6(anchor^-1 oMf), and its Jacobians.
+
+        Returns:
+            h (6,) (translation [m], rotation [rad]), dh/dq (6, nv) and dh/d(anchor error)
+            (6, 6), the anchor error being delta in anchor_true = anchor * exp6(delta).
+
+        """
+        E = anchor.actInv(lin.oMf[foot])
+        Jl = pin.Jlog6(E)
+        return (pin.log6(E).vector, Jl @ lin.foot_jac[foot],
+                -Jl @ E.inverse().toActionMatrix())
+
+    def static_torques(self, q: np.ndarray, feet: tuple[str, ...] = FEET
+                       ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Return joint torques and foot wrenches that hold ``q`` at rest (least-norm wrenches).
+
+        Solves g(q) = S^T tau + sum J_sole^T w for the stance ``feet``.
+
+        Returns:
+            Joint torques [N m] (nj,), and foot -> wrench in the sole frame (6,).
+
+        """
+        model, data = self.model, self.data
+        g = pin.computeGeneralizedGravity(model, data, q).copy()
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        Js = [pin.getFrameJacobian(model, data, self.robot.feet[f].frame_id, _LOCAL)
+              for f in feet]
+        if not Js:
+            return g[6:].copy(), {}
+        JT = np.hstack([J.T for J in Js])
+        w = np.linalg.lstsq(JT[:6], g[:6], rcond=None)[0]
+        tau = g[6:] - JT[6:] @ w
+        return tau, {f: w[6 * i:6 * i + 6] for i, f in enumerate(feet)}
+
+
+@dataclass
+class TickTimings:
+    """Wall-clock time per phase of recent ticks [s] (bounded history).
+
+    Attributes:
+        samples: Phase name -> recent durations [s].
+
+    """
+
+    maxlen: int = 200_000
+    samples: dict[str, deque[float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.samples = {p: deque(maxlen=self.maxlen) for p in TIMING_PHASES}
+
+    def add(self, phases: dict[str, float]) -> None:
+        """Append one tick's durations (phase -> seconds; missing phases count 0)."""
+        for p in TIMING_PHASES:
+            self.samples[p].append(phases.get(p, 0.0))
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """Return phase -> {'median', 'p99', 'mean'} in microseconds."""
+        out = {}
+        for p, s in self.samples.items():
+            if s:
+                arr = np.fromiter(s, float) * 1e6
+                out[p] = {'median': float(np.median(arr)), 'p99': float(np.percentile(arr, 99)),
+                          'mean': float(arr.mean())}
+        return out
+
+
+class DynamicsEstimator(Estimator):
+    """Multibody-dynamics EKF on (q, v) with stance-foot anchors (``--estimator dynamics``).
+
+    Each IMU sample propagates the state through the forward dynamics; the IMU, encoder and
+    contact measurements of one stamp are fused in one batched Kalman update, gated per group
+    on its marginal NIS. The update runs when the next IMU sample arrives or when
+    ``estimate()`` is asked, whichever comes first (the result is the same either way).
+
+    Args:
+        robot: The robot model.
+        config: The estimator config (noise keys, contact thresholds, init keys, dynamics.*).
+
+    Attributes:
+        timings: Per-tick wall-clock time of each phase (see ``TickTimings.summary``).
+        contacts: The shared contact detector.
+
+    """
+
+    name = 'dynamics'
+
+    def __init__(self, robot: RobotModel, config: Config):
+        super().__init__(robot, config)
+        self.dyn = DynamicsModel(robot)
+        self.contacts = ContactDetector(robot, config)
+        self.nv = robot.nv
+        self.nx = 2 * robot.nv
+        self.n = self.nx + 6 * len(FEET)
+        c = config
+        self.gate = float(c['filter.nis_gate'])
+        self.max_dt = float(c['time.max_dt'])
+        self.model_noise = float(c['filter.dynamics_model_noise'])
+        self.torque_sigma = float(c['joints.torque_noise'])
+        self.force_sigma = float(c['feet.force_noise'])
+        self.foot_torque_sigma = float(c['feet.torque_noise'])
+        self.max_force = float(c['feet.max_force'])
+        self.gyro_density = float(c['imu.gyro_noise'])
+        self.gyro_floor = float(c['imu.gyro_bias_prior'])
+        self.accel_density = float(c['imu.accel_noise'])
+        self.accel_model = float(c['dynamics.accel_model_noise'])
+        self.jq_sigma = float(c['joints.position_noise'])
+        self.jv_sigma = float(c['joints.velocity_noise'])
+        self.foot_v_sd = np.array([c['dynamics.foot_velocity_noise']] * 3
+                                  + [c['dynamics.foot_angular_velocity_noise']] * 3)
+        kin = float(c['contact.kinematics_noise'])
+        self.foot_pose_var = np.full(6, kin ** 2)
+        self.anchor_walk_var = np.array([c['contact.foot_position_walk'] ** 2] * 3
+                                        + [c['contact.foot_orientation_walk'] ** 2] * 3)
+        self.use_foot_pose = bool(c['dynamics.foot_pose'])
+        self.relinearise = bool(c['dynamics.relinearise_process'])
+        self.init_duration = float(c['init.duration'])
+        self.timings = TickTimings()
+        self.reset()
+
+    # --- Estimator interface ---
+
+    def reset(self) -> None:
+        """Forget the state; the filter re-initialises from the next samples at rest."""
+        self.q: np.ndarray | None = None
+        self.v = np.zeros(self.nv)
+        self.P = np.zeros((self.n, self.n))
+        self.t = -math.inf
+        self.anchors: dict[str, pin.SE3 | None] = {f: None for f in FEET}
+        self.tau = np.zeros(self.robot.nj)
+        self.wrenches = {f: np.zeros(6) for f in FEET}
+        self._joints: JointSample | None = None
+        self._pending_imu: ImuSample | None = None
+        self._pending_joints: JointSample | None = None
+        self._dt_imu = 1e-3
+        self._init_acc: list[np.ndarray] = []
+        self._init_t0: float | None = None
+        self._lin: Linearisation | None = None
+        self._warned_tau = False
+        self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
+        self.contacts.reset()
+        self.stats.contacts = dict(self.contacts.state)
+
+    def process_imu(self, imu: ImuSample) -> None:
+        """Fuse the previous tick's measurements, then propagate the dynamics to ``imu.t``."""
+        if not (np.all(np.isfinite(imu.gyro)) and np.all(np.isfinite(imu.accel))
+                and math.isfinite(imu.t)):
+            self.stats.rejected['imu_input'] += 1
+            return
+        if self.q is None:
+            self._accumulate_init(imu)
+            return
+        t0 = time.perf_counter()
+        phases = self._phases
+        self._update(phases)
+        dt_total = imu.t - self.t
+        if dt_total > 0.0:
+            self._dt_imu = dt_total
+            steps = max(1, math.ceil(dt_total / self.max_dt - 1e-9))
+            for _ in range(steps):
+                self._propagate(dt_total / steps, phases)
+            self.t = imu.t
+        self._pending_imu = imu
+        phases['total'] += time.perf_counter() - t0
+        self.timings.add(phases)
+        self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
+
+    def process_joints(self, joints: JointSample) -> None:
+        """Take encoder readings: torques become the dynamics input, q and v measurements."""
+        nj = self.robot.nj
+        if (joints.q.shape != (nj,) or joints.v.shape != (nj,)
+                or not np.all(np.isfinite(joints.q)) or not np.all(np.isfinite(joints.v))):
+            self.stats.rejected['joints_input'] += 1
+            return
+        if joints.tau is not None and joints.tau.shape == (nj,) and np.all(
+                np.isfinite(joints.tau)):
+            self.tau = np.asarray(joints.tau, float).copy()
+        elif not self._warned_tau:
+            self._warned_tau = True
+            self.stats.events.append((joints.t, 'joint torques missing or invalid: the dynamics '
+                                      'model holds the last valid torques'))
+        self._joints = joints
+        if self.q is not None:
+            self._pending_joints = joints
+
+    def process_wrench(self, wrench: WrenchSample) -> None:
+        """Take a foot wrench: dynamics input and contact detection."""
+        w = np.concatenate([np.asarray(wrench.force, float), np.asarray(wrench.torque, float)])
+        if (wrench.foot not in self.wrenches or w.shape != (6,) or not np.all(np.isfinite(w))
+                or np.linalg.norm(w[:3]) > self.max_force):
+            self.stats.rejected['wrench_input'] += 1
+            return
+        self.wrenches[wrench.foot] = w
+        if self.contacts.update(wrench):
+            state = self.contacts.in_contact(wrench.foot)
+            self.stats.events.append(
+                (wrench.t, f'{wrench.foot} foot {"touch-down" if state else "lift-off"}'))
+        self.stats.contacts = dict(self.contacts.state)
+
+    def estimate(self) -> BaseState | None:
+        """Return the base estimate after fusing the measurements received so far."""
+        if self.q is None:
+            return None
+        if self._pending_imu is not None or self._pending_joints is not None:
+            # The update's time counts towards the tick that the next IMU sample closes.
+            t0 = time.perf_counter()
+            self._update(self._phases)
+            self._phases['total'] += time.perf_counter() - t0
+        if self.q is None:
+            return None
+        return self._base_state()
+
+    # --- initialisation ---
+
+    def _accumulate_init(self, imu: ImuSample) -> None:
+        if self._joints is None:
+            return
+        if self._init_t0 is None:
+            self._init_t0 = imu.t
+        self._init_acc.append(np.asarray(imu.accel, float))
+        if imu.t - self._init_t0 + self._dt_imu * 0.5 < self.init_duration:
+            if len(self._init_acc) >= 2:
+                self._dt_imu = (imu.t - self._init_t0) / (len(self._init_acc) - 1)
+            return
+        self.initialise(imu.t, self._joints.q, np.mean(self._init_acc, axis=0))
+
+    def initialise(self, t: float, joint_q: np.ndarray, accel: np.ndarray) -> None:
+        """Initialise at rest: tilt from the specific force, yaw and position from the config.
+
+        Args:
+            t: Stamp [s].
+            joint_q: Joint positions [rad] (nj,).
+            accel: Mean specific force at rest [m/s^2, IMU frame] (3,).
+
+        """
+        robot, model, data = self.robot, self.robot.model, self.dyn.data
+        cfg = self.config
+        q = robot.configuration(pin.SE3.Identity(), joint_q)
+        pin.framesForwardKinematics(model, data, q)
+        bMi = robot.base_placement(q).actInv(data.oMf[robot.imu_frame_id])
+        up_b = bMi.rotation @ accel
+        norm = np.linalg.norm(up_b)
+        if not math.isfinite(norm) or norm < 0.5 * robot.gravity:
+            self.stats.events.append((t, 'initialisation: specific force too small '
+                                      'to level the base; waiting'))
+            self._init_acc.clear()
+            self._init_t0 = None
+            return
+        up_b /= norm
+        roll = math.atan2(up_b[1], up_b[2])
+        pitch = math.atan2(-up_b[0], math.hypot(up_b[1], up_b[2]))
+        R = pin.rpy.rpyToMatrix(roll, pitch, float(cfg['init.yaw']))
+        pos = np.array(cfg['init.position'], float)
+        oMb = pin.SE3(R, np.zeros(3) if pos[2] < 0 else pos)
+        q = robot.configuration(oMb, joint_q)
+        if pos[2] < 0:
+            pin.framesForwardKinematics(model, data, q)
+            z = min(data.oMf[f.frame_id].translation[2] for f in robot.feet.values())
+            oMb.translation = np.array([pos[0], pos[1], -z])
+            q = robot.configuration(oMb, joint_q)
+        nv = self.nv
+        c = cfg
+        var = np.zeros(self.n)
+        var[0:3] = c['dynamics.init_position_sigma'] ** 2
+        var[3:6] = c['dynamics.init_attitude_sigma'] ** 2
+        var[6:nv] = self.jq_sigma ** 2
+        var[nv:nv + 6] = c['dynamics.init_velocity_sigma'] ** 2
+        var[nv + 6:2 * nv] = max(self.jv_sigma, 1e-4) ** 2
+        self.q = q
+        self.v = np.zeros(nv)
+        self.P = np.diag(var)
+        self.t = t
+        self.anchors = {f: None for f in FEET}
+        self._pending_imu = None
+        self._pending_joints = None
+        self.stats.events.append((t, 'initialised at rest'))
+
+    # --- propagation and update ---
+
+    def _propagate(self, dt: float, phases: dict[str, float]) -> None:
+        t0 = time.perf_counter()
+        q, v = self.q, self.v
+        lin = self._lin
+        if self.relinearise or lin is None:
+            lin = self.dyn.linearise(q, v, self.tau, self.wrenches)
+        else:
+            # Derivatives of the predicted state (from the last update), mean of the posterior.
+            a = self.dyn.acceleration(q, v, self.tau, self.wrenches)
+            lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
+        t1 = time.perf_counter()
+        F, L = self.dyn.transition(lin, dt)
+        Qv = (dt * dt) * self.dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
+                                                   self.foot_torque_sigma)
+        Qv[np.diag_indices(self.nv)] += self.model_noise ** 2 * dt
+        self.q, self.v = self.dyn.step(q, v, lin.a, dt)
+        nx, P = self.nx, self.P
+        P[:nx, :nx] = F @ P[:nx, :nx] @ F.T + L @ Qv @ L.T
+        P[:nx, nx:] = F @ P[:nx, nx:]
+        P[nx:, :nx] = P[:nx, nx:].T
+        for i, foot in enumerate(FEET):
+            if self.anchors[foot] is not None:
+                k = nx + 6 * i
+                P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+        P[:] = 0.5 * (P + P.T)
+        self._lin = None
+        phases['dynamics_derivatives'] += t1 - t0
+        phases['linear_algebra'] += time.perf_counter() - t1
+
+    def _update(self, phases: dict[str, float]) -> None:
+        imu, joints = self._pending_imu, self._pending_joints
+        if imu is None and joints is None:
+            return
+        self._pending_imu = self._pending_joints = None
+        t0 = time.perf_counter()
+        lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches)
+        t1 = time.perf_counter()
+        self._update_anchors(lin)
+        active = [f for f in FEET if self.anchors[f] is not None]
+        idx = np.r_[np.arange(self.nx)] if not active else np.concatenate(
+            [np.arange(self.nx)] + [self.nx + 6 * FEET.index(f) + np.arange(6) for f in active])
+        n_act = idx.size
+        col = {f: self.nx + 6 * k for k, f in enumerate(active)}
+        rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
+        nv, nj = self.nv, self.robot.nj
+        dyn = self.dyn
+
+        def block(hq: np.ndarray | None, hv: np.ndarray | None) -> np.ndarray:
+            m = (hq if hq is not None else hv).shape[0]
+            H = np.zeros((m, n_act))
+            if hq is not None:
+                H[:, :nv] = hq
+            if hv is not None:
+                H[:, nv:2 * nv] = hv
+            return H
+
+        if joints is not None:
+            H = np.zeros((nj, n_act))
+            H[:, 6:nv] = np.eye(nj)
+            rows.append(('joint_position', joints.q - self.q[7:], H,
+                         np.full(nj, self.jq_sigma ** 2)))
+            H = np.zeros((nj, n_act))
+            H[:, nv + 6:2 * nv] = np.eye(nj)
+            rows.append(('joint_velocity', joints.v - self.v[6:], H,
+                         np.full(nj, self.jv_sigma ** 2)))
+        if imu is not None:
+            rate = 1.0 / self._dt_imu
+            h, hq, hv = dyn.gyro(lin)
+            rows.append(('gyro', imu.gyro - h, block(hq, hv),
+                         np.full(3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2)))
+            h, hq, hv = dyn.accel(lin)
+            Ji = lin.imu_jac[:3]
+            Ra = Ji @ dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
+                                           self.foot_torque_sigma) @ Ji.T
+            R = np.diag(np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2))
+            rows.append(('accel', imu.accel - h, block(hq, hv), R + Ra))
+        stance = [f for f in FEET if self.contacts.in_contact(f)]
+        if stance:
+            res, Hs, var = [], [], []
+            for foot in stance:
+                h, hq, hv = dyn.foot_velocity(lin, foot)
+                res.append(-h)
+                Hs.append(block(hq, hv))
+                var.append(self.foot_v_sd ** 2)
+            rows.append(('foot_velocity', np.concatenate(res), np.vstack(Hs),
+                         np.concatenate(var)))
+            if self.use_foot_pose and active:
+                res, Hs, var = [], [], []
+                for foot in active:
+                    h, hq, ha = dyn.foot_pose(lin, foot, self.anchors[foot])
+                    H = block(hq, None)
+                    H[:, col[foot]:col[foot] + 6] = ha
+                    res.append(-h)
+                    Hs.append(H)
+                    var.append(self.foot_pose_var)
+                rows.append(('foot_pose', np.concatenate(res), np.vstack(Hs),
+                             np.concatenate(var)))
+        t2 = time.perf_counter()
+        self._fuse(rows, idx)
+        t3 = time.perf_counter()
+        phases['dynamics_derivatives'] += t1 - t0
+        phases['measurement_jacobians'] += t2 - t1
+        phases['linear_algebra'] += t3 - t2
+        self._lin = lin
+
+    def _update_anchors(self, lin: Linearisation) -> None:
+        """Start anchors at touch-down (from the current estimate) and drop them at lift-off."""
+        nx, P = self.nx, self.P
+        for i, foot in enumerate(FEET):
+            k = nx + 6 * i
+            stance = self.contacts.in_contact(foot)
+            if stance and self.anchors[foot] is None:
+                self.anchors[foot] = lin.oMf[foot].copy()
+                # The anchor error is the sole-pose error now: delta = J dq.
+                T = lin.foot_jac[foot]
+                TP = T @ P[:self.nv, :]
+                P[k:k + 6, :] = TP
+                P[:, k:k + 6] = TP.T
+                P[k:k + 6, k:k + 6] = TP[:, :self.nv] @ T.T + np.diag(self.foot_pose_var)
+            elif not stance and self.anchors[foot] is not None:
+                self.anchors[foot] = None
+                P[k:k + 6, :] = 0.0
+                P[:, k:k + 6] = 0.0
+
+    def _fuse(self, rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
+              idx: np.ndarray) -> None:
+        if not rows:
+            return
+        P = self.P[np.ix_(idx, idx)]
+        kept = []
+        for group, r, H, R in rows:
+            Rm = R if R.ndim == 2 else np.diag(R)
+            # Marginal innovation covariance of the group: gate each group on its own NIS.
+            S = H @ P @ H.T + Rm
+            try:
+                c = np.linalg.cholesky(0.5 * (S + S.T))
+                y = np.linalg.solve(c, r)
+                nis = float(y @ y)
+            except np.linalg.LinAlgError:
+                nis = math.inf
+            ok = math.isfinite(nis) and nis <= chi2_gate(self.gate, r.size)
+            self.stats.record(UpdateInfo(group, r, S, nis, ok))
+            if ok:
+                kept.append((r, H, Rm))
+        if not kept:
+            return
+        r = np.concatenate([k[0] for k in kept])
+        H = np.vstack([k[1] for k in kept])
+        R = np.zeros((r.size, r.size))
+        o = 0
+        for k in kept:
+            m = k[0].size
+            R[o:o + m, o:o + m] = k[2]
+            o += m
+        dx, info = kalman_update(P, H, r, R, 'batch', None)
+        if dx is None:
+            self.stats.rejected['batch'] += 1
+            return
+        self.P[np.ix_(idx, idx)] = P
+        nv = self.nv
+        q = pin.integrate(self.robot.model, self.q, dx[:nv])
+        v = self.v + dx[nv:2 * nv]
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            self.stats.events.append((self.t, 'non-finite state after update: filter reset'))
+            self.reset()
+            return
+        self.q, self.v = q, v
+        o = self.nx
+        for f in FEET:
+            if self.anchors[f] is not None:
+                self.anchors[f] = self.anchors[f] * pin.exp6(dx[o:o + 6])
+                o += 6
+
+    # --- output ---
+
+    def _base_state(self) -> BaseState:
+        robot = self.robot
+        nv = self.nv
+        oMb = robot.base_placement(self.q)
+        bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
+        twist = bXj @ self.v[:6]
+        R = oMb.rotation
+        # Root error (local twist) -> base local -> world (position, rotation).
+        W = np.zeros((6, 6))
+        W[:3, :3] = R
+        W[3:, 3:] = R
+        T = W @ bXj
+        pose_cov = T @ self.P[:6, :6] @ T.T
+        twist_cov = bXj @ self.P[nv:nv + 6, nv:nv + 6] @ bXj.T
+        return BaseState(self.t, oMb.translation.copy(), pin.Quaternion(R).coeffs().copy(),
+                         twist[:3].copy(), twist[3:].copy(), 0.5 * (pose_cov + pose_cov.T),
+                         0.5 * (twist_cov + twist_cov.T), dict(self.contacts.state))
+
+
+def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int = 0
+                 ) -> dict[str, dict[str, float]]:
+    """Time the dynamics EKF's ticks on a synthetic double-support stance (benchmark helper).
+
+    The robot stands still with torques and wrenches from static equilibrium; the sensors get
+    seeded white noise at the configured levels; every tick has an IMU, a joint and two wrench
+    samples at 1 kHz.
+
+    Args:
+        robot: The robot model.
+        config: The config (noise levels, thresholds).
+        ticks: Number of timed ticks (after 300 warm-up ticks).
+        seed: Seed of the sensor noise.
+
+    Returns:
+        Phase -> {'median', 'p99', 'mean'} [us] over the timed ticks; phases are
+        dynamics_derivatives, measurement_jacobians, linear_algebra and total.
+
+    """
+    rng = np.random.default_rng(seed)
+    est = DynamicsEstimator(robot, config)
+    dyn = est.dyn
+    q = standing_configuration(robot)
+    tau, wrenches = dyn.static_torques(q)
+    pin.framesForwardKinematics(robot.model, dyn.data, q)
+    R_oi = dyn.data.oMf[robot.imu_frame_id].rotation
+    f_i = -R_oi.T @ dyn.gravity
+    dt = 1e-3
+    warm = 300
+    for k in range(warm + ticks):
+        t = k * dt
+        est.process_imu(ImuSample(t, rng.normal(0.0, 1e-3, 3), f_i + rng.normal(0, 1e-2, 3)))
+        est.process_joints(JointSample(t, q[7:] + rng.normal(0, 1e-5, robot.nj),
+                                       rng.normal(0, 1e-3, robot.nj), tau))
+        for foot in FEET:
+            w = wrenches[foot] + rng.normal(0.0, 1.0, 6)
+            est.process_wrench(WrenchSample(t, foot, w[:3], w[3:]))
+        est.estimate()
+        if k == warm:
+            est.timings = TickTimings()
+    return est.timings.summary()
+
+
+def standing_configuration(robot: RobotModel) -> np.ndarray:
+    """Return a standing q: neutral joints, level base, lowest sole at z = 0 (nq,)."""
+    model = robot.model
+    q = pin.neutral(model)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    z = min(data.oMf[f.frame_id].translation[2] for f in robot.feet.values())
+    q[2] -= z
+    return q
