@@ -1,0 +1,737 @@
+"""Replay a bag through an estimator: bag -> samples -> Pipeline -> estimates (and an output bag).
+
+This is the reusable API behind ``humanoid-estimator replay``, the tests and the benchmarks::
+
+    result = run_bag('bags/walk', load_config('config/talos.yaml'), 'ins', out_bag='out/walk')
+    print(result.metrics['ate_rmse_m'], result.timing.summary()['realtime_factor'])
+
+Input (topic names from the config): ``imu.topic`` (sensor_msgs/Imu) and
+``joint_states.topic`` (sensor_msgs/JointState) are required; a missing
+``feet.{left,right}.wrench_topic`` is a warning and the replay runs without that foot. Messages are
+read once, in bag (log-time) order, converted with ``core.convert`` and pushed into
+``core.pipeline.Pipeline``, which releases them to the estimator in header-stamp order within
+``time.tolerance`` and counts late and duplicate stamps. A message that cannot be converted
+(NaN/Inf, mismatched arrays, saturation, absurd force) is counted as a rejection; a JointState
+lacking a configured joint stops the replay with a BagError naming the joint(s).
+
+Output bag (MCAP, rosbag2 directory; log time = header stamp):
+
+- ``output.topic`` (default ``/estimator/odom``), nav_msgs/Odometry, one per IMU tick:
+  header.frame_id = ``output.frame_id`` (``odom``), child_frame_id = ``base_frame``, pose and
+  its covariance (position, rotation about the odom axes), twist and its covariance in the base
+  (child) frame (``core.convert.odometry_values``).
+- ``/estimator/contacts/left`` and ``/estimator/contacts/right`` (:data:`CONTACT_TOPIC`),
+  std_msgs/Bool: the estimated contact state, written at the first tick and on every change
+  (Bool has no header: the log time is the tick's stamp; the state holds until the next one).
+- ``/estimator/imu_bias`` (:data:`BIAS_TOPIC`), sensor_msgs/Imu, at most every
+  :data:`BIAS_PERIOD` s: estimated gyro bias in angular_velocity, accelerometer bias in
+  linear_acceleration [rad/s, m/s^2, IMU frame], mirroring ``bags.TRUE_IMU_BIAS_TOPIC``;
+  orientation_covariance[0] = -1 (REP-145: no orientation).
+
+Ground truth (scoring only) is collected in the same pass: ``ground_truth.topic``,
+``bags.TRUE_CONTACT_TOPIC`` and ``bags.TRUE_IMU_BIAS_TOPIC`` (see ``replay.groundtruth``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.rosbag2 import Reader
+
+from humanoid_estimator import bags
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.convert import (
+    JointStateConverter,
+    WrenchConverter,
+    imu_sample,
+    odometry_values,
+    stamp_to_sec,
+)
+from humanoid_estimator.core.errors import (
+    BagError,
+    JointNameError,
+    MeasurementError,
+    NonFiniteError,
+)
+from humanoid_estimator.core.estimator import Estimator, EstimatorStats, make_estimator
+from humanoid_estimator.core.measurements import (
+    BaseState,
+    ImuSample,
+    JointSample,
+    WrenchSample,
+)
+from humanoid_estimator.core.pipeline import Pipeline, PipelineStats
+from humanoid_estimator.core.robot import FEET, RobotModel
+from humanoid_estimator.replay.groundtruth import Truth, TruthRecorder
+from humanoid_estimator.replay.metrics import Estimates, evaluate
+
+CONTACT_TOPIC = '/estimator/contacts/{foot}'
+BIAS_TOPIC = '/estimator/imu_bias'
+BIAS_PERIOD = 0.01   # [s] between estimated-bias messages
+
+EventSink = Callable[[str, str], None]
+
+# Topic roles in the read loop.
+_IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
+
+
+@dataclass
+class BagSummary:
+    """What a bag holds, from its metadata.
+
+    Attributes:
+        topics: Topic -> (message type, message count).
+        duration_s: Log-time span [s].
+        messages: Total message count.
+
+    """
+
+    topics: dict[str, tuple[str, int]]
+    duration_s: float
+    messages: int
+
+
+def bag_summary(path: str | Path) -> BagSummary:
+    """Return the topics, counts and duration of a rosbag2 bag.
+
+    Raises:
+        BagError: The bag cannot be opened (missing, not a rosbag2 directory, corrupt).
+
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'bag not found: {path}')
+    try:
+        with Reader(path) as reader:
+            topics: dict[str, tuple[str, int]] = {}
+            for c in reader.connections:
+                _, count = topics.get(c.topic, (c.msgtype, 0))
+                topics[c.topic] = (c.msgtype, count + c.msgcount)
+            messages = reader.message_count
+            duration = reader.duration * 1e-9 if messages else 0.0
+    except Exception as err:  # rosbags raises several types for a broken bag
+        raise BagError(f'cannot open bag {path}: {err}') from err
+    return BagSummary(topics, duration, messages)
+
+
+@dataclass
+class Gap:
+    """A stretch without samples on one stream.
+
+    Attributes:
+        stream: 'imu', 'joints', 'left' or 'right'.
+        start: Stamp of the last sample before the gap [s].
+        duration: Length of the gap [s] (to the bag's end when the stream never resumed).
+        resumed: False when the stream stopped for good.
+        sigma_position: sqrt(trace) of the position covariance [m] at the start and end.
+        sigma_yaw: Yaw standard deviation [rad] at the start and end.
+
+    """
+
+    stream: str
+    start: float
+    duration: float
+    resumed: bool = True
+    sigma_position: tuple[float, float] | None = None
+    sigma_yaw: tuple[float, float] | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        """Return the gap as JSON-ready data."""
+        return {'stream': self.stream, 'start_s': self.start, 'duration_s': self.duration,
+                'resumed': self.resumed,
+                'sigma_position_m': list(self.sigma_position) if self.sigma_position else None,
+                'sigma_yaw_rad': list(self.sigma_yaw) if self.sigma_yaw else None}
+
+
+@dataclass
+class Timing:
+    """Compute time of a replay.
+
+    Attributes:
+        tick_ns: Estimator work per IMU tick [ns]: propagation, the joint and wrench updates
+            applied at that tick, and building the estimate.
+        wall_s: Wall time of the whole replay, bag I/O and output included [s].
+        bag_duration_s: Log-time span of the bag [s].
+        stages: Wall time per stage [s]: read (I/O and deserialisation), convert, estimate
+            (pipeline and estimator), write (output bag), setup (model, estimator).
+
+    """
+
+    tick_ns: np.ndarray
+    wall_s: float
+    bag_duration_s: float
+    stages: dict[str, float]
+
+    def summary(self) -> dict[str, object]:
+        """Return median / p99 / max tick time [us] and the speed relative to real time."""
+        ticks = self.tick_ns * 1e-3
+        stats = ({'tick_median_us': float(np.median(ticks)),
+                  'tick_p99_us': float(np.percentile(ticks, 99)),
+                  'tick_mean_us': float(np.mean(ticks)),
+                  'tick_max_us': float(np.max(ticks))} if ticks.size else
+                 {'tick_median_us': None, 'tick_p99_us': None, 'tick_mean_us': None,
+                  'tick_max_us': None})
+        return {**stats, 'ticks': int(ticks.size), 'wall_s': self.wall_s,
+                'bag_duration_s': self.bag_duration_s,
+                'realtime_factor': (self.bag_duration_s / self.wall_s
+                                    if self.wall_s > 0 else None),
+                'stages_s': dict(self.stages)}
+
+
+@dataclass
+class ReplayResult:
+    """Everything a replay produced.
+
+    Attributes:
+        bag: The input bag.
+        estimator: Estimator name.
+        estimates: One row per IMU tick.
+        truth: Ground truth, or None when the bag has none.
+        metrics: ``replay.metrics.evaluate`` output, or None without ground truth.
+        pipeline: Pipeline counters (received, processed, late, duplicate, rejected...).
+        estimator_stats: Accepted and gated updates per group, events.
+        timing: Compute time.
+        longest_gap: Longest interval between samples per stream [s].
+        gaps: Every gap longer than ``time.stream_timeout``, with the covariance growth.
+        warnings: Warnings and notes raised during the replay, as (level, message).
+        streams: Streams the replay ran on (a missing foot topic leaves one out).
+        out_bag: The output bag, or None.
+        non_finite_estimates: Estimates with NaN/Inf that were not written or scored.
+
+    """
+
+    bag: Path
+    estimator: str
+    estimates: Estimates
+    truth: Truth | None
+    metrics: dict[str, object] | None
+    pipeline: PipelineStats
+    estimator_stats: EstimatorStats
+    timing: Timing
+    longest_gap: dict[str, float]
+    gaps: list[Gap]
+    warnings: list[tuple[str, str]]
+    streams: tuple[str, ...]
+    out_bag: Path | None
+    non_finite_estimates: int = 0
+
+    def report(self) -> dict[str, object]:
+        """Return the JSON-ready report: metrics, counters, gaps and timing."""
+        st = self.estimator_stats
+        return {
+            'bag': str(self.bag),
+            'estimator': self.estimator,
+            'streams': list(self.streams),
+            'estimates': len(self.estimates),
+            'metrics': self.metrics,
+            'pipeline': self.pipeline.as_dict(),
+            'estimator_stats': {
+                'accepted': dict(st.accepted), 'rejected': dict(st.rejected),
+                'events': len(st.events),
+                'first_events': [[t, text] for t, text in st.events[:20]],
+            },
+            'non_finite_estimates': self.non_finite_estimates,
+            'longest_gap_s': dict(self.longest_gap),
+            'gaps': [g.as_dict() for g in self.gaps],
+            'timing': self.timing.summary(),
+            'warnings': [f'{level}: {msg}' for level, msg in self.warnings],
+            'out_bag': str(self.out_bag) if self.out_bag else None,
+        }
+
+
+class _TimedEstimator(Estimator):
+    """Delegate to an estimator and time its work per IMU tick (perf_counter_ns)."""
+
+    def __init__(self, inner: Estimator):
+        # Estimator.__init__ is not called: this proxy holds no state of its own.
+        self.inner = inner
+        self.robot = inner.robot
+        self.config = inner.config
+        self.name = inner.name
+        self.ticks: list[int] = []
+        self._clock = time.perf_counter_ns
+
+    @property
+    def stats(self) -> EstimatorStats:  # type: ignore[override]
+        """Return the wrapped estimator's counters."""
+        return self.inner.stats
+
+    def process_imu(self, imu: ImuSample) -> None:
+        """Propagate (timed as the start of a tick)."""
+        t0 = self._clock()
+        self.inner.process_imu(imu)
+        self.ticks.append(self._clock() - t0)
+
+    def process_joints(self, joints: JointSample) -> None:
+        """Apply encoders (time added to the current tick)."""
+        t0 = self._clock()
+        self.inner.process_joints(joints)
+        if self.ticks:
+            self.ticks[-1] += self._clock() - t0
+
+    def process_wrench(self, wrench: WrenchSample) -> None:
+        """Apply a wrench (time added to the current tick)."""
+        t0 = self._clock()
+        self.inner.process_wrench(wrench)
+        if self.ticks:
+            self.ticks[-1] += self._clock() - t0
+
+    def estimate(self) -> BaseState | None:
+        """Return the estimate (time added to the current tick)."""
+        t0 = self._clock()
+        state = self.inner.estimate()
+        if self.ticks:
+            self.ticks[-1] += self._clock() - t0
+        return state
+
+    def reset(self) -> None:
+        """Reset the wrapped estimator."""
+        self.inner.reset()
+
+
+class _EstimateLog:
+    """Append estimates into preallocated arrays (copies; the estimator may reuse its own)."""
+
+    def __init__(self, capacity: int, feet: tuple[str, ...]):
+        self.n = 0
+        self.feet = feet
+        self._alloc(max(capacity, 16))
+
+    def _alloc(self, cap: int) -> None:
+        old = getattr(self, 'arrays', None)
+        arrays = {
+            't': np.empty(cap), 'position': np.empty((cap, 3)), 'quaternion': np.empty((cap, 4)),
+            'linear_velocity': np.empty((cap, 3)), 'angular_velocity': np.empty((cap, 3)),
+            'pose_covariance': np.empty((cap, 6, 6)), 'twist_covariance': np.empty((cap, 6, 6)),
+            'gyro_bias': np.full((cap, 3), np.nan), 'accel_bias': np.full((cap, 3), np.nan),
+        }
+        arrays.update({f'contact_{f}': np.zeros(cap, dtype=bool) for f in self.feet})
+        if old is not None:
+            for key, arr in arrays.items():
+                arr[:self.n] = old[key][:self.n]
+        self.arrays = arrays
+        self.cap = cap
+
+    def append(self, s: BaseState) -> None:
+        if self.n == self.cap:
+            self._alloc(2 * self.cap)
+        a = self.arrays
+        i = self.n
+        a['t'][i] = s.t
+        a['position'][i] = s.position
+        a['quaternion'][i] = s.quaternion
+        a['linear_velocity'][i] = s.linear_velocity
+        a['angular_velocity'][i] = s.angular_velocity
+        a['pose_covariance'][i] = s.pose_covariance
+        a['twist_covariance'][i] = s.twist_covariance
+        if s.gyro_bias is not None:
+            a['gyro_bias'][i] = s.gyro_bias
+        if s.accel_bias is not None:
+            a['accel_bias'][i] = s.accel_bias
+        for foot in self.feet:
+            a[f'contact_{foot}'][i] = s.contacts.get(foot, False)
+        self.n = i + 1
+
+    def build(self) -> Estimates:
+        a = {k: v[:self.n] for k, v in self.arrays.items()}
+        has_bias = bool(np.any(np.isfinite(a['gyro_bias'])))
+        return Estimates(
+            a['t'], a['position'], a['quaternion'], a['linear_velocity'],
+            a['angular_velocity'], a['pose_covariance'], a['twist_covariance'],
+            {f: a[f'contact_{f}'] for f in self.feet},
+            a['gyro_bias'] if has_bias else None, a['accel_bias'] if has_bias else None)
+
+
+class _OutputBag:
+    """Write estimates into an MCAP bag (topics in the module docstring)."""
+
+    def __init__(self, path: Path, config: Config, robot: RobotModel):
+        self.writer = bags.BagWriter(path)
+        self.writer.__enter__()
+        T = self.writer.msg
+        self.Odometry = T(bags.ODOMETRY)
+        self.Imu = T(bags.IMU)
+        self.Bool = T(bags.BOOL)
+        self.Header = T('std_msgs/msg/Header')
+        self.Time = T('builtin_interfaces/msg/Time')
+        self.Point = T('geometry_msgs/msg/Point')
+        self.Quaternion = T('geometry_msgs/msg/Quaternion')
+        self.Vector3 = T('geometry_msgs/msg/Vector3')
+        self.Pose = T('geometry_msgs/msg/Pose')
+        self.Twist = T('geometry_msgs/msg/Twist')
+        self.PoseCov = T('geometry_msgs/msg/PoseWithCovariance')
+        self.TwistCov = T('geometry_msgs/msg/TwistWithCovariance')
+        self.topic = config['output.topic']
+        self.frame_id = config['output.frame_id']
+        self.child_frame_id = robot.base_frame
+        self.imu_frame = robot.imu_frame
+        self.contact: dict[str, bool] = {}
+        self.last_bias_t = -math.inf
+        self.no_orientation = np.zeros(9)
+        self.no_orientation[0] = -1.0
+        self.zeros9 = np.zeros(9)
+        self.count = 0
+
+    def write(self, s: BaseState) -> None:
+        v = odometry_values(s)
+        log_time = v.sec * 1_000_000_000 + v.nanosec
+        V3 = self.Vector3
+        p, q, lin, ang = v.position, v.quaternion, v.linear, v.angular
+        stamp = self.Time(sec=v.sec, nanosec=v.nanosec)
+        msg = self.Odometry(
+            header=self.Header(stamp=stamp, frame_id=self.frame_id),
+            child_frame_id=self.child_frame_id,
+            pose=self.PoseCov(
+                pose=self.Pose(
+                    position=self.Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                    orientation=self.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]),
+                                                w=float(q[3]))),
+                covariance=v.pose_covariance),
+            twist=self.TwistCov(
+                twist=self.Twist(linear=V3(x=float(lin[0]), y=float(lin[1]), z=float(lin[2])),
+                                 angular=V3(x=float(ang[0]), y=float(ang[1]),
+                                            z=float(ang[2]))),
+                covariance=v.twist_covariance))
+        w = self.writer
+        w.write(self.topic, bags.ODOMETRY, msg, log_time)
+        for foot, state in s.contacts.items():
+            if self.contact.get(foot) is not state:
+                self.contact[foot] = bool(state)
+                w.write(CONTACT_TOPIC.format(foot=foot), bags.BOOL, self.Bool(data=bool(state)),
+                        log_time)
+        if s.gyro_bias is not None and s.accel_bias is not None and (
+                s.t - self.last_bias_t >= BIAS_PERIOD - 1e-9):
+            self.last_bias_t = s.t
+            g, a = s.gyro_bias, s.accel_bias
+            w.write(BIAS_TOPIC, bags.IMU, self.Imu(
+                header=self.Header(stamp=stamp, frame_id=self.imu_frame),
+                orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+                orientation_covariance=self.no_orientation,
+                angular_velocity=V3(x=float(g[0]), y=float(g[1]), z=float(g[2])),
+                angular_velocity_covariance=self.zeros9,
+                linear_acceleration=V3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+                linear_acceleration_covariance=self.zeros9), log_time)
+        self.count += 1
+
+    def close(self) -> None:
+        self.writer.__exit__(None, None, None)
+
+
+class _Progress:
+    """A one-line progress bar on stderr, redrawn at most 10 times a second."""
+
+    def __init__(self, total: int, enabled: bool, label: str):
+        self.total = max(total, 1)
+        self.enabled = enabled
+        self.label = label
+        self.start = time.perf_counter()
+        self.next_draw = self.start
+        self.shown = False
+
+    def update(self, done: int, bag_time: float) -> None:
+        now = time.perf_counter()
+        if not self.enabled or now < self.next_draw:
+            return
+        self.next_draw = now + 0.1
+        frac = min(done / self.total, 1.0)
+        width = 30
+        filled = int(frac * width)
+        elapsed = now - self.start
+        eta = elapsed * (1 - frac) / frac if frac > 0 else 0.0
+        sys.stderr.write(f'\r{self.label} [{"#" * filled}{"." * (width - filled)}] '
+                         f'{100 * frac:5.1f}%  bag t={bag_time:8.2f} s  '
+                         f'elapsed {elapsed:5.1f} s  eta {eta:5.1f} s ')
+        sys.stderr.flush()
+        self.shown = True
+
+    def clear(self) -> None:
+        if self.shown:
+            sys.stderr.write('\r' + ' ' * 100 + '\r')
+            sys.stderr.flush()
+            self.shown = False
+
+
+def _rejection_reason(err: MeasurementError) -> str:
+    if isinstance(err, NonFiniteError):
+        return 'NaN/Inf'
+    if isinstance(err, JointNameError):
+        return 'arrays do not match the names'
+    return str(err)
+
+
+def _check_topics(bag: Path, summary: BagSummary, config: Config,
+                  warn: EventSink) -> dict[str, str]:
+    """Return foot -> wrench topic of the feet present; raise for a missing required topic."""
+    if summary.messages == 0:
+        raise BagError(f'bag {bag} is empty (no messages)')
+    topics = summary.topics
+    for key, msgtype in (('imu.topic', bags.IMU), ('joint_states.topic', bags.JOINT_STATE)):
+        topic = config[key]
+        if topic not in topics:
+            raise BagError(f'bag {bag} has no topic {topic} (config {key}); it holds: '
+                           f'{", ".join(sorted(topics)) or "nothing"}')
+        if topics[topic][0] != msgtype:
+            raise BagError(f'bag {bag}: topic {topic} is {topics[topic][0]}, expected {msgtype}')
+        if topics[topic][1] == 0:
+            raise BagError(f'bag {bag}: topic {topic} (config {key}) has no messages')
+    feet: dict[str, str] = {}
+    for foot in FEET:
+        key = f'feet.{foot}.wrench_topic'
+        topic = config[key]
+        if topic not in topics or topics[topic][1] == 0:
+            warn('warn', f'bag {bag} has no messages on {topic} (config {key}): replaying '
+                         f'without the {foot} foot wrench')
+            continue
+        if topics[topic][0] != bags.WRENCH:
+            raise BagError(f'bag {bag}: topic {topic} is {topics[topic][0]}, '
+                           f'expected {bags.WRENCH}')
+        feet[foot] = topic
+    return feet
+
+
+def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = 'ins', *,
+            robot: RobotModel | None = None, out_bag: str | Path | None = None,
+            progress: bool = False, on_event: EventSink | None = None,
+            max_truth_gap: float = 0.1) -> ReplayResult:
+    """Replay a bag through an estimator and score it against the bag's ground truth.
+
+    Args:
+        bag_path: rosbag2 directory (sqlite3 or MCAP storage).
+        config: Estimator config (topics, frames, noise, time handling).
+        estimator: Estimator name ('ins', 'dynamics') or a constructed estimator.
+        robot: Robot model (built from the config when None; ignored with an estimator
+            instance, whose model is used).
+        out_bag: Directory of the output MCAP bag (must not exist), or None for no output.
+        progress: Draw a progress bar on stderr.
+        on_event: Called with (level, message) for warnings ('warn') and notes ('info') as they
+            happen; they are also collected in ``ReplayResult.warnings``.
+        max_truth_gap: Longest ground-truth interval interpolated across [s].
+
+    Returns:
+        The estimates, truth, metrics (None when the bag has no ground truth), counters,
+        gaps and timing.
+
+    Raises:
+        BagError: The bag is missing, empty, corrupt or truncated, lacks the IMU or joint
+            topic, has a topic of the wrong type, or a JointState lacks a configured joint.
+        ModelError: The robot model cannot be built.
+
+    """
+    wall0 = time.perf_counter()
+    bag = Path(bag_path)
+    events: list[tuple[str, str]] = []
+
+    def emit(level: str, message: str) -> None:
+        events.append((level, message))
+        if on_event is not None:
+            on_event(level, message)
+
+    summary = bag_summary(bag)
+    feet = _check_topics(bag, summary, config, emit)
+    if isinstance(estimator, Estimator):
+        inner = estimator
+        robot = inner.robot
+    else:
+        robot = robot or RobotModel(config)
+        inner = make_estimator(estimator, robot, config)
+    timed = _TimedEstimator(inner)
+    streams = ('imu', 'joints', *feet)
+    pipeline = Pipeline(timed, config, streams=streams, on_event=emit)
+
+    imu_topic = config['imu.topic']
+    joint_topic = config['joint_states.topic']
+    roles: dict[str, tuple[int, Any]] = {imu_topic: (_IMU, None), joint_topic: (_JOINTS, None)}
+    for foot, topic in feet.items():
+        roles[topic] = (_WRENCH, WrenchConverter(robot, foot, config['feet.max_force']))
+    truth_rec = TruthRecorder()
+    gt_topic = config['ground_truth.topic']
+    if gt_topic in summary.topics and summary.topics[gt_topic][0] == bags.ODOMETRY:
+        roles[gt_topic] = (_TRUTH, None)
+    for foot in FEET:
+        topic = bags.TRUE_CONTACT_TOPIC.format(foot=foot)
+        if topic in summary.topics and summary.topics[topic][0] == bags.BOOL:
+            roles[topic] = (_CONTACT, foot)
+    if (bags.TRUE_IMU_BIAS_TOPIC in summary.topics
+            and summary.topics[bags.TRUE_IMU_BIAS_TOPIC][0] == bags.IMU):
+        roles[bags.TRUE_IMU_BIAS_TOPIC] = (_BIAS, None)
+    total = sum(summary.topics[t][1] for t in roles)
+
+    joints = JointStateConverter(robot)
+    sat_gyro = config['imu.saturation_gyro']
+    sat_accel = config['imu.saturation_accel']
+    imu_frame = robot.imu_frame
+    timeout = float(config['time.stream_timeout'])
+    log = _EstimateLog(summary.topics[imu_topic][1] + 16, FEET)
+    output = _OutputBag(Path(out_bag), config, robot) if out_bag is not None else None
+    bar = _Progress(total, progress, f'replay {bag.name}')
+    last_t: dict[str, float] = {}
+    longest: dict[str, float] = dict.fromkeys(streams, 0.0)
+    gaps: list[Gap] = []
+    reported: set[tuple[str, str]] = set()
+    frame_warned = False
+    non_finite = 0
+    clock = time.perf_counter
+    t_convert = t_estimate = t_write = 0.0
+    count = 0
+    setup_s = clock() - wall0
+    loop0 = clock()
+    try:
+        for topic, _, log_time, msg in bags.read_messages(bag, roles):
+            count += 1
+            role, extra = roles[topic]
+            c0 = clock()
+            try:
+                if role == _IMU:
+                    stream = 'imu'
+                    sample: Any = imu_sample(msg, sat_gyro, sat_accel)
+                    if not frame_warned and msg.header.frame_id not in ('', imu_frame):
+                        frame_warned = True
+                        emit('warn', f'{topic}: header.frame_id {msg.header.frame_id!r} is '
+                                     f'not the configured IMU frame {imu_frame!r} (imu.frame); '
+                                     'using the configured frame')
+                elif role == _JOINTS:
+                    stream = 'joints'
+                    try:
+                        sample = joints(msg)
+                    except JointNameError as err:
+                        names = set(msg.name)
+                        missing = [j for j in robot.joint_names if j not in names]
+                        if missing:
+                            shown = ', '.join(missing[:8]) + (
+                                f' ... ({len(missing)} in all)' if len(missing) > 8 else '')
+                            raise BagError(
+                                f'bag {bag}: {topic} message at t='
+                                f'{stamp_to_sec(msg.header.stamp):.3f} s lacks configured '
+                                f'joint(s): {shown}') from err
+                        raise
+                elif role == _WRENCH:
+                    stream = extra.foot
+                    sample = extra(msg)
+                else:
+                    if role == _TRUTH:
+                        truth_rec.add_odometry(msg)
+                    elif role == _CONTACT:
+                        truth_rec.add_contact(extra, log_time, msg)
+                    else:
+                        truth_rec.add_bias(msg)
+                    t_convert += clock() - c0
+                    continue
+            except MeasurementError as err:
+                reason = _rejection_reason(err)
+                pipeline.count_rejection(stream, reason)
+                if (stream, reason) not in reported:
+                    reported.add((stream, reason))
+                    emit('warn', f'{topic}: message rejected ({reason}) at log time '
+                                 f'{log_time * 1e-9:.3f} s; further ones are counted')
+                t_convert += clock() - c0
+                continue
+            c1 = clock()
+            t_convert += c1 - c0
+            t = sample.t
+            prev = last_t.get(stream)
+            if prev is not None and t > prev:
+                dt = t - prev
+                if dt > longest[stream]:
+                    longest[stream] = dt
+                if dt > timeout:
+                    gaps.append(Gap(stream, prev, dt))
+                    emit('warn', f'{stream} stream silent for {dt:.3f} s from t={prev:.3f} s')
+            if prev is None or t > prev:
+                last_t[stream] = t
+            states = pipeline.push(sample)
+            c2 = clock()
+            t_estimate += c2 - c1
+            if states:
+                for s in states:
+                    if _finite_state(s):
+                        log.append(s)
+                        if output is not None:
+                            output.write(s)
+                    else:
+                        non_finite += 1
+                t_write += clock() - c2
+            if count & 1023 == 0:
+                bar.update(count, t)
+        c1 = clock()
+        for s in pipeline.flush():
+            if _finite_state(s):
+                log.append(s)
+                if output is not None:
+                    output.write(s)
+            else:
+                non_finite += 1
+        t_estimate += clock() - c1
+    finally:
+        bar.clear()
+        if output is not None:
+            c0 = clock()
+            output.close()
+            t_write += clock() - c0
+    loop_s = clock() - loop0
+    if non_finite:
+        emit('warn', f'{non_finite} estimate(s) held NaN/Inf and were neither written nor '
+                     'scored')
+
+    estimates = log.build()
+    end = max(last_t.values()) if last_t else 0.0
+    for stream in streams:
+        if stream in last_t and end - last_t[stream] > timeout:
+            gaps.append(Gap(stream, last_t[stream], end - last_t[stream], resumed=False))
+            emit('warn', f'{stream} stream stopped at t={last_t[stream]:.3f} s, '
+                         f'{end - last_t[stream]:.3f} s before the end of the bag')
+        elif stream not in last_t:
+            emit('warn', f'{stream} stream had no usable sample')
+    for gap in gaps:
+        _gap_covariance(gap, estimates)
+
+    truth = truth_rec.build()
+    metrics = None
+    if truth is not None and len(estimates):
+        try:
+            metrics = evaluate(estimates, truth, max_truth_gap)
+        except ValueError as err:
+            emit('warn', f'not scored: {err}')
+    elif truth is None:
+        emit('info', f'bag {bag} has no ground truth on {gt_topic}: not scored')
+    if not len(estimates):
+        emit('warn', 'the estimator produced no estimate (it never initialised)')
+    wall = clock() - wall0
+    stages = {'setup': setup_s, 'read': loop_s - t_convert - t_estimate - t_write,
+              'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
+              'score': wall - setup_s - loop_s}
+    timing = Timing(np.asarray(timed.ticks, dtype=float), wall, summary.duration_s, stages)
+    return ReplayResult(
+        bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,
+        pipeline=pipeline.stats, estimator_stats=inner.stats, timing=timing,
+        longest_gap=longest, gaps=gaps, warnings=events, streams=streams,
+        out_bag=Path(out_bag) if out_bag is not None else None,
+        non_finite_estimates=non_finite)
+
+
+def _finite_state(s: BaseState) -> bool:
+    total = (float(np.sum(s.position)) + float(np.sum(s.quaternion))
+             + float(np.sum(s.linear_velocity)) + float(np.sum(s.angular_velocity))
+             + float(np.sum(s.pose_covariance)) + float(np.sum(s.twist_covariance)))
+    return math.isfinite(total)
+
+
+def _gap_covariance(gap: Gap, est: Estimates) -> None:
+    """Fill the covariance growth over a gap from the estimates around it."""
+    if not len(est):
+        return
+    i0 = int(np.searchsorted(est.t, gap.start, side='right')) - 1
+    i1 = int(np.searchsorted(est.t, gap.start + gap.duration, side='right')) - 1
+    if i0 < 0 or i1 < 0:
+        return
+    P0, P1 = est.pose_covariance[i0], est.pose_covariance[i1]
+    gap.sigma_position = (float(np.sqrt(np.trace(P0[:3, :3]))),
+                          float(np.sqrt(np.trace(P1[:3, :3]))))
+    gap.sigma_yaw = (float(np.sqrt(P0[5, 5])), float(np.sqrt(P1[5, 5])))
+
