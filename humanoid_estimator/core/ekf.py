@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.stats import chi2
 
 from humanoid_estimator.core.measurements import UpdateInfo
@@ -35,21 +35,25 @@ def kalman_update(P: np.ndarray, H: np.ndarray, residual: np.ndarray, R: np.ndar
         not positive definite), and the update's diagnostics.
 
     """
+    # LAPACK's Cholesky routines are called directly: scipy.linalg's wrappers cost more than
+    # the factorisation itself at these sizes (the filters run this at the IMU rate).
     PHt = P @ H.T
-    S = H @ PHt + R
+    S = H @ PHt
+    S += R
     S = 0.5 * (S + S.T)
-    try:
-        factor = cho_factor(S, lower=True, check_finite=False)
-    except LinAlgError:
+    factor, status = dpotrf(S, lower=1)
+    if status != 0:
         return None, UpdateInfo(group, residual, S, float('inf'), False)
-    nis = float(residual @ cho_solve(factor, residual, check_finite=False))
+    weighted, _ = dpotrs(factor, residual, lower=1)
+    nis = float(residual @ weighted)
     if not np.isfinite(nis) or (
             gate_probability is not None and nis > chi2_gate(gate_probability, residual.size)):
         return None, UpdateInfo(group, residual, S, nis, False)
-    K = cho_solve(factor, PHt.T, check_finite=False).T
-    dx = K @ residual
-    IKH = -K @ H
-    IKH[np.diag_indices_from(IKH)] += 1.0
-    P_new = IKH @ P @ IKH.T + K @ R @ K.T
+    Kt, _ = dpotrs(factor, PHt.T, lower=1)   # K^T = S^-1 H P
+    K = Kt.T
+    dx = PHt @ weighted
+    # Joseph form: (I - KH) P (I - KH)^T + K R K^T, with A = (I - KH) P = P - K H P.
+    A = P - K @ PHt.T
+    P_new = A - (A @ H.T) @ Kt + (K @ R) @ Kt
     P[:] = 0.5 * (P_new + P_new.T)
     return dx, UpdateInfo(group, residual, S, nis, True)
