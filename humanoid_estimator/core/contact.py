@@ -1,0 +1,111 @@
+"""Contact detection from foot wrenches: a Schmitt trigger on the normal force with a dwell time.
+
+Shared by the estimators (``ins`` and ``dynamics``). ROS-free.
+
+A foot enters contact when its normal force stays above ``contact.on_threshold`` times the robot
+weight for at least ``contact.min_dwell`` seconds, and leaves it when the force stays below
+``contact.off_threshold`` times the weight for as long. Between the thresholds the state holds
+(hysteresis), so noise around one threshold cannot make the state chatter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.measurements import WrenchSample
+from humanoid_estimator.core.robot import FEET, RobotModel
+
+
+@dataclass
+class _FootTrigger:
+    """Schmitt-trigger state of one foot."""
+
+    state: bool = False
+    pending_since: float | None = None   # stamp at which the current crossing started [s]
+    force: float = 0.0                   # last accepted normal force [N]
+    t: float = -math.inf                 # stamp of the last accepted wrench [s]
+
+
+class ContactDetector:
+    """Per-foot contact state from the normal force, with hysteresis and minimum dwell.
+
+    Args:
+        robot: The robot model (mass [kg] and gravity [m/s^2] give the weight).
+        config: Config with contact.on_threshold, contact.off_threshold (fractions of the
+            weight) and contact.min_dwell [s].
+
+    Attributes:
+        on_force: Normal force above which a foot enters contact [N].
+        off_force: Normal force below which a foot leaves contact [N].
+        min_dwell: Time a crossing must persist before the state changes [s].
+        rejected: Wrenches ignored (non-finite force or time, or a stamp older than the
+            foot's previous one).
+
+    """
+
+    def __init__(self, robot: RobotModel, config: Config):
+        weight = robot.mass * robot.gravity
+        self.on_force = float(config['contact.on_threshold']) * weight
+        self.off_force = float(config['contact.off_threshold']) * weight
+        self.min_dwell = float(config['contact.min_dwell'])
+        self.rejected = 0
+        self._feet = {foot: _FootTrigger() for foot in FEET}
+
+    @property
+    def state(self) -> dict[str, bool]:
+        """Return the contact state of each foot ('left'/'right' -> in contact)."""
+        return {foot: trig.state for foot, trig in self._feet.items()}
+
+    def in_contact(self, foot: str) -> bool:
+        """Return True when ``foot`` is in contact."""
+        return self._feet[foot].state
+
+    def normal_force(self, foot: str) -> float:
+        """Return the last accepted normal force of ``foot`` [N] (0 before any wrench)."""
+        return self._feet[foot].force
+
+    def update(self, wrench: WrenchSample) -> bool:
+        """Feed one wrench and return True when the foot's contact state changed.
+
+        Args:
+            wrench: Ground-on-foot wrench in the sole frame; force[2] is the normal force [N].
+
+        Returns:
+            True when this sample switched the foot into or out of contact.
+
+        Raises:
+            KeyError: ``wrench.foot`` is neither 'left' nor 'right'.
+
+        """
+        trig = self._feet[wrench.foot]
+        fz = float(wrench.force[2])
+        t = float(wrench.t)
+        if not (math.isfinite(fz) and math.isfinite(t)) or t < trig.t:
+            self.rejected += 1
+            return False
+        trig.force = fz
+        trig.t = t
+        crossing = fz < self.off_force if trig.state else fz > self.on_force
+        if not crossing:
+            trig.pending_since = None
+            return False
+        if trig.pending_since is None:
+            trig.pending_since = t
+        if t - trig.pending_since < self.min_dwell:
+            return False
+        trig.state = not trig.state
+        trig.pending_since = None
+        return True
+
+    def set_state(self, foot: str, state: bool) -> None:
+        """Force the contact state of ``foot`` (e.g. an assumption at start-up)."""
+        trig = self._feet[foot]
+        trig.state = bool(state)
+        trig.pending_since = None
+
+    def reset(self) -> None:
+        """Forget every foot's state: all feet out of contact, no pending crossing."""
+        for foot in self._feet:
+            self._feet[foot] = _FootTrigger()

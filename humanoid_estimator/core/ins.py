@@ -1,0 +1,594 @@
+"""Inertial-kinematic error-state EKF (``--estimator ins``): strapdown IMU plus leg kinematics.
+
+ROS-free (numpy + Pinocchio). The filter navigates the IMU frame, where strapdown integration is
+exact whatever the joints do: on Talos the IMU sits on the torso, behind two torso joints and
+mounted upside down, so the base is reached through forward kinematics at output time.
+
+Nominal state: IMU orientation ``R`` (world-from-IMU) and position ``p`` and velocity ``v`` in the
+world, gyro bias ``bg`` and accelerometer bias ``ba`` (IMU frame), and the world pose
+(``Rf``, ``pf``) of each foot in contact. Error state (27 entries, fixed layout)::
+
+    0:3 dp   3:6 dv   6:9 dtheta (local: R = R_hat exp(dtheta))   9:12 dbg   12:15 dba
+    15:21 left foot (dpf world, dphi local)   21:27 right foot
+
+A foot out of contact has zero rows and columns in P. Prediction integrates the IMU with
+``pin.exp3`` (gravity along -z from the robot model). Each joint sample gives the pose of every
+stance sole relative to the IMU frame by Pinocchio forward kinematics (chain IMU <- torso <- base
+-> leg -> sole), whose covariance is the encoder noise mapped through the relative Jacobian plus
+``contact.kinematics_noise``. A foot entering contact (``ContactDetector``) is added to the state
+from the current estimate and the kinematics, with its cross-covariance; a foot leaving it is
+marginalised out. Updates go through ``ekf.kalman_update`` (Joseph form, Cholesky, NIS gate).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.ekf import kalman_update
+from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.measurements import (
+    BaseState,
+    ImuSample,
+    JointSample,
+    WrenchSample,
+)
+from humanoid_estimator.core.robot import FEET, RobotModel
+
+# Error-state layout: position and rotation first (the pose covariance is one block), then
+# rotation, velocity and gyro bias contiguous (the twist covariance is one block).
+IP, ITH, IV, IBG, IBA = 0, 3, 6, 9, 12
+NCORE = 15
+FOOT_SLOT = {'left': 15, 'right': 21}
+NSTATE = 27
+
+_I3 = np.eye(3)
+_skew = pin.skew
+
+
+class _Kinematics:
+    """Leg and torso kinematics of one joint sample, relative to the IMU frame.
+
+    Jacobians are with respect to the joint positions; relative sole Jacobians are formed on
+    demand (``foot_jacobian``) for the feet that need them.
+
+    Attributes:
+        t: Stamp of the joint sample [s].
+        v: Joint velocities [rad/s] (nj,).
+        iMb: IMU-from-base placement.
+        iMf: IMU-from-sole placement per foot.
+        Ji: 6 x nj local Jacobian of the IMU frame relative to the base.
+        Jf: 6 x nj local Jacobian of each sole relative to the base.
+
+    """
+
+    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_Jm', '_JiJi')
+
+    def __init__(self, t: float, v: np.ndarray, iMb: pin.SE3, iMf: dict[str, pin.SE3],
+                 Ji: np.ndarray, Jf: dict[str, np.ndarray]):
+        self.t = t
+        self.v = v
+        self.iMb = iMb
+        self.iMf = iMf
+        self.Ji = Ji
+        self.Jf = Jf
+        self._Jm: dict[str, np.ndarray] = {}
+        self._JiJi: np.ndarray | None = None
+
+    def foot_jacobian(self, foot: str) -> np.ndarray:
+        """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame.
+
+        Rows: sole position in the IMU frame [m/rad], then sole rotation in its own frame
+        [rad/rad] (a right perturbation), the convention of the kinematic measurement.
+        """
+        J = self._Jm.get(foot)
+        if J is None:
+            M = self.iMf[foot]
+            # Sole twist relative to the IMU, in the sole frame, per joint velocity.
+            xi = self.Jf[foot] - M.actInv(pin.SE3.Identity()).toActionMatrix() @ self.Ji
+            xi[:3] = M.rotation @ xi[:3]
+            self._Jm[foot] = J = xi
+        return J
+
+    def imu_jacobian_gram(self) -> np.ndarray:
+        """Return Ji Ji^T (6 x 6), used for the joint-velocity noise of the output twist."""
+        if self._JiJi is None:
+            self._JiJi = self.Ji @ self.Ji.T
+        return self._JiJi
+
+
+class InsEstimator(Estimator):
+    """Error-state EKF on SO(3) fusing the IMU with leg kinematics of the stance feet.
+
+    Args:
+        robot: The robot model (frames: imu.frame, base frame, soles).
+        config: The estimator config (imu.*, joints.*, contact.*, init.*, filter.nis_gate,
+            time.max_dt).
+
+    Attributes:
+        contacts: The contact detector; its state decides which feet are in the filter.
+        initialised: True once the rest phase has been averaged and the state set.
+        t: Filter time [s] (stamp of the last IMU sample), None before the first sample.
+        P: Error-state covariance (27 x 27, layout in the module docstring).
+
+    """
+
+    name = 'ins'
+
+    def __init__(self, robot: RobotModel, config: Config):
+        super().__init__(robot, config)
+        self.model = robot.model
+        self.data = robot.create_data()
+        self.contacts = ContactDetector(robot, config)
+        self._gravity = np.array([0.0, 0.0, -robot.gravity])
+        self._gate = float(config['filter.nis_gate'])
+        self._max_dt = float(config['time.max_dt'])
+        self._sg2 = float(config['imu.gyro_noise']) ** 2
+        self._sa2 = float(config['imu.accel_noise']) ** 2
+        self._bg_prior2 = float(config['imu.gyro_bias_prior']) ** 2
+        self._ba_prior2 = float(config['imu.accel_bias_prior']) ** 2
+        self._sq2 = float(config['joints.position_noise']) ** 2
+        self._sqd2 = float(config['joints.velocity_noise']) ** 2
+        self._slip_timeout = float(config['contact.slip_timeout'])
+        self._init_duration = float(config['init.duration'])
+        self._init_position = np.array(config['init.position'], dtype=float)
+        self._init_yaw = float(config['init.yaw'])
+        self._init_pos2 = float(config['init.position_std']) ** 2
+        self._init_vel2 = float(config['init.velocity_std']) ** 2
+        self._init_yaw2 = float(config['init.yaw_std']) ** 2
+        self._imu_id = robot.imu_frame_id
+        self._base_id = robot.base_frame_id
+        self._foot_ids = {foot: robot.feet[foot].frame_id for foot in FEET}
+        self._nj = robot.nj
+        # Configuration with the free flyer at the identity: frame placements are then relative
+        # to the root joint, and relative placements do not depend on the base pose.
+        self._q = pin.neutral(self.model)
+        # Continuous-time process noise (diagonal, per second); foot entries set while active.
+        self._qdiag = np.zeros(NSTATE)
+        self._qdiag[ITH:ITH + 3] = self._sg2
+        self._qdiag[IV:IV + 3] = self._sa2
+        self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
+        self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
+        self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
+                             [float(config['contact.foot_orientation_walk']) ** 2] * 3]
+        kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
+                          [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
+        self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
+        # Preallocated work arrays (constant blocks set once).
+        self.P = np.zeros((NSTATE, NSTATE))
+        self._Pdiag = self.P.reshape(-1)[::NSTATE + 1]
+        self._F = np.eye(NCORE)
+        self._H: dict[tuple[str, ...], np.ndarray] = {}
+        for stance in (('left',), ('right',), FEET):
+            H = np.zeros((6 * len(stance), NSTATE))
+            for k, foot in enumerate(stance):
+                slot = FOOT_SLOT[foot]
+                H[6 * k + 3:6 * k + 6, slot + 3:slot + 6] = _I3
+            self._H[stance] = H
+        self._J2 = np.zeros((12, self._nj))
+        self._G = np.zeros((6, 6))
+        self._G[0:3, 0:3] = _I3
+        self._T = np.zeros((6, 9))   # twist from (dtheta, dv, dbg)
+        self._T[3:6, 6:9] = -_I3
+        self.reset()
+
+    # ------------------------------------------------------------------ state handling
+
+    def reset(self) -> None:
+        """Forget the state; the filter re-initialises from the next samples at rest."""
+        self.contacts.reset()
+        self.stats.contacts = self.contacts.state
+        self.initialised = False
+        self.t: float | None = None
+        self.R = np.eye(3)
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.bg = np.zeros(3)
+        self.ba = np.zeros(3)
+        self.feet: dict[str, pin.SE3] = {foot: pin.SE3.Identity() for foot in FEET}
+        self.active: dict[str, bool] = {foot: False for foot in FEET}
+        self.P[:] = 0.0
+        self._qdiag[NCORE:] = 0.0
+        self._gyro = np.zeros(3)
+        self._last_dt = 0.0
+        self._kin: _Kinematics | None = None
+        self._init_sum_gyro = np.zeros(3)
+        self._init_sum_accel = np.zeros(3)
+        self._init_count = 0
+        self._init_t0: float | None = None
+        self._rejected_since: float | None = None
+
+    def _reject_input(self, group: str, t: float, why: str) -> None:
+        self.stats.rejected[group] += 1
+        if self.stats.rejected[group] <= 10:
+            self.stats.events.append((t, f'{group} sample rejected: {why}'))
+
+    # ------------------------------------------------------------------ IMU
+
+    def process_imu(self, imu: ImuSample) -> None:
+        """Propagate the state to ``imu.t``, holding this sample's rates over (t_prev, t].
+
+        The first sample only sets the time; until initialisation the samples are averaged
+        (robot at rest). Intervals longer than time.max_dt are integrated in equal steps no
+        longer than it. A malformed or non-finite sample, or a stamp not after the filter
+        time, is rejected and counted under 'imu_input'.
+
+        Args:
+            imu: Gyro [rad/s] and specific force [m/s^2] in the IMU frame, stamp [s].
+
+        """
+        t = float(imu.t)
+        gyro = np.asarray(imu.gyro, dtype=float)
+        accel = np.asarray(imu.accel, dtype=float)
+        if (not math.isfinite(t) or gyro.shape != (3,) or accel.shape != (3,)
+                or not math.isfinite(float(gyro.sum() + accel.sum()))):
+            self._reject_input('imu_input', t, 'non-finite or malformed')
+            return
+        if self.t is not None and t <= self.t:
+            self._reject_input('imu_input', t, f'stamp {t:.6f} s not after {self.t:.6f} s')
+            return
+        if not self.initialised:
+            self._accumulate_init(t, gyro, accel)
+            return
+        dt_total = t - self.t
+        steps = max(1, math.ceil(dt_total / self._max_dt - 1e-9))
+        dt = dt_total / steps
+        for _ in range(steps):
+            self._propagate(gyro, accel, dt)
+        self.t = t
+        self._gyro = gyro
+        self._last_dt = dt
+
+    def _propagate(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
+        R = self.R
+        a = accel - self.ba
+        wdt = (gyro - self.bg) * dt
+        acc = R @ a
+        acc += self._gravity
+        hdt2 = 0.5 * dt * dt
+        self.p += (self.v + acc * (0.5 * dt)) * dt
+        self.v += acc * dt
+        dR = pin.exp3(wdt)
+        RaX = R @ _skew(a)
+        # Error-state transition (right perturbation of R, evaluated at the prior R).
+        F = self._F
+        F[0, IV] = F[1, IV + 1] = F[2, IV + 2] = dt
+        F[IP:IP + 3, ITH:ITH + 3] = RaX * -hdt2
+        F[IP:IP + 3, IBA:IBA + 3] = R * -hdt2
+        F[IV:IV + 3, ITH:ITH + 3] = RaX * -dt
+        F[IV:IV + 3, IBA:IBA + 3] = R * -dt
+        F[ITH:ITH + 3, ITH:ITH + 3] = dR.T
+        F[ITH:ITH + 3, IBG:IBG + 3] = pin.Jexp3(wdt) * -dt
+        self.R = R @ dR
+        P = self.P
+        P[:NCORE] = F @ P[:NCORE]
+        P[:, :NCORE] = P[:, :NCORE] @ F.T
+        # White gyro and accel noise, bias and foot random walks (diagonal densities).
+        self._Pdiag += self._qdiag * dt
+
+    # ------------------------------------------------------------------ initialisation
+
+    def _accumulate_init(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
+        if self._init_t0 is None:
+            self._init_t0 = t
+        self.t = t
+        self._gyro = gyro
+        self._init_sum_gyro += gyro
+        self._init_sum_accel += accel
+        self._init_count += 1
+        if t - self._init_t0 >= self._init_duration and self._kin is not None:
+            self._initialise(t)
+
+    def _initialise(self, t: float) -> None:
+        """Set the state from the averaged IMU at rest and the current kinematics."""
+        kin = self._kin
+        assert kin is not None and self._init_t0 is not None
+        n = self._init_count
+        f = self._init_sum_accel / n
+        fn = float(np.linalg.norm(f))
+        if not 0.5 * self.robot.gravity < fn < 1.5 * self.robot.gravity:
+            self.stats.events.append(
+                (t, f'init postponed: mean specific force {fn:.2f} m/s^2 is not gravity '
+                    '(robot not at rest?)'))
+            self._restart_init()
+            return
+        u = f / fn   # world up, in the IMU frame
+        R = pin.Quaternion.FromTwoVectors(u, np.array([0.0, 0.0, 1.0])).matrix()
+        # Rotate about the vertical so that the base yaw is init.yaw.
+        Rb = R @ kin.iMb.rotation
+        yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
+        R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
+        span = max(t - self._init_t0, 1e-3)
+        # Position: base at init.position, or its height from the stance soles at z = 0.
+        t_ib = kin.iMb.translation.copy()
+        base = self._init_position.copy()
+        if base[2] < 0.0:
+            feet = [foot for foot in FEET if self.contacts.in_contact(foot)] or list(FEET)
+            heights = [(R @ (kin.iMf[foot].translation - t_ib))[2] for foot in feet]
+            base[2] = -float(np.mean(heights))
+        self.R = R
+        self.p = base - R @ t_ib
+        self.v = np.zeros(3)
+        self.bg = self._init_sum_gyro / n
+        self.ba = np.zeros(3)
+        self.t = t
+        self._last_dt = span / max(n - 1, 1)
+
+        # Covariance: independent initial uncertainties mapped into the error state.
+        # At rest the mean specific force is f = R^T g_up + ba, so with a zero bias guess
+        # [f]x dtheta = -dba: dtheta = A dba + (tilt noise) + (yaw), A = [f]x / |f|^2.
+        # The base position error is init.position_std: dp = dp_base + R [t_ib]x dtheta.
+        P = self.P
+        P[:] = 0.0
+        A = _skew(f) / (fn * fn)
+        uu = np.outer(u, u)
+        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
+        Pth = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
+        Pth_ba = self._ba_prior2 * A
+        L = R @ _skew(t_ib)
+        P[ITH:ITH + 3, ITH:ITH + 3] = Pth
+        P[ITH:ITH + 3, IBA:IBA + 3] = Pth_ba
+        P[IBA:IBA + 3, IBA:IBA + 3] = self._ba_prior2 * _I3
+        P[IBG:IBG + 3, IBG:IBG + 3] = min(self._bg_prior2, self._sg2 / span + 1e-10) * _I3
+        P[IV:IV + 3, IV:IV + 3] = self._init_vel2 * _I3
+        P[IP:IP + 3, IP:IP + 3] = self._init_pos2 * _I3 + L @ Pth @ L.T
+        P[IP:IP + 3, ITH:ITH + 3] = L @ Pth
+        P[IP:IP + 3, IBA:IBA + 3] = L @ Pth_ba
+        upper = np.triu(P, 1)
+        P[:] = np.triu(P) + upper.T
+        self.initialised = True
+        rpy = np.degrees(pin.rpy.matrixToRpy(R @ kin.iMb.rotation))
+        self.stats.events.append(
+            (t, f'initialised from {n} IMU samples over {span:.3f} s: base at '
+                f'{np.round(base, 4).tolist()} m, roll/pitch/yaw '
+                f'{np.round(rpy, 3).tolist()} deg, gyro bias '
+                f'{np.round(self.bg, 5).tolist()} rad/s'))
+        for foot in FEET:
+            if self.contacts.in_contact(foot):
+                self._add_foot(foot, kin)
+
+    def _restart_init(self) -> None:
+        self._init_sum_gyro[:] = 0.0
+        self._init_sum_accel[:] = 0.0
+        self._init_count = 0
+        self._init_t0 = None
+
+    # ------------------------------------------------------------------ kinematics
+
+    def _kinematics(self, t: float, q: np.ndarray, v: np.ndarray) -> _Kinematics:
+        model, data = self.model, self.data
+        self._q[7:] = q
+        pin.computeJointJacobians(model, data, self._q)
+        pin.updateFramePlacements(model, data)
+        iMo = data.oMf[self._imu_id].inverse()
+        Ji = pin.getFrameJacobian(model, data, self._imu_id, pin.LOCAL)[:, 6:]
+        iMf = {}
+        Jf = {}
+        for foot, fid in self._foot_ids.items():
+            iMf[foot] = iMo * data.oMf[fid]
+            Jf[foot] = pin.getFrameJacobian(model, data, fid, pin.LOCAL)[:, 6:]
+        return _Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf)
+
+    def process_joints(self, joints: JointSample) -> None:
+        """Apply the leg-kinematics update of every stance foot at the current filter time.
+
+        Feet the detector has put into contact since the last sample are added to the state
+        first (this sample is their initialisation, not an update); feet it has released are
+        marginalised out. Malformed or non-finite samples are rejected and counted under
+        'joints_input'.
+
+        Args:
+            joints: Joint positions [rad] and velocities [rad/s] in the model's joint order.
+
+        """
+        t = float(joints.t)
+        q = np.asarray(joints.q, dtype=float)
+        v = np.asarray(joints.v, dtype=float)
+        if (q.shape != (self._nj,) or v.shape != (self._nj,) or not math.isfinite(t)
+                or not math.isfinite(float(q.sum() + v.sum()))):
+            self._reject_input('joints_input', t,
+                               f'expected {self._nj} finite positions and velocities')
+            return
+        kin = self._kinematics(t, q, v.copy())
+        self._kin = kin
+        if not self.initialised:
+            return
+        stance = []
+        for foot in FEET:
+            if self.contacts.in_contact(foot):
+                if self.active[foot]:
+                    stance.append(foot)
+                else:
+                    self._add_foot(foot, kin)
+            elif self.active[foot]:
+                self._remove_foot(foot)
+        if stance:
+            self._kinematic_update(tuple(stance), kin)
+
+    def _foot_noise(self, stance: tuple[str, ...], kin: _Kinematics) -> np.ndarray:
+        """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
+        if len(stance) == 1:
+            J = kin.foot_jacobian(stance[0])
+        else:
+            J = self._J2
+            J[:6] = kin.foot_jacobian(stance[0])
+            J[6:] = kin.foot_jacobian(stance[1])
+        Rn = J @ J.T
+        Rn *= self._sq2
+        Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
+        return Rn
+
+    def _add_foot(self, foot: str, kin: _Kinematics) -> None:
+        """Add a foot entering contact: its world pose from the estimate and the kinematics."""
+        slot = FOOT_SLOT[foot]
+        M = kin.iMf[foot]
+        t_if, R_if = M.translation, M.rotation
+        R = self.R
+        self.feet[foot] = pin.SE3(R, self.p) * M
+        # dpf = dp - R [t_if]x dtheta + R n_p ;  dphi = R_if^T dtheta + n_r
+        Jc = np.zeros((6, NSTATE))
+        Jc[0:3, IP:IP + 3] = _I3
+        Jc[0:3, ITH:ITH + 3] = -R @ _skew(t_if)
+        Jc[3:6, ITH:ITH + 3] = R_if.T
+        Rn = self._foot_noise((foot,), kin)
+        Rn[:3, :] = R @ Rn[:3, :]
+        Rn[:, :3] = Rn[:, :3] @ R.T
+        P = self.P
+        rows = Jc @ P
+        P[slot:slot + 6, :] = rows
+        P[:, slot:slot + 6] = rows.T
+        P[slot:slot + 6, slot:slot + 6] = rows @ Jc.T + Rn
+        self._qdiag[slot:slot + 6] = self._foot_q
+        self.active[foot] = True
+        self._rejected_since = None
+
+    def _remove_foot(self, foot: str) -> None:
+        """Marginalise a foot leaving contact out of the state."""
+        slot = FOOT_SLOT[foot]
+        self.P[slot:slot + 6, :] = 0.0
+        self.P[:, slot:slot + 6] = 0.0
+        self._qdiag[slot:slot + 6] = 0.0
+        self.active[foot] = False
+
+    def _kinematic_update(self, stance: tuple[str, ...], kin: _Kinematics) -> None:
+        H = self._H[stance]
+        r = np.empty(H.shape[0])
+        oMi = pin.SE3(self.R, self.p)
+        Rt = self.R.T
+        mRt = -Rt
+        for k, foot in enumerate(stance):
+            slot = FOOT_SLOT[foot]
+            pred = oMi.actInv(self.feet[foot])   # predicted IMU-from-sole
+            meas = kin.iMf[foot]
+            y = pred.translation
+            o = 6 * k
+            r[o:o + 3] = meas.translation - y
+            r[o + 3:o + 6] = pin.log3(pred.rotation.T @ meas.rotation)
+            H[o:o + 3, IP:IP + 3] = mRt
+            H[o:o + 3, ITH:ITH + 3] = _skew(y)
+            H[o:o + 3, slot:slot + 3] = Rt
+            H[o + 3:o + 6, ITH:ITH + 3] = -pred.rotation.T
+        Rn = self._foot_noise(stance, kin)
+        dx, info = kalman_update(self.P, H, r, Rn, 'kinematics', self._gate)
+        if dx is not None and not math.isfinite(float(dx.sum())):
+            # Cannot happen with a positive-definite covariance; guard the state anyway.
+            info.accepted = False
+            dx = None
+        self.stats.record(info)
+        if dx is None:
+            self._handle_rejection(stance, kin)
+            return
+        self._rejected_since = None
+        self._apply(dx)
+
+    def _handle_rejection(self, stance: tuple[str, ...], kin: _Kinematics) -> None:
+        """Re-anchor the stance feet after rejected updates lasting contact.slip_timeout."""
+        if self._rejected_since is None:
+            self._rejected_since = kin.t
+            return
+        if kin.t - self._rejected_since < self._slip_timeout:
+            return
+        self.stats.events.append(
+            (kin.t, f'kinematics rejected for {kin.t - self._rejected_since:.3f} s: '
+                    f'{" and ".join(stance)} foot re-anchored (slip)'))
+        for foot in stance:
+            self._remove_foot(foot)
+            self._add_foot(foot, kin)
+        self._rejected_since = None
+
+    def _apply(self, dx: np.ndarray) -> None:
+        self.p += dx[IP:IP + 3]
+        self.R = self.R @ pin.exp3(dx[ITH:ITH + 3])
+        self.v += dx[IV:IV + 3]
+        self.bg += dx[IBG:IBG + 3]
+        self.ba += dx[IBA:IBA + 3]
+        for foot, slot in FOOT_SLOT.items():
+            if self.active[foot]:
+                M = self.feet[foot]
+                M.translation = M.translation + dx[slot:slot + 3]
+                M.rotation = M.rotation @ pin.exp3(dx[slot + 3:slot + 6])
+
+    # ------------------------------------------------------------------ wrenches
+
+    def process_wrench(self, wrench: WrenchSample) -> None:
+        """Run contact detection; a foot leaving contact is marginalised out at once.
+
+        A malformed or non-finite wrench is rejected and counted under 'wrench_input'.
+
+        Args:
+            wrench: Ground-on-foot wrench in the sole frame [N, N m].
+
+        """
+        force = np.asarray(wrench.force, dtype=float)
+        t = float(wrench.t)
+        if (wrench.foot not in FOOT_SLOT or force.shape != (3,) or not math.isfinite(t)
+                or not math.isfinite(float(force.sum()))):
+            self._reject_input('wrench_input', t, 'non-finite or malformed')
+            return
+        if not self.contacts.update(wrench):
+            return
+        state = self.contacts.in_contact(wrench.foot)
+        self.stats.contacts = self.contacts.state
+        self.stats.events.append(
+            (t, f'{wrench.foot} foot contact {"on" if state else "off"} '
+                f'(normal force {force[2]:.1f} N)'))
+        if not state and self.active[wrench.foot]:
+            self._remove_foot(wrench.foot)
+
+    # ------------------------------------------------------------------ output
+
+    def estimate(self) -> BaseState | None:
+        """Return the base estimate (pose in odom, twist in the base frame), or None.
+
+        None before initialisation, and when the state is not finite (the filter then resets
+        and records the event).
+
+        """
+        kin = self._kin
+        if not self.initialised or kin is None:
+            return None
+        R = self.R
+        iMb = kin.iMb
+        oMb = pin.SE3(R, self.p) * iMb
+        # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
+        Rt_v = R.T @ self.v
+        nu_i = pin.Motion(Rt_v, self._gyro - self.bg)
+        nu_b = iMb.actInv(nu_i - pin.Motion(kin.Ji @ kin.v)).vector
+        P = self.P
+        # Pose covariance: dp_b = dp - R [t_ib]x dtheta ; rotation about odom axes = R dtheta.
+        G = self._G
+        G[0:3, 3:6] = R @ _skew(-iMb.translation)
+        G[3:6, 3:6] = R
+        pose_cov = G @ P[0:6, 0:6] @ G.T
+        # Twist: d(R^T v) = [R^T v]x dtheta + R^T dv ; d(omega) = -dbg + gyro noise.
+        T = self._T
+        T[0:3, 0:3] = _skew(Rt_v)
+        T[0:3, 3:6] = R.T
+        Ci = T @ P[ITH:IBA, ITH:IBA] @ T.T
+        Ci += self._sqd2 * kin.imu_jacobian_gram()
+        Ci[3, 3] += self._sg2 / self._last_dt
+        Ci[4, 4] += self._sg2 / self._last_dt
+        Ci[5, 5] += self._sg2 / self._last_dt
+        bXi = iMb.actInv(pin.SE3.Identity()).toActionMatrix()
+        twist_cov = bXi @ Ci @ bXi.T
+        position = oMb.translation.copy()
+        if not math.isfinite(float(pose_cov.sum() + twist_cov.sum() + position.sum()
+                                   + nu_b.sum())):
+            self.stats.events.append((float(self.t), 'state not finite: filter reset'))
+            self.stats.rejected['state'] += 1
+            self.reset()
+            return None
+        return BaseState(
+            t=float(self.t), position=position,
+            quaternion=pin.Quaternion(oMb.rotation).coeffs().copy(),
+            linear_velocity=nu_b[:3].copy(), angular_velocity=nu_b[3:].copy(),
+            pose_covariance=pose_cov, twist_covariance=twist_cov,
+            contacts=self.contacts.state, gyro_bias=self.bg.copy(), accel_bias=self.ba.copy())
+
+    def foot_poses(self) -> dict[str, pin.SE3]:
+        """Return the world poses of the feet currently in the state (diagnostics)."""
+        return {foot: self.feet[foot].copy() for foot in FEET if self.active[foot]}
