@@ -2,7 +2,7 @@ r"""``humanoid-estimator replay``: estimate the base from a bag and score it aga
 
 Example::
 
-    humanoid-estimator replay bags/walk --config config/talos.yaml --estimator ins \\
+    humanoid-estimator replay bags/walk --config config/talos.yaml --estimator ins \
         --out out/walk_estimate --report out/walk_report.json --plot out/walk.png
 
 Prints a metrics table on stdout; warnings and the progress bar (on a terminal only) go to
