@@ -44,10 +44,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.blas import dtrsm
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector
-from humanoid_estimator.core.ekf import chi2_gate, kalman_update
+from humanoid_estimator.core.ekf import chi2_gate
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
     BaseState,
@@ -268,8 +270,8 @@ class DynamicsModel:
         vl, w = lin.imu_v[:3], lin.imu_v[3:]
         R = lin.oMi.rotation
         g_i = R.T @ self.gravity
-        f = lin.imu_a[:3] + np.cross(w, vl) - g_i
         Sv, Sw = skew(vl), skew(w)
+        f = lin.imu_a[:3] + Sw @ vl - g_i
         J_lin = lin.imu_jac[:3]
         # Partial derivatives at fixed a, then the chain through a(q, v).
         h_q = (lin.imu_a_dq[:3] - Sv @ lin.imu_v_dq[3:] + Sw @ lin.imu_v_dq[:3]
@@ -319,6 +321,28 @@ class DynamicsModel:
         w = np.linalg.lstsq(JT[:6], g[:6], rcond=None)[0]
         tau = g[6:] - JT[6:] @ w
         return tau, {f: w[6 * i:6 * i + 6] for i, f in enumerate(feet)}
+
+
+@dataclass
+class _Group:
+    """One measurement group of a batched update.
+
+    Attributes:
+        name: Group name (GROUPS).
+        residual: Measured minus predicted (m,).
+        var: Diagonal of the noise covariance R (m,).
+        H: Jacobian rows (m, n_active), or None for a selection.
+        sel: Error-state indices measured directly (H = rows of I), or None.
+        R_full: Full noise covariance (m, m) when R is not diagonal, else None.
+
+    """
+
+    name: str
+    residual: np.ndarray
+    var: np.ndarray
+    H: np.ndarray | None = None
+    sel: np.ndarray | None = None
+    R_full: np.ndarray | None = None
 
 
 @dataclass
@@ -402,6 +426,12 @@ class DynamicsEstimator(Estimator):
         self.use_foot_pose = bool(c['dynamics.foot_pose'])
         self.relinearise = bool(c['dynamics.relinearise_process'])
         self.init_duration = float(c['init.duration'])
+        nv, nj = robot.nv, robot.nj
+        self._jq_sel = np.arange(6, nv)
+        self._jv_sel = np.arange(nv + 6, 2 * nv)
+        self._jq_var = np.full(nj, self.jq_sigma ** 2)
+        self._jv_var = np.full(nj, self.jv_sigma ** 2)
+        self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
         self.timings = TickTimings()
         self.reset()
 
@@ -603,71 +633,70 @@ class DynamicsEstimator(Estimator):
         t1 = time.perf_counter()
         self._update_anchors(lin)
         active = [f for f in FEET if self.anchors[f] is not None]
-        idx = np.r_[np.arange(self.nx)] if not active else np.concatenate(
-            [np.arange(self.nx)] + [self.nx + 6 * FEET.index(f) + np.arange(6) for f in active])
+        idx = self._active_index(active)
         n_act = idx.size
-        col = {f: self.nx + 6 * k for k, f in enumerate(active)}
-        rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
-        nv, nj = self.nv, self.robot.nj
+        nv, nx = self.nv, self.nx
         dyn = self.dyn
-
-        def block(hq: np.ndarray | None, hv: np.ndarray | None) -> np.ndarray:
-            m = (hq if hq is not None else hv).shape[0]
-            H = np.zeros((m, n_act))
-            if hq is not None:
-                H[:, :nv] = hq
-            if hv is not None:
-                H[:, nv:2 * nv] = hv
-            return H
-
+        groups: list[_Group] = []
         if joints is not None:
-            H = np.zeros((nj, n_act))
-            H[:, 6:nv] = np.eye(nj)
-            rows.append(('joint_position', joints.q - self.q[7:], H,
-                         np.full(nj, self.jq_sigma ** 2)))
-            H = np.zeros((nj, n_act))
-            H[:, nv + 6:2 * nv] = np.eye(nj)
-            rows.append(('joint_velocity', joints.v - self.v[6:], H,
-                         np.full(nj, self.jv_sigma ** 2)))
+            groups.append(_Group('joint_position', joints.q - self.q[7:], self._jq_var,
+                                 sel=self._jq_sel))
+            groups.append(_Group('joint_velocity', joints.v - self.v[6:], self._jv_var,
+                                 sel=self._jv_sel))
         if imu is not None:
             rate = 1.0 / self._dt_imu
-            h, hq, hv = dyn.gyro(lin)
-            rows.append(('gyro', imu.gyro - h, block(hq, hv),
-                         np.full(3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2)))
-            h, hq, hv = dyn.accel(lin)
+            H = np.zeros((6, n_act))
+            h, H[:3, :nv], H[:3, nv:nx] = dyn.gyro(lin)
+            groups.append(_Group('gyro', imu.gyro - h, np.full(
+                3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), H=H[:3]))
+            f, H[3:, :nv], H[3:, nv:nx] = dyn.accel(lin)
             Ji = lin.imu_jac[:3]
+            var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2)
+            # Input noise reaches the predicted specific force through M^-1 (full 3x3).
             Ra = Ji @ dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
                                            self.foot_torque_sigma) @ Ji.T
-            R = np.diag(np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2))
-            rows.append(('accel', imu.accel - h, block(hq, hv), R + Ra))
+            Ra[np.diag_indices(3)] += var
+            groups.append(_Group('accel', imu.accel - f, np.diag(Ra).copy(), H=H[3:],
+                                 R_full=Ra))
         stance = [f for f in FEET if self.contacts.in_contact(f)]
         if stance:
-            res, Hs, var = [], [], []
-            for foot in stance:
-                h, hq, hv = dyn.foot_velocity(lin, foot)
-                res.append(-h)
-                Hs.append(block(hq, hv))
-                var.append(self.foot_v_sd ** 2)
-            rows.append(('foot_velocity', np.concatenate(res), np.vstack(Hs),
-                         np.concatenate(var)))
+            H = np.zeros((6 * len(stance), n_act))
+            res = np.empty(6 * len(stance))
+            for k, foot in enumerate(stance):
+                h, H[6 * k:6 * k + 6, :nv], H[6 * k:6 * k + 6, nv:nx] = dyn.foot_velocity(
+                    lin, foot)
+                res[6 * k:6 * k + 6] = -h
+            groups.append(_Group('foot_velocity', res, np.tile(self.foot_v_sd ** 2,
+                                                               len(stance)), H=H))
             if self.use_foot_pose and active:
-                res, Hs, var = [], [], []
-                for foot in active:
-                    h, hq, ha = dyn.foot_pose(lin, foot, self.anchors[foot])
-                    H = block(hq, None)
-                    H[:, col[foot]:col[foot] + 6] = ha
-                    res.append(-h)
-                    Hs.append(H)
-                    var.append(self.foot_pose_var)
-                rows.append(('foot_pose', np.concatenate(res), np.vstack(Hs),
-                             np.concatenate(var)))
+                H = np.zeros((6 * len(active), n_act))
+                res = np.empty(6 * len(active))
+                for k, foot in enumerate(active):
+                    rows = slice(6 * k, 6 * k + 6)
+                    h, H[rows, :nv], H[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
+                        lin, foot, self.anchors[foot])
+                    res[rows] = -h
+                groups.append(_Group('foot_pose', res, np.tile(self.foot_pose_var,
+                                                               len(active)), H=H))
         t2 = time.perf_counter()
-        self._fuse(rows, idx)
+        dx = self._fuse(groups, idx)
         t3 = time.perf_counter()
+        if dx is not None:
+            self._apply(dx, active)
         phases['dynamics_derivatives'] += t1 - t0
         phases['measurement_jacobians'] += t2 - t1
         phases['linear_algebra'] += t3 - t2
         self._lin = lin
+
+    def _active_index(self, active: list[str]) -> np.ndarray:
+        """Return the error-state indices in use: x, then the anchors of ``active`` feet."""
+        key = tuple(active)
+        idx = self._index_cache.get(key)
+        if idx is None:
+            idx = np.concatenate([np.arange(self.nx)] + [
+                self.nx + 6 * FEET.index(f) + np.arange(6) for f in active])
+            self._index_cache[key] = idx
+        return idx
 
     def _update_anchors(self, lin: Linearisation) -> None:
         """Start anchors at touch-down (from the current estimate) and drop them at lift-off."""
@@ -688,41 +717,95 @@ class DynamicsEstimator(Estimator):
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
 
-    def _fuse(self, rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
-              idx: np.ndarray) -> None:
-        if not rows:
-            return
-        P = self.P[np.ix_(idx, idx)]
-        kept = []
-        for group, r, H, R in rows:
-            Rm = R if R.ndim == 2 else np.diag(R)
-            # Marginal innovation covariance of the group: gate each group on its own NIS.
-            S = H @ P @ H.T + Rm
-            try:
-                c = np.linalg.cholesky(0.5 * (S + S.T))
-                y = np.linalg.solve(c, r)
-                nis = float(y @ y)
-            except np.linalg.LinAlgError:
-                nis = math.inf
-            ok = math.isfinite(nis) and nis <= chi2_gate(self.gate, r.size)
-            self.stats.record(UpdateInfo(group, r, S, nis, ok))
-            if ok:
-                kept.append((r, H, Rm))
-        if not kept:
-            return
-        r = np.concatenate([k[0] for k in kept])
-        H = np.vstack([k[1] for k in kept])
-        R = np.zeros((r.size, r.size))
-        o = 0
-        for k in kept:
-            m = k[0].size
-            R[o:o + m, o:o + m] = k[2]
-            o += m
-        dx, info = kalman_update(P, H, r, R, 'batch', None)
-        if dx is None:
+    def _fuse(self, groups: list[_Group], idx: np.ndarray) -> np.ndarray | None:
+        """Gate each group on its marginal NIS, then apply one Joseph-form update.
+
+        Rows that measure one error-state coordinate directly (the encoders) are handled as
+        selections, so P H^T and K H cost nothing for them.
+
+        Returns:
+            The correction of the active error state, or None when nothing was accepted.
+
+        """
+        if not groups:
+            return None
+        full = idx.size == self.n
+        P = self.P if full else self.P[np.ix_(idx, idx)]
+        n = idx.size
+        sel_groups = [g for g in groups if g.sel is not None]
+        dense_groups = [g for g in groups if g.sel is None]
+        ordered = sel_groups + dense_groups
+        sel = (np.concatenate([g.sel for g in sel_groups]) if sel_groups
+               else np.zeros(0, dtype=int))
+        ms = sel.size
+        Hd = np.vstack([g.H for g in dense_groups]) if dense_groups else np.zeros((0, n))
+        m = ms + Hd.shape[0]
+        PHt = np.empty((n, m))
+        PHt[:, :ms] = P[:, sel]
+        PHt[:, ms:] = P @ Hd.T
+        S = np.empty((m, m))
+        S[:ms] = PHt[sel]
+        S[ms:] = Hd @ PHt
+        var = np.concatenate([g.var for g in ordered])
+        S[np.diag_indices(m)] += var
+        offsets = np.cumsum([0] + [g.residual.size for g in ordered])
+        for g, o in zip(ordered, offsets[:-1], strict=True):
+            if g.R_full is not None:
+                k = g.residual.size
+                S[o:o + k, o:o + k] += g.R_full - np.diag(g.var)
+        S = 0.5 * (S + S.T)
+        keep = np.ones(m, dtype=bool)
+        for g, o, e in zip(ordered, offsets[:-1], offsets[1:], strict=True):
+            Sg = S[o:e, o:e]
+            Lg, status = dpotrf(Sg, lower=1)
+            nis = (float(g.residual @ dpotrs(Lg, g.residual, lower=1)[0]) if status == 0
+                   else math.inf)
+            ok = math.isfinite(nis) and nis <= chi2_gate(self.gate, g.residual.size)
+            self.stats.record(UpdateInfo(g.name, g.residual, Sg.copy(), nis, ok))
+            keep[o:e] = ok
+        if not keep.any():
+            return None
+        r = np.concatenate([g.residual for g in ordered])
+        Rx = [(o, g) for g, o in zip(ordered, offsets[:-1], strict=True)
+              if g.R_full is not None]
+        if not keep.all():
+            kept_sel = keep[:ms]
+            kept_dense = keep[ms:]
+            sel, Hd = sel[kept_sel], Hd[kept_dense]
+            ms = sel.size
+            Rx = [(o, g) for o, g in Rx if keep[o]]
+            new_pos = np.cumsum(keep) - 1
+            Rx = [(int(new_pos[o]), g) for o, g in Rx]
+            PHt, S, r, var = PHt[:, keep], S[np.ix_(keep, keep)], r[keep], var[keep]
+        # S = L L^T by LAPACK; W = P H^T L^-T and K = W L^-1 by triangular solves (BLAS trsm
+        # from the right: far cheaper than potrs with n right-hand sides at this size).
+        L, status = dpotrf(S, lower=1, clean=1)
+        if status != 0:
             self.stats.rejected['batch'] += 1
-            return
-        self.P[np.ix_(idx, idx)] = P
+            return None
+        W = dtrsm(1.0, L, PHt, side=1, lower=1, trans_a=1)
+        K = dtrsm(1.0, L, W, side=1, lower=1, trans_a=0)
+        dx = K @ r
+        # Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as A = (I - K H) P
+        # = P - W W^T, then A - (A H^T - K R) K^T: H's selection rows cost nothing.
+        A = P - W @ W.T
+        left = np.empty_like(K)
+        left[:, :ms] = A[:, sel]
+        left[:, ms:] = A @ Hd.T
+        left -= K * var
+        for o, g in Rx:
+            k = g.residual.size
+            left[:, o:o + k] -= K[:, o:o + k] @ (g.R_full - np.diag(g.var))
+        P_new = A - left @ K.T
+        P_new = 0.5 * (P_new + P_new.T)
+        if full:
+            self.P[:] = P_new
+        else:
+            self.P[np.ix_(idx, idx)] = P_new
+        return dx
+
+    def _apply(self, dx: np.ndarray, active: list[str]) -> None:
+        """Add a correction to the state and the active anchors (reset on non-finite)."""
         nv = self.nv
         q = pin.integrate(self.robot.model, self.q, dx[:nv])
         v = self.v + dx[nv:2 * nv]
@@ -732,10 +815,9 @@ class DynamicsEstimator(Estimator):
             return
         self.q, self.v = q, v
         o = self.nx
-        for f in FEET:
-            if self.anchors[f] is not None:
-                self.anchors[f] = self.anchors[f] * pin.exp6(dx[o:o + 6])
-                o += 6
+        for f in active:
+            self.anchors[f] = self.anchors[f] * pin.exp6(dx[o:o + 6])
+            o += 6
 
     # --- output ---
 
