@@ -47,7 +47,7 @@ class ScenarioOptions:
     double_support: float = 0.3
     step_height: float = 0.05
     rest_start: float = 1.0
-    rest_end: float = 1.0
+    rest_end: float = 0.5
     duration: float = 8.0
     sway_amplitude: float = 0.05
     squat_depth: float = 0.06
@@ -137,10 +137,12 @@ def _in_place(robot: RobotModel, start: _Start, opts: ScenarioOptions, dt: float
         com[:, 1] += opts.sway_amplitude * env * np.sin(2.0 * np.pi * tm / period)
         com[:, 0] += 0.3 * opts.sway_amplitude * env * np.sin(4.0 * np.pi * tm / period)
         com[:, 2] -= opts.squat_depth * env * 0.5 * (1.0 - np.cos(2.0 * np.pi * tm / 2.5))
-        wave = opts.arm_amplitude * env * np.sin(2.0 * np.pi * tm / 1.6)
+        phase = 2.0 * np.pi * tm / 1.6
+        wave = opts.arm_amplitude * env * np.sin(phase)
+        bend = opts.arm_amplitude * env * np.sin(0.5 * phase) ** 2
         for side, sign in (('left', 1.0), ('right', -1.0)):
             posture[f'arm_{side}_1_joint'] = posture[f'arm_{side}_1_joint'] + sign * 0.5 * wave
-            posture[f'arm_{side}_4_joint'] = posture[f'arm_{side}_4_joint'] - 0.5 * np.abs(wave)
+            posture[f'arm_{side}_4_joint'] = posture[f'arm_{side}_4_joint'] - 0.5 * bend
             posture[f'arm_{side}_2_joint'] = posture[f'arm_{side}_2_joint'] + sign * 0.3 * (
                 opts.arm_amplitude * env)
         posture['head_1_joint'] = posture['head_1_joint'] + 0.3 * env * np.sin(
@@ -192,7 +194,7 @@ def _walk(robot: RobotModel, start: _Start, opts: ScenarioOptions, turn: float,
     for j in range(1, opts.steps + 1):
         swings.append(('right' if j % 2 == 1 else 'left', j))
     swings.append(('left' if opts.steps % 2 == 1 else 'right', opts.steps))
-    lead = 1.0   # [s] between the end of the rest and the first weight shift
+    lead = 0.6   # [s] between the end of the rest and the first weight shift (and after the last)
     t_ds, t_ss = opts.double_support, opts.single_support
     t_first = opts.rest_start + lead
     t_motion_end = t_first + len(swings) * (t_ds + t_ss) + t_ds
