@@ -1,0 +1,133 @@
+"""``humanoid-estimator observability``: rank analysis of the linearised dynamics EKF.
+
+    humanoid-estimator observability --config config/toro_like.yaml
+    humanoid-estimator observability --config config/talos.yaml --state from-bag bags/walk --at 3
+
+Linearises the dynamics EKF at a state (standing still on both feet, or the filter's estimate at
+time T of a bag), then prints for every subset of measurement groups the rank of the
+observability matrix against the state dimension, the named unobservable directions and the
+singular-value gap of the rank decisions, for both treatments of the stance-foot anchors
+(see core/observability.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from humanoid_estimator.core import observability as obs
+from humanoid_estimator.core.config import Config, load_config
+from humanoid_estimator.core.dynamics import DynamicsEstimator, DynamicsModel
+from humanoid_estimator.core.errors import ConfigError
+from humanoid_estimator.core.robot import FEET, RobotModel
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the subcommand's options."""
+    parser.add_argument('--config', required=True, type=Path, help='estimator config (YAML)')
+    parser.add_argument('--state', nargs='+', default=['standing'], metavar='STATE',
+                        help='"standing" (default: still, both feet down, static torques) or '
+                             '"from-bag BAG" (the dynamics estimate at --at)')
+    parser.add_argument('--at', type=float, default=None,
+                        help='bag time [s from the first IMU sample] for --state from-bag')
+    parser.add_argument('--anchors', choices=('estimated', 'known', 'both'), default='both',
+                        help='foot anchors as estimated states (the filter) or known constants')
+    parser.add_argument('--dt', type=float, default=1e-3, help='step of the discrete system [s]')
+    parser.add_argument('--tol', type=float, default=1e-9,
+                        help='relative singular-value threshold of the rank decisions')
+    parser.add_argument('--json', type=Path, default=None, help='also write the table as JSON')
+
+
+class _Snapshot(DynamicsEstimator):
+    """A dynamics estimator that keeps its state at the first estimate at or after ``at``."""
+
+    def __init__(self, robot: RobotModel, config: Config, at: float):
+        super().__init__(robot, config)
+        self.at = at
+        self.t_first: float | None = None
+        self.snapshot: tuple | None = None
+
+    def process_imu(self, imu):  # noqa: D102 (same as the base class)
+        if self.t_first is None:
+            self.t_first = imu.t
+        super().process_imu(imu)
+
+    def estimate(self):  # noqa: D102
+        state = super().estimate()
+        if (state is not None and self.snapshot is None and self.t_first is not None
+                and self.t - self.t_first >= self.at):
+            stance = tuple(f for f in FEET if self.contacts.in_contact(f))
+            self.snapshot = (self.q.copy(), self.v.copy(), self.tau.copy(),
+                             {f: w.copy() for f, w in self.wrenches.items()}, stance, self.t)
+        return state
+
+
+def _state(args: argparse.Namespace, robot: RobotModel, config: Config, dyn: DynamicsModel):
+    kind = args.state[0]
+    if kind == 'standing' and len(args.state) == 1:
+        return (*obs.standing_state(robot, dyn), 'standing still on both feet')
+    if kind == 'from-bag' and len(args.state) == 2:
+        if args.at is None:
+            raise ConfigError('--state from-bag needs --at T')
+        from humanoid_estimator.replay.run import run_bag
+        est = _Snapshot(robot, config, args.at)
+        run_bag(args.state[1], config, est)
+        if est.snapshot is None:
+            raise ConfigError(f'the bag ends before --at {args.at} s (or the filter never '
+                              'initialised)')
+        q, v, tau, w, stance, t = est.snapshot
+        return q, v, tau, w, stance, f'{args.state[1]} at t = {t:.3f} s'
+    raise ConfigError(f'--state: expected "standing" or "from-bag BAG", got {args.state}')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the observability table; return 0."""
+    config = load_config(args.config)
+    robot = RobotModel(config)
+    dyn = DynamicsModel(robot)
+    q, v, tau, wrenches, stance, where = _state(args, robot, config, dyn)
+    modes = ('estimated', 'known') if args.anchors == 'both' else (args.anchors,)
+    report = {'config': str(args.config), 'state': where, 'nq': robot.nq, 'nv': robot.nv,
+              'x_dim': 2 * robot.nv, 'stance': list(stance), 'tables': {}}
+    print(f'{args.config}: nq = {robot.nq}, nv = {robot.nv}, x in R^{2 * robot.nv}; '
+          f'linearised at: {where}; stance: {", ".join(stance) or "none"}; dt = {args.dt} s')
+    print('groups: qj joint positions, vj joint velocities, gyro, acc accelerometer, '
+          'fvel foot velocity, fpose foot pose')
+    for mode in modes:
+        system = obs.linear_system(dyn, q, v, tau, wrenches, stance, config, args.dt, mode)
+        coords = obs.coordinate_names(robot, system.anchors)
+        results = obs.table(system, coords, tol=args.tol)
+        n_anchor = system.n - system.n_x
+        print()
+        print(f'anchors {mode}: state dimension {system.n} (x: {system.n_x}'
+              + (f', anchors: {n_anchor})' if n_anchor else ')'))
+        print(f'{"groups":<34} {"rank":>9}  {"gap (kept/dropped)":>19}  unobservable')
+        rows = []
+        for res in results:
+            label = '+'.join(obs.SHORT[g] for g in res.groups)
+            text = obs.compress(res.unobservable)
+            if res.other:
+                text += f'; {res.other} other: ' + ' | '.join(res.other_description)
+            print(f'{label:<34} {res.rank:>4}/{res.n:<4}  {res.gap[0]:9.1e}/{res.gap[1]:<9.1e}'
+                  f'  {text}')
+            rows.append({'groups': list(res.groups), 'rank': res.rank, 'n': res.n,
+                         'unobservable': res.unobservable, 'other': res.other,
+                         'other_description': res.other_description,
+                         'gap_kept': res.gap[0], 'gap_dropped': res.gap[1]})
+        full = results[-1]
+        print(f'all groups: rank {full.rank} of {full.n}'
+              + (' (full rank)' if full.rank == full.n else
+                 f'; unobservable: {obs.compress(full.unobservable)}'))
+        report['tables'][mode] = rows
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=1, default=_jsonable))
+    return 0
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(type(value))
