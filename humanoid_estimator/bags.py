@@ -79,13 +79,15 @@ def _open_reader(path: str | Path) -> Reader:
     return reader
 
 
-def read_messages(path: str | Path, topics: Iterable[str] | None = None
-                  ) -> Iterator[BagMessage]:
+def read_messages(path: str | Path, topics: Iterable[str] | None = None,
+                  raw: Iterable[str] = ()) -> Iterator[BagMessage]:
     """Yield the messages of a bag in log-time order, deserialised.
 
     Args:
         path: rosbag2 directory (sqlite3 or MCAP storage) or its single storage file's folder.
         topics: Only these topics (all when None).
+        raw: Topics whose messages are yielded as their serialised CDR bytes, not
+            deserialised (for callers with their own fast decoder).
 
     Raises:
         BagError: The bag cannot be opened, or a record cannot be read or deserialised
@@ -97,11 +99,16 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None
     try:
         wanted = set(topics) if topics is not None else None
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        keep_raw = set(raw)
         count = 0
         try:
-            for conn, log_time, raw in reader.messages(connections=conns):
+            for conn, log_time, data in reader.messages(connections=conns):
+                if conn.topic in keep_raw:
+                    count += 1
+                    yield BagMessage(conn.topic, conn.msgtype, log_time, data)
+                    continue
                 try:
-                    msg = store.deserialize_cdr(raw, conn.msgtype)
+                    msg = store.deserialize_cdr(data, conn.msgtype)
                 except Exception as err:
                     raise BagError(f'bag {path}: message {count} on {conn.topic} cannot be '
                                    f'deserialised: {err}') from err
@@ -150,11 +157,15 @@ class BagWriter:
 
     def write(self, topic: str, msgtype: str, msg: Any, log_time: int) -> None:
         """Serialise and write one message at ``log_time`` [ns]."""
+        self.write_cdr(topic, msgtype, self._store.serialize_cdr(msg, msgtype), log_time)
+
+    def write_cdr(self, topic: str, msgtype: str, data: bytes, log_time: int) -> None:
+        """Write one message already serialised as CDR (little-endian) at ``log_time`` [ns]."""
         conn = self._conns.get(topic)
         if conn is None:
             conn = self._writer.add_connection(topic, msgtype, typestore=self._store)
             self._conns[topic] = conn
-        self._writer.write(conn, log_time, self._store.serialize_cdr(msg, msgtype))
+        self._writer.write(conn, log_time, data)
 
     def msg(self, msgtype: str) -> Any:
         """Return the rosbags message class of ``msgtype``."""
