@@ -109,9 +109,13 @@ class TruthRecorder:
         self._odom.append((stamp_to_sec(msg.header.stamp), p.x, p.y, p.z, q.x, q.y, q.z, q.w,
                            v.x, v.y, v.z, w.x, w.y, w.z))
 
-    def add_contact(self, foot: str, log_time_ns: int, msg: Any) -> None:
-        """Record one std_msgs/Bool true contact state of ``foot`` at its log time."""
-        self._contacts.setdefault(foot, []).append((log_time_ns * 1e-9, bool(msg.data)))
+    def add_odometry_values(self, t: float, values: tuple[float, ...]) -> None:
+        """Record one Odometry from its stamp [s] and fields (``cdr.decode_odometry``)."""
+        self._odom.append((t, *values[0:7], *values[43:49]))
+
+    def add_contact(self, foot: str, log_time_ns: int, in_contact: bool) -> None:
+        """Record the true contact state of ``foot`` (std_msgs/Bool data) at its log time."""
+        self._contacts.setdefault(foot, []).append((log_time_ns * 1e-9, bool(in_contact)))
 
     def add_bias(self, msg: Any) -> None:
         """Record one sensor_msgs/Imu holding the true gyro and accelerometer biases."""

@@ -69,6 +69,7 @@ from humanoid_estimator.core.measurements import (
 )
 from humanoid_estimator.core.pipeline import Pipeline, PipelineStats
 from humanoid_estimator.core.robot import FEET, RobotModel
+from humanoid_estimator.replay import cdr
 from humanoid_estimator.replay.groundtruth import Truth, TruthRecorder
 from humanoid_estimator.replay.metrics import Estimates, evaluate
 
@@ -159,7 +160,7 @@ class Timing:
             applied at that tick, and building the estimate.
         wall_s: Wall time of the whole replay, bag I/O and output included [s].
         bag_duration_s: Log-time span of the bag [s].
-        stages: Wall time per stage [s]: read (I/O and deserialisation), convert, estimate
+        stages: Wall time per stage [s]: read (bag I/O), decode (CDR), convert, estimate
             (pipeline and estimator), write (output bag), setup (model, estimator).
 
     """
@@ -296,57 +297,65 @@ class _TimedEstimator(Estimator):
         self.inner.reset()
 
 
+# Columns of the estimate log (one row per tick).
+_COLS = {'t': (0, 1), 'position': (1, 4), 'quaternion': (4, 8), 'linear_velocity': (8, 11),
+         'angular_velocity': (11, 14), 'pose_covariance': (14, 50),
+         'twist_covariance': (50, 86), 'gyro_bias': (86, 89), 'accel_bias': (89, 92)}
+_NCOLS = 92
+_NCHECK = 86   # columns that must be finite (t to twist covariance)
+
+
 class _EstimateLog:
-    """Append estimates into preallocated arrays (copies; the estimator may reuse its own)."""
+    """Copy estimates into one preallocated array (the estimator may reuse its own arrays)."""
 
     def __init__(self, capacity: int, feet: tuple[str, ...]):
         self.n = 0
         self.feet = feet
-        self._alloc(max(capacity, 16))
+        self.cap = max(capacity, 16)
+        self.rows = np.full((self.cap, _NCOLS), np.nan)
+        self.contacts = np.zeros((self.cap, len(feet)), dtype=bool)
 
-    def _alloc(self, cap: int) -> None:
-        old = getattr(self, 'arrays', None)
-        arrays = {
-            't': np.empty(cap), 'position': np.empty((cap, 3)), 'quaternion': np.empty((cap, 4)),
-            'linear_velocity': np.empty((cap, 3)), 'angular_velocity': np.empty((cap, 3)),
-            'pose_covariance': np.empty((cap, 6, 6)), 'twist_covariance': np.empty((cap, 6, 6)),
-            'gyro_bias': np.full((cap, 3), np.nan), 'accel_bias': np.full((cap, 3), np.nan),
-        }
-        arrays.update({f'contact_{f}': np.zeros(cap, dtype=bool) for f in self.feet})
-        if old is not None:
-            for key, arr in arrays.items():
-                arr[:self.n] = old[key][:self.n]
-        self.arrays = arrays
-        self.cap = cap
-
-    def append(self, s: BaseState) -> None:
+    def append(self, s: BaseState) -> bool:
+        """Copy one estimate; return False (and keep nothing) when it holds NaN/Inf."""
         if self.n == self.cap:
-            self._alloc(2 * self.cap)
-        a = self.arrays
-        i = self.n
-        a['t'][i] = s.t
-        a['position'][i] = s.position
-        a['quaternion'][i] = s.quaternion
-        a['linear_velocity'][i] = s.linear_velocity
-        a['angular_velocity'][i] = s.angular_velocity
-        a['pose_covariance'][i] = s.pose_covariance
-        a['twist_covariance'][i] = s.twist_covariance
+            self.cap *= 2
+            rows = np.full((self.cap, _NCOLS), np.nan)
+            rows[:self.n] = self.rows[:self.n]
+            contacts = np.zeros((self.cap, len(self.feet)), dtype=bool)
+            contacts[:self.n] = self.contacts[:self.n]
+            self.rows, self.contacts = rows, contacts
+        row = self.rows[self.n]
+        row[0] = s.t
+        row[1:4] = s.position
+        row[4:8] = s.quaternion
+        row[8:11] = s.linear_velocity
+        row[11:14] = s.angular_velocity
+        row[14:50] = s.pose_covariance.reshape(36)
+        row[50:86] = s.twist_covariance.reshape(36)
+        if not math.isfinite(row[:_NCHECK].sum()):
+            return False
         if s.gyro_bias is not None:
-            a['gyro_bias'][i] = s.gyro_bias
+            row[86:89] = s.gyro_bias
         if s.accel_bias is not None:
-            a['accel_bias'][i] = s.accel_bias
-        for foot in self.feet:
-            a[f'contact_{foot}'][i] = s.contacts.get(foot, False)
-        self.n = i + 1
+            row[89:92] = s.accel_bias
+        contacts = s.contacts
+        for k, foot in enumerate(self.feet):
+            self.contacts[self.n, k] = contacts.get(foot, False)
+        self.n += 1
+        return True
 
     def build(self) -> Estimates:
-        a = {k: v[:self.n] for k, v in self.arrays.items()}
+        rows = self.rows[:self.n]
+        a = {k: rows[:, i:j] for k, (i, j) in _COLS.items()}
         has_bias = bool(np.any(np.isfinite(a['gyro_bias'])))
         return Estimates(
-            a['t'], a['position'], a['quaternion'], a['linear_velocity'],
-            a['angular_velocity'], a['pose_covariance'], a['twist_covariance'],
-            {f: a[f'contact_{f}'] for f in self.feet},
-            a['gyro_bias'] if has_bias else None, a['accel_bias'] if has_bias else None)
+            rows[:, 0].copy(), a['position'].copy(), a['quaternion'].copy(),
+            a['linear_velocity'].copy(), a['angular_velocity'].copy(),
+            a['pose_covariance'].reshape(-1, 6, 6).copy(),
+            a['twist_covariance'].reshape(-1, 6, 6).copy(),
+            {f: self.contacts[:self.n, k].copy() for k, f in enumerate(self.feet)},
+            a['gyro_bias'].copy() if has_bias else None,
+            a['accel_bias'].copy() if has_bias else None)
 
 
 class _OutputBag:
@@ -356,18 +365,12 @@ class _OutputBag:
         self.writer = bags.BagWriter(path)
         self.writer.__enter__()
         T = self.writer.msg
-        self.Odometry = T(bags.ODOMETRY)
         self.Imu = T(bags.IMU)
-        self.Bool = T(bags.BOOL)
         self.Header = T('std_msgs/msg/Header')
         self.Time = T('builtin_interfaces/msg/Time')
-        self.Point = T('geometry_msgs/msg/Point')
         self.Quaternion = T('geometry_msgs/msg/Quaternion')
         self.Vector3 = T('geometry_msgs/msg/Vector3')
-        self.Pose = T('geometry_msgs/msg/Pose')
-        self.Twist = T('geometry_msgs/msg/Twist')
-        self.PoseCov = T('geometry_msgs/msg/PoseWithCovariance')
-        self.TwistCov = T('geometry_msgs/msg/TwistWithCovariance')
+        self.encode = cdr.OdometryEncoder(config['output.frame_id'], robot.base_frame)
         self.topic = config['output.topic']
         self.frame_id = config['output.frame_id']
         self.child_frame_id = robot.base_frame
@@ -382,36 +385,21 @@ class _OutputBag:
     def write(self, s: BaseState) -> None:
         v = odometry_values(s)
         log_time = v.sec * 1_000_000_000 + v.nanosec
-        V3 = self.Vector3
-        p, q, lin, ang = v.position, v.quaternion, v.linear, v.angular
-        stamp = self.Time(sec=v.sec, nanosec=v.nanosec)
-        msg = self.Odometry(
-            header=self.Header(stamp=stamp, frame_id=self.frame_id),
-            child_frame_id=self.child_frame_id,
-            pose=self.PoseCov(
-                pose=self.Pose(
-                    position=self.Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                    orientation=self.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]),
-                                                w=float(q[3]))),
-                covariance=v.pose_covariance),
-            twist=self.TwistCov(
-                twist=self.Twist(linear=V3(x=float(lin[0]), y=float(lin[1]), z=float(lin[2])),
-                                 angular=V3(x=float(ang[0]), y=float(ang[1]),
-                                            z=float(ang[2]))),
-                covariance=v.twist_covariance))
         w = self.writer
-        w.write(self.topic, bags.ODOMETRY, msg, log_time)
+        w.write_cdr(self.topic, bags.ODOMETRY, self.encode(*v), log_time)
         for foot, state in s.contacts.items():
             if self.contact.get(foot) is not state:
                 self.contact[foot] = bool(state)
-                w.write(CONTACT_TOPIC.format(foot=foot), bags.BOOL, self.Bool(data=bool(state)),
-                        log_time)
+                w.write_cdr(CONTACT_TOPIC.format(foot=foot), bags.BOOL,
+                            cdr.encode_bool(state), log_time)
         if s.gyro_bias is not None and s.accel_bias is not None and (
                 s.t - self.last_bias_t >= BIAS_PERIOD - 1e-9):
             self.last_bias_t = s.t
             g, a = s.gyro_bias, s.accel_bias
+            V3 = self.Vector3
             w.write(BIAS_TOPIC, bags.IMU, self.Imu(
-                header=self.Header(stamp=stamp, frame_id=self.imu_frame),
+                header=self.Header(stamp=self.Time(sec=v.sec, nanosec=v.nanosec),
+                                   frame_id=self.imu_frame),
                 orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
                 orientation_covariance=self.no_orientation,
                 angular_velocity=V3(x=float(g[0]), y=float(g[1]), z=float(g[2])),
@@ -578,15 +566,25 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     frame_warned = False
     non_finite = 0
     clock = time.perf_counter
-    t_convert = t_estimate = t_write = 0.0
+    t_decode = t_convert = t_estimate = t_write = 0.0
+    decoders: dict[int, Callable[[Any], Any]] = {
+        _IMU: cdr.decode_imu, _JOINTS: cdr.JointStateDecoder(), _WRENCH: cdr.decode_wrench,
+        _TRUTH: cdr.decode_odometry, _CONTACT: cdr.decode_bool, _BIAS: cdr.decode_imu}
     count = 0
     setup_s = clock() - wall0
     loop0 = clock()
     try:
-        for topic, _, log_time, msg in bags.read_messages(bag, roles):
+        for topic, msgtype, log_time, data in bags.read_messages(bag, roles, raw=roles):
             count += 1
             role, extra = roles[topic]
             c0 = clock()
+            try:
+                msg = decoders[role](data)
+            except cdr.CdrError:
+                msg = _slow_decode(bag, topic, msgtype, role, data)
+            c1 = clock()
+            t_decode += c1 - c0
+            c0 = c1
             try:
                 if role == _IMU:
                     stream = 'imu'
@@ -616,7 +614,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                     sample = extra(msg)
                 else:
                     if role == _TRUTH:
-                        truth_rec.add_odometry(msg)
+                        truth_rec.add_odometry_values(*msg)
                     elif role == _CONTACT:
                         truth_rec.add_contact(extra, log_time, msg)
                     else:
@@ -650,8 +648,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
             t_estimate += c2 - c1
             if states:
                 for s in states:
-                    if _finite_state(s):
-                        log.append(s)
+                    if log.append(s):
                         if output is not None:
                             output.write(s)
                     else:
@@ -661,8 +658,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                 bar.update(count, t)
         c1 = clock()
         for s in pipeline.flush():
-            if _finite_state(s):
-                log.append(s)
+            if log.append(s):
                 if output is not None:
                     output.write(s)
             else:
@@ -703,8 +699,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     if not len(estimates):
         emit('warn', 'the estimator produced no estimate (it never initialised)')
     wall = clock() - wall0
-    stages = {'setup': setup_s, 'read': loop_s - t_convert - t_estimate - t_write,
-              'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
+    stages = {'setup': setup_s, 'read': loop_s - t_decode - t_convert - t_estimate - t_write,
+              'decode': t_decode, 'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
               'score': wall - setup_s - loop_s}
     timing = Timing(np.asarray(timed.ticks, dtype=float), wall, summary.duration_s, stages)
     return ReplayResult(
@@ -715,11 +711,18 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         non_finite_estimates=non_finite)
 
 
-def _finite_state(s: BaseState) -> bool:
-    total = (float(np.sum(s.position)) + float(np.sum(s.quaternion))
-             + float(np.sum(s.linear_velocity)) + float(np.sum(s.angular_velocity))
-             + float(np.sum(s.pose_covariance)) + float(np.sum(s.twist_covariance)))
-    return math.isfinite(total)
+def _slow_decode(bag: Path, topic: str, msgtype: str, role: int, data: Any) -> Any:
+    """Decode with rosbags what the fast decoder refused, in the fast decoder's output form."""
+    msg = cdr.fallback(bags.typestore(), data, msgtype, f'bag {bag}: {topic}')
+    if role == _TRUTH:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        v, w = msg.twist.twist.linear, msg.twist.twist.angular
+        values = (p.x, p.y, p.z, q.x, q.y, q.z, q.w, *msg.pose.covariance,
+                  v.x, v.y, v.z, w.x, w.y, w.z, *msg.twist.covariance)
+        return stamp_to_sec(msg.header.stamp), values
+    if role == _CONTACT:
+        return bool(msg.data)
+    return msg
 
 
 def _gap_covariance(gap: Gap, est: Estimates) -> None:

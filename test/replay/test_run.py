@@ -85,7 +85,8 @@ def test_report_has_metrics_counters_and_timing(standing_bag, talos, talos_confi
     assert tim['ticks'] == 750 and tim['tick_median_us'] > 0
     assert tim['bag_duration_s'] == pytest.approx(1.498, abs=1e-6)
     assert tim['realtime_factor'] == pytest.approx(tim['bag_duration_s'] / tim['wall_s'])
-    assert set(tim['stages_s']) == {'setup', 'read', 'convert', 'estimate', 'write', 'score'}
+    assert set(tim['stages_s']) == {'setup', 'read', 'decode', 'convert', 'estimate',
+                                 'write', 'score'}
     assert rep['longest_gap_s']['imu'] == pytest.approx(0.002, abs=1e-6)
 
 

@@ -1,0 +1,286 @@
+"""Fast CDR decoding and encoding of the fixed-layout messages of the bag contract.
+
+rosbags' generic deserialiser costs 10-40 us per message (a JointState's 32 name strings
+dominate); at 1 kHz on five topics that alone would cap the replay near real time. These
+decoders read the few fields the harness uses with ``struct``/``numpy`` straight from the
+little-endian CDR bytes and return light objects with the same field names as the ROS messages,
+so ``core.convert`` and ``replay.groundtruth`` consume them unchanged. Anything unexpected (a
+big-endian payload, a short buffer) raises :class:`CdrError`; the caller falls back to rosbags.
+Tests cross-check every decoder and the Odometry encoder against rosbags.
+
+CDR (XCDR1) as ROS 2 writes it: a 4-byte encapsulation header (``00 01 00 00`` for little
+endian), then the fields, each aligned to its size relative to the end of that header; strings
+are a uint32 length (including the NUL) and the bytes; sequences a uint32 count, then elements.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import numpy as np
+
+from humanoid_estimator.core.errors import BagError
+
+LE_HEADER = b'\x00\x01\x00\x00'
+_U32 = struct.Struct('<I')
+_TIME = struct.Struct('<iI')
+_IMU = struct.Struct('<37d')       # orientation 4, cov 9, angular 3, cov 9, linear 3, cov 9
+_WRENCH = struct.Struct('<6d')     # force 3, torque 3
+_ODOM = struct.Struct('<85d')      # pose 7, cov 36, twist 6, cov 36
+
+
+class CdrError(BagError):
+    """A payload does not have the layout the fast decoder expects."""
+
+
+class Time:
+    """builtin_interfaces/Time fields."""
+
+    __slots__ = ('sec', 'nanosec')
+
+    def __init__(self, sec: int, nanosec: int):
+        self.sec = sec
+        self.nanosec = nanosec
+
+
+class Header:
+    """std_msgs/Header fields."""
+
+    __slots__ = ('stamp', 'frame_id')
+
+    def __init__(self, stamp: Time, frame_id: str):
+        self.stamp = stamp
+        self.frame_id = frame_id
+
+
+class Vector3:
+    """geometry_msgs/Vector3 fields."""
+
+    __slots__ = ('x', 'y', 'z')
+
+    def __init__(self, x: float, y: float, z: float):
+        self.x = x
+        self.y = y
+        self.z = z
+
+
+class ImuMsg:
+    """The sensor_msgs/Imu fields the harness reads."""
+
+    __slots__ = ('header', 'angular_velocity', 'linear_acceleration')
+
+    def __init__(self, header: Header, angular_velocity: Vector3,
+                 linear_acceleration: Vector3):
+        self.header = header
+        self.angular_velocity = angular_velocity
+        self.linear_acceleration = linear_acceleration
+
+
+class Wrench:
+    """geometry_msgs/Wrench fields."""
+
+    __slots__ = ('force', 'torque')
+
+    def __init__(self, force: Vector3, torque: Vector3):
+        self.force = force
+        self.torque = torque
+
+
+class WrenchStampedMsg:
+    """geometry_msgs/WrenchStamped fields."""
+
+    __slots__ = ('header', 'wrench')
+
+    def __init__(self, header: Header, wrench: Wrench):
+        self.header = header
+        self.wrench = wrench
+
+
+class JointStateMsg:
+    """sensor_msgs/JointState fields (arrays are read-only views of the payload)."""
+
+    __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
+
+    def __init__(self, header: Header, name: tuple[str, ...], position: np.ndarray,
+                 velocity: np.ndarray, effort: np.ndarray):
+        self.header = header
+        self.name = name
+        self.position = position
+        self.velocity = velocity
+        self.effort = effort
+
+
+def _align(off: int, size: int) -> int:
+    return off + (-(off - 4)) % size
+
+
+def _check(buf: bytes | memoryview) -> None:
+    if bytes(buf[:2]) != LE_HEADER[:2]:
+        raise CdrError('not a little-endian CDR payload')
+
+
+def _string(buf: bytes | memoryview, off: int) -> tuple[str, int]:
+    off = _align(off, 4)
+    (n,) = _U32.unpack_from(buf, off)
+    off += 4
+    if n == 0 or off + n > len(buf):
+        raise CdrError('bad string length')
+    return bytes(buf[off:off + n - 1]).decode(), off + n
+
+
+def _header(buf: bytes | memoryview) -> tuple[Header, int]:
+    _check(buf)
+    sec, nanosec = _TIME.unpack_from(buf, 4)
+    frame, off = _string(buf, 12)
+    return Header(Time(sec, nanosec), frame), off
+
+
+def decode_imu(buf: bytes | memoryview) -> ImuMsg:
+    """Decode a sensor_msgs/Imu payload (header, angular_velocity, linear_acceleration)."""
+    try:
+        header, off = _header(buf)
+        v = _IMU.unpack_from(buf, _align(off, 8))
+    except struct.error as err:
+        raise CdrError(f'Imu payload too short: {err}') from err
+    return ImuMsg(header, Vector3(v[13], v[14], v[15]), Vector3(v[25], v[26], v[27]))
+
+
+def decode_wrench(buf: bytes | memoryview) -> WrenchStampedMsg:
+    """Decode a geometry_msgs/WrenchStamped payload."""
+    try:
+        header, off = _header(buf)
+        v = _WRENCH.unpack_from(buf, _align(off, 8))
+    except struct.error as err:
+        raise CdrError(f'WrenchStamped payload too short: {err}') from err
+    return WrenchStampedMsg(header, Wrench(Vector3(v[0], v[1], v[2]), Vector3(v[3], v[4], v[5])))
+
+
+def decode_odometry(buf: bytes | memoryview) -> tuple[float, tuple[float, ...]]:
+    """Decode a nav_msgs/Odometry payload.
+
+    Returns:
+        (stamp [s], 85 floats: position 3, orientation xyzw 4, pose covariance 36, linear 3,
+        angular 3, twist covariance 36).
+
+    """
+    try:
+        header, off = _header(buf)
+        _, off = _string(buf, off)          # child_frame_id
+        values = _ODOM.unpack_from(buf, _align(off, 8))
+    except struct.error as err:
+        raise CdrError(f'Odometry payload too short: {err}') from err
+    stamp = header.stamp
+    return stamp.sec + stamp.nanosec * 1e-9, values
+
+
+def decode_bool(buf: bytes | memoryview) -> bool:
+    """Decode a std_msgs/Bool payload."""
+    _check(buf)
+    if len(buf) < 5:
+        raise CdrError('Bool payload too short')
+    return buf[4] != 0
+
+
+class JointStateDecoder:
+    """Decode sensor_msgs/JointState payloads, parsing the name list once per distinct list.
+
+    The bytes of the previous payload's name block are kept: a payload whose name block is
+    byte-identical reuses the parsed names (a robot's joint list does not change).
+    """
+
+    def __init__(self) -> None:
+        self._names_bytes = b''
+        self._names: tuple[str, ...] = ()
+
+    def _names_at(self, buf: bytes | memoryview, off: int) -> tuple[tuple[str, ...], int]:
+        cached = self._names_bytes
+        end = off + len(cached)
+        if cached and bytes(buf[off:end]) == cached:
+            return self._names, end
+        start = off
+        off = _align(off, 4)
+        (count,) = _U32.unpack_from(buf, off)
+        off += 4
+        names = []
+        for _ in range(count):
+            name, off = _string(buf, off)
+            names.append(name)
+        self._names_bytes = bytes(buf[start:off])
+        self._names = tuple(names)
+        return self._names, off
+
+    def _array(self, buf: bytes | memoryview, off: int) -> tuple[np.ndarray, int]:
+        off = _align(off, 4)
+        (count,) = _U32.unpack_from(buf, off)
+        off += 4
+        if count:
+            off = _align(off, 8)
+        if off + 8 * count > len(buf):
+            raise CdrError('JointState array beyond the payload')
+        return np.frombuffer(buf, '<f8', count, off), off + 8 * count
+
+    def __call__(self, buf: bytes | memoryview) -> JointStateMsg:
+        """Decode one payload."""
+        try:
+            header, off = _header(buf)
+            names, off = self._names_at(buf, off)
+            position, off = self._array(buf, off)
+            velocity, off = self._array(buf, off)
+            effort, off = self._array(buf, off)
+        except struct.error as err:
+            raise CdrError(f'JointState payload too short: {err}') from err
+        return JointStateMsg(header, names, position, velocity, effort)
+
+
+class OdometryEncoder:
+    """Serialise nav_msgs/Odometry with fixed frame ids into CDR bytes (little endian).
+
+    Args:
+        frame_id: header.frame_id.
+        child_frame_id: child_frame_id.
+
+    """
+
+    def __init__(self, frame_id: str, child_frame_id: str):
+        head = bytearray(LE_HEADER)
+        head += b'\x00' * 8                                   # stamp, filled per message
+        for text in (frame_id, child_frame_id):
+            while (len(head) - 4) % 4:
+                head += b'\x00'
+            data = text.encode() + b'\x00'
+            head += _U32.pack(len(data)) + data
+        while (len(head) - 4) % 8:
+            head += b'\x00'
+        self._offset = len(head)
+        self._template = bytes(head) + b'\x00' * (85 * 8)
+        self._values = np.zeros(85)
+
+    def __call__(self, sec: int, nanosec: int, position: np.ndarray, quaternion: np.ndarray,
+                 pose_covariance: np.ndarray, linear: np.ndarray, angular: np.ndarray,
+                 twist_covariance: np.ndarray) -> bytes:
+        """Return the CDR bytes of one message (covariances row-major, 36 values)."""
+        v = self._values
+        v[0:3] = position
+        v[3:7] = quaternion
+        v[7:43] = pose_covariance
+        v[43:46] = linear
+        v[46:49] = angular
+        v[49:85] = twist_covariance
+        out = bytearray(self._template)
+        _TIME.pack_into(out, 4, sec, nanosec)
+        out[self._offset:] = v.tobytes()
+        return bytes(out)
+
+
+def encode_bool(value: bool) -> bytes:
+    """Return the CDR bytes of a std_msgs/Bool."""
+    return LE_HEADER + (b'\x01' if value else b'\x00')
+
+
+def fallback(store: Any, data: bytes | memoryview, msgtype: str, where: str) -> Any:
+    """Deserialise with rosbags (the general path); raise a BagError naming ``where``."""
+    try:
+        return store.deserialize_cdr(bytes(data), msgtype)
+    except Exception as err:
+        raise BagError(f'{where}: {msgtype} message cannot be deserialised: {err}') from err

@@ -1,0 +1,107 @@
+"""The fast CDR decoders and the Odometry encoder agree with rosbags."""
+
+import numpy as np
+import pytest
+
+from humanoid_estimator import bags
+from humanoid_estimator.replay import cdr
+
+STORE = bags.typestore()
+T = STORE.types
+FRAMES = ['', 'a', 'ab', 'abc', 'imu_link', 'left_sole_link', 'x' * 13]
+
+
+def _header(frame, sec=1234, nanosec=567_000_001):
+    return T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+        sec=sec, nanosec=nanosec), frame_id=frame)
+
+
+def _v3(v):
+    return T['geometry_msgs/msg/Vector3'](x=v[0], y=v[1], z=v[2])
+
+
+@pytest.mark.parametrize('frame', FRAMES)
+def test_imu(frame):
+    rng = np.random.default_rng(len(frame))
+    g, a = rng.normal(size=3), rng.normal(size=3)
+    msg = T[bags.IMU](header=_header(frame), orientation=T['geometry_msgs/msg/Quaternion'](
+        x=0.1, y=0.2, z=0.3, w=0.9), orientation_covariance=rng.normal(size=9),
+        angular_velocity=_v3(g), angular_velocity_covariance=rng.normal(size=9),
+        linear_acceleration=_v3(a), linear_acceleration_covariance=rng.normal(size=9))
+    out = cdr.decode_imu(STORE.serialize_cdr(msg, bags.IMU))
+    assert out.header.frame_id == frame
+    assert (out.header.stamp.sec, out.header.stamp.nanosec) == (1234, 567_000_001)
+    got = [out.angular_velocity.x, out.angular_velocity.y, out.angular_velocity.z,
+           out.linear_acceleration.x, out.linear_acceleration.y, out.linear_acceleration.z]
+    assert got == list(g) + list(a)
+
+
+@pytest.mark.parametrize('frame', FRAMES)
+def test_wrench(frame):
+    f, tq = np.array([1.5, -2.0, 400.0]), np.array([0.1, 0.2, -0.3])
+    msg = T[bags.WRENCH](header=_header(frame), wrench=T['geometry_msgs/msg/Wrench'](
+        force=_v3(f), torque=_v3(tq)))
+    out = cdr.decode_wrench(STORE.serialize_cdr(msg, bags.WRENCH))
+    assert out.header.frame_id == frame
+    assert [out.wrench.force.x, out.wrench.force.y, out.wrench.force.z] == list(f)
+    assert [out.wrench.torque.x, out.wrench.torque.y, out.wrench.torque.z] == list(tq)
+
+
+@pytest.mark.parametrize('frame', FRAMES[:4])
+def test_joint_state_with_cached_names(frame):
+    rng = np.random.default_rng(3)
+    dec = cdr.JointStateDecoder()
+    names = [f'j{i}' * (i % 4 + 1) for i in range(7)]
+    for k in range(3):
+        n = names if k < 2 else names[:-1] + ['other']
+        effort = rng.normal(size=len(n)) if k != 1 else np.zeros(0)
+        msg = T[bags.JOINT_STATE](header=_header(frame, sec=k), name=n,
+                                  position=rng.normal(size=len(n)),
+                                  velocity=rng.normal(size=len(n)), effort=effort)
+        out = dec(STORE.serialize_cdr(msg, bags.JOINT_STATE))
+        assert out.name == tuple(n) and out.header.stamp.sec == k
+        assert np.array_equal(out.position, msg.position)
+        assert np.array_equal(out.velocity, msg.velocity)
+        assert np.array_equal(out.effort, effort)
+
+
+@pytest.mark.parametrize(('frame', 'child'), [('odom', 'base_link'), ('', 'b'), ('world', '')])
+def test_odometry_encoder_and_decoder_round_trip(frame, child):
+    rng = np.random.default_rng(9)
+    pos, quat = rng.normal(size=3), rng.normal(size=4)
+    lin, ang = rng.normal(size=3), rng.normal(size=3)
+    pc, tc = rng.normal(size=36), rng.normal(size=36)
+    data = cdr.OdometryEncoder(frame, child)(12, 345, pos, quat, pc, lin, ang, tc)
+    msg = STORE.deserialize_cdr(data, bags.ODOMETRY)
+    assert msg.header.frame_id == frame and msg.child_frame_id == child
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (12, 345)
+    p = msg.pose.pose
+    assert [p.position.x, p.position.y, p.position.z] == list(pos)
+    assert [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w] == list(quat)
+    assert np.array_equal(msg.pose.covariance, pc)
+    assert np.array_equal(msg.twist.covariance, tc)
+    assert [msg.twist.twist.angular.x, msg.twist.twist.angular.z] == [ang[0], ang[2]]
+    # Same bytes as rosbags' serialiser.
+    assert STORE.serialize_cdr(msg, bags.ODOMETRY) == data
+    t, values = cdr.decode_odometry(data)
+    assert t == pytest.approx(12 + 345e-9)
+    assert np.array_equal(values, np.concatenate((pos, quat, pc, lin, ang, tc)))
+
+
+def test_bool():
+    for value in (True, False):
+        data = STORE.serialize_cdr(T[bags.BOOL](data=value), bags.BOOL)
+        assert cdr.decode_bool(data) is value
+        assert STORE.deserialize_cdr(cdr.encode_bool(value), bags.BOOL).data is value
+
+
+def test_unexpected_payloads_raise_cdr_error():
+    msg = T[bags.WRENCH](header=_header('sole'), wrench=T['geometry_msgs/msg/Wrench'](
+        force=_v3([1.0, 2.0, 3.0]), torque=_v3([0.0, 0.0, 0.0])))
+    data = STORE.serialize_cdr(msg, bags.WRENCH)
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_wrench(data[:30])
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_wrench(b'\x00\x00' + data[2:])      # big-endian encapsulation
+    with pytest.raises(cdr.CdrError):
+        cdr.JointStateDecoder()(data[:20])
