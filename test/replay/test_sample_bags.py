@@ -1,0 +1,62 @@
+"""The ins estimator replayed on the bundled simulated bags, scored against their ground truth.
+
+The bounds are generous (about 2-3x what ins reaches on these bags) but a broken filter, a
+wrong frame or sign, a lost contact or a mis-scored trajectory breaks them. The tilt bound is
+the loosest: the simulated accelerometer bias (about 0.3 m/s^2, seed 1) is not separable from
+tilt while the robot stands still at start-up, which leaves ins about 1.5 deg of roll offset.
+"""
+
+import json
+
+import pytest
+
+from humanoid_estimator import bags
+from humanoid_estimator.cli import main
+from humanoid_estimator.replay.run import run_bag
+
+from ..conftest import BAG_DIR, CONFIG_DIR
+
+
+def test_walk_cli_report_within_bounds(tmp_path, capsys):
+    out, report = tmp_path / 'walk_est', tmp_path / 'walk.json'
+    status = main(['replay', str(BAG_DIR / 'walk'), '--config', str(CONFIG_DIR / 'talos.yaml'),
+                   '--estimator', 'ins', '--out', str(out), '--report', str(report)])
+    assert status == 0
+    assert 'final horizontal drift' in capsys.readouterr().out
+    rep = json.loads(report.read_text())
+    m = rep['metrics']
+    assert 1.5 < m['distance_m'] < 2.5                      # the walk was scored in full
+    assert m['final_horizontal_drift_percent'] < 2.0
+    assert m['ate_rmse_m'] < 0.03
+    assert abs(m['final_vertical_error_m']) < 0.03
+    assert m['tilt_rmse_deg'] < 2.5
+    assert abs(m['final_yaw_error_deg']) < 1.0
+    assert m['linear_velocity_rmse_mps'] < 0.04
+    assert m['contacts']['overall'] > 0.9
+    assert 0.2 < m['nees']['pose']['mean'] < 30.0
+    assert 0.3 < m['nees']['velocity']['mean'] < 10.0
+    assert not rep['pipeline']['rejected'] and rep['pipeline']['resets'] == 0
+    assert rep['non_finite_estimates'] == 0
+    assert rep['estimates'] > 0.95 * rep['pipeline']['processed']['imu']
+    n_odom = sum(1 for _ in bags.read_messages(out, ['/estimator/odom'], raw=['/estimator/odom']))
+    assert n_odom == rep['estimates']
+
+
+def test_sway_within_bounds(talos_config, talos):
+    result = run_bag(BAG_DIR / 'sway', talos_config, 'ins', robot=talos)
+    m = result.metrics
+    assert m['ate_rmse_m'] < 0.01
+    assert abs(m['final_vertical_error_m']) < 0.01
+    assert m['tilt_rmse_deg'] < 1.5
+    assert m['linear_velocity_rmse_mps'] < 0.04
+    assert m['contacts']['overall'] > 0.85
+    assert result.estimator_stats.accepted['kinematics'] > 0.95 * len(result.estimates)
+
+
+@pytest.mark.parametrize('name', ['walk', 'sway'])
+def test_sample_bag_holds_the_contract(name, talos_config):
+    topics = bags.bag_topics(BAG_DIR / name)
+    for key in ('imu.topic', 'joint_states.topic', 'feet.left.wrench_topic',
+                'feet.right.wrench_topic', 'ground_truth.topic'):
+        assert talos_config[key] in topics
+    assert bags.TRUE_IMU_BIAS_TOPIC in topics
