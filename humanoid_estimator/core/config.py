@@ -178,6 +178,12 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '
           'deviation at rest [m/s, rad/s]', 0.0, 100.0),
     # --- keys added for the ROS 2 node (ros/) ---
+    Param('node.executor', 'events', 'rclpy executor of the node: events '
+          '(rclpy.experimental.EventsExecutor, several times cheaper per callback) or '
+          'single_threaded (rclpy.executors.SingleThreadedExecutor)',
+          choices=('events', 'single_threaded'), read_only=True),
+    Param('diagnostics.period', 1.0, 'Period of the diagnostic_msgs/DiagnosticArray published '
+          'on /diagnostics [s]', 0.05, 60.0, read_only=True),
     # --- time handling ---
     Param('time.tolerance', 0.005, 'Samples are buffered and ordered by stamp within this '
           'window; a later sample older than it is dropped and counted [s]', 0.0, 1.0),
