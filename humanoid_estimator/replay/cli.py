@@ -129,7 +129,10 @@ def format_table(result: ReplayResult) -> str:
                 c = contacts[foot]
                 rows.append((f'contact agreement {foot}',
                              f'{100 * c["agreement"]:.2f} % (touchdowns: est '
-                             f'{c["estimated_touchdowns"]}, true {c["true_touchdowns"]})'))
+                             f'{c["estimated_touchdowns"]}, true {c["true_touchdowns"]}; '
+                             f'median delay touchdown '
+                             f'{_num(c["touchdown_delay_ms"], "+.0f", " ms")}, lift-off '
+                             f'{_num(c["liftoff_delay_ms"], "+.0f", " ms")})'))
         bias = m.get('bias')
         if isinstance(bias, dict):
             rows.append(('final bias error gyro / accel',

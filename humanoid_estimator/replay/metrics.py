@@ -306,12 +306,62 @@ def tilt_error(R_est: np.ndarray, R_true: np.ndarray) -> np.ndarray:
     return np.arccos(cos)
 
 
-def contact_agreement(est: Estimates, truth: Truth) -> dict[str, object]:
+def debounced_edges(t: np.ndarray, state: np.ndarray, min_duration: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Return the (rising, falling) edge times of a boolean signal, ignoring short blips.
+
+    A stretch shorter than ``min_duration`` [s] (e.g. a foot chattering for a few ms as it
+    lifts off) takes the state of the next longer stretch, so a chattering transition is dated
+    at its first edge and a blip inside a phase is no edge at all.
+
+    Args:
+        t: Stamps [s] (N,), increasing.
+        state: Signal (N,) bool.
+        min_duration: Shortest stretch kept [s].
+
+    """
+    if t.size == 0:
+        return np.empty(0), np.empty(0)
+    starts = np.concatenate(([0], np.flatnonzero(state[1:] != state[:-1]) + 1))
+    ends_t = np.append(t[starts[1:]], t[-1])
+    value = state[starts].astype(bool)
+    short = ends_t - t[starts] < min_duration
+    eff = value.copy()
+    for k in range(starts.size - 2, -1, -1):
+        if short[k]:
+            eff[k] = eff[k + 1]
+    edge = np.flatnonzero(eff[1:] != eff[:-1]) + 1
+    times = t[starts[edge]]
+    return times[eff[edge]], times[~eff[edge]]
+
+
+def _delays(true_edges: np.ndarray, est_edges: np.ndarray, window: float) -> list[float]:
+    """Return est - true [s] for each true edge with an estimated edge within +-window."""
+    out = []
+    for te in true_edges:
+        k = np.searchsorted(est_edges, te - window)
+        if k < est_edges.size and est_edges[k] <= te + window:
+            out.append(float(est_edges[k] - te))
+    return out
+
+
+def contact_agreement(est: Estimates, truth: Truth, debounce: float = 0.02,
+                      window: float = 0.3) -> dict[str, object]:
     """Compare estimated and true contact states on the estimate stamps.
 
+    Args:
+        est: The estimates.
+        truth: The ground truth (true contact messages).
+        debounce: True or estimated stretches shorter than this [s] are ignored when counting
+            touchdowns and measuring detection delays (agreement uses the raw signals).
+        window: An estimated edge is matched to a true one within +-window [s].
+
     Returns:
-        Per foot: agreement fraction, samples compared, true and estimated touchdowns; and the
-        overall agreement (all feet). Empty when the bag has no true contacts.
+        Per foot: ``agreement`` (fraction of stamps where the states match), ``samples``,
+        ``true_touchdowns`` and ``estimated_touchdowns`` (debounced), and the median delay of
+        the estimated touchdowns and lift-offs behind the true ones
+        (``touchdown_delay_ms``, ``liftoff_delay_ms``, None without a matched edge);
+        ``overall`` agreement (all feet). Empty when the bag has no true contacts.
 
     """
     out: dict[str, object] = {}
@@ -323,16 +373,23 @@ def contact_agreement(est: Estimates, truth: Truth) -> dict[str, object]:
         valid, true_state = step_values(stamps, states, est.t)
         e = est.contacts[foot][valid]
         tr = true_state[valid]
+        t = est.t[valid]
         if e.size == 0:
             continue
         same = int(np.sum(e == tr))
         agree += same
         total += int(e.size)
+        true_on, true_off = debounced_edges(t, tr, debounce)
+        est_on, est_off = debounced_edges(t, e, debounce)
+        on = _delays(true_on, est_on, window)
+        off = _delays(true_off, est_off, window)
         out[foot] = {
             'agreement': same / e.size,
             'samples': int(e.size),
-            'true_touchdowns': int(np.sum(tr[1:] & ~tr[:-1])),
-            'estimated_touchdowns': int(np.sum(e[1:] & ~e[:-1])),
+            'true_touchdowns': int(true_on.size),
+            'estimated_touchdowns': int(est_on.size),
+            'touchdown_delay_ms': 1e3 * float(np.median(on)) if on else None,
+            'liftoff_delay_ms': 1e3 * float(np.median(off)) if off else None,
         }
     if total:
         out['overall'] = agree / total

@@ -11,6 +11,7 @@ from humanoid_estimator.replay.groundtruth import Truth, interpolate, quat_to_ma
 from humanoid_estimator.replay.metrics import (
     Estimates,
     chi2_band,
+    debounced_edges,
     effective_sample_size,
     evaluate,
     nees_summary,
@@ -222,6 +223,17 @@ def test_contact_agreement_counts_mismatches():
     # 2 x 0.1 s of 10 s disagree (+-1 sample at the edges).
     assert c['left']['agreement'] == pytest.approx(0.98, abs=0.0015)
     assert c['left']['true_touchdowns'] == 1 and c['left']['estimated_touchdowns'] == 2
+    assert c['left']['touchdown_delay_ms'] == pytest.approx(100.0, abs=10.0)
+    assert c['left']['liftoff_delay_ms'] == pytest.approx(0.0, abs=10.0)
+
+
+def test_debounced_edges_ignore_chatter():
+    t = np.arange(0.0, 3.0, 0.001)
+    s = (t >= 0.5) & (t < 2.0)
+    s[(t >= 2.003) & (t < 2.006)] = True        # 3 ms of chatter after lift-off
+    s[(t >= 1.2) & (t < 1.202)] = False         # 2 ms blip in stance
+    on, off = debounced_edges(t, s, 0.02)
+    assert on == pytest.approx([0.5]) and off == pytest.approx([2.0])
 
 
 def test_quaternion_round_trip():
