@@ -83,7 +83,10 @@ def build_spec(robot: RobotModel, options: SimOptions = SimOptions()) -> mujoco.
         raise ModelError(f'MuJoCo cannot load {robot.urdf_path}: {err}') from err
     spec.option.timestep = options.timestep
     spec.option.gravity = [0.0, 0.0, -robot.gravity]
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Semi-implicit Euler: v_k+1 = v_k + dt qacc_k exactly (no damping to treat implicitly), so
+    # the logged motion differentiates to the accelerations the sensors saw (implicitfast
+    # departs from it by up to 1e-4 m/s^2 at contact changes).
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
 
     bodies = {b.name: b for b in spec.bodies}
