@@ -415,16 +415,21 @@ class _OutputBag:
 class _Progress:
     """A one-line progress bar on stderr, redrawn at most 10 times a second."""
 
-    def __init__(self, total: int, enabled: bool, label: str):
+    def __init__(self, total: int, enabled: bool, label: str, duration: float):
         self.total = max(total, 1)
+        self.duration = duration
+        self.t0: float | None = None
         self.enabled = enabled
         self.label = label
         self.start = time.perf_counter()
         self.next_draw = self.start
         self.shown = False
+        self.width = 0
 
     def update(self, done: int, bag_time: float) -> None:
         now = time.perf_counter()
+        if self.t0 is None:
+            self.t0 = bag_time
         if not self.enabled or now < self.next_draw:
             return
         self.next_draw = now + 0.1
@@ -432,16 +437,18 @@ class _Progress:
         width = 30
         filled = int(frac * width)
         elapsed = now - self.start
-        eta = elapsed * (1 - frac) / frac if frac > 0 else 0.0
-        sys.stderr.write(f'\r{self.label} [{"#" * filled}{"." * (width - filled)}] '
-                         f'{100 * frac:5.1f}%  bag t={bag_time:8.2f} s  '
-                         f'elapsed {elapsed:5.1f} s  eta {eta:5.1f} s ')
+        eta = f'{elapsed * (1 - frac) / frac:5.1f} s' if frac > 0.02 else '  -- s'
+        line = (f'\r{self.label} [{"#" * filled}{"." * (width - filled)}] '
+                f'{100 * frac:5.1f}%  {bag_time - self.t0:7.2f} of {self.duration:.2f} s of '
+                f'bag  elapsed {elapsed:5.1f} s  eta {eta} ')
+        self.width = len(line)
+        sys.stderr.write(line)
         sys.stderr.flush()
         self.shown = True
 
     def clear(self) -> None:
         if self.shown:
-            sys.stderr.write('\r' + ' ' * 100 + '\r')
+            sys.stderr.write('\r' + ' ' * self.width + '\r')
             sys.stderr.flush()
             self.shown = False
 
@@ -516,9 +523,13 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     bag = Path(bag_path)
     events: list[tuple[str, str]] = []
 
+    bars: list[_Progress] = []
+
     def emit(level: str, message: str) -> None:
         events.append((level, message))
         if on_event is not None:
+            for bar in bars:
+                bar.clear()       # the message gets its own line; the bar redraws after it
             on_event(level, message)
 
     summary = bag_summary(bag)
@@ -558,7 +569,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     timeout = float(config['time.stream_timeout'])
     log = _EstimateLog(summary.topics[imu_topic][1] + 16, FEET)
     output = _OutputBag(Path(out_bag), config, robot) if out_bag is not None else None
-    bar = _Progress(total, progress, f'replay {bag.name}')
+    bar = _Progress(total, progress, f'replay {bag.name}', summary.duration_s)
+    bars.append(bar)
     last_t: dict[str, float] = {}
     longest: dict[str, float] = dict.fromkeys(streams, 0.0)
     gaps: list[Gap] = []
@@ -654,7 +666,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                     else:
                         non_finite += 1
                 t_write += clock() - c2
-            if count & 1023 == 0:
+            if count & 511 == 0 or bar.t0 is None:
                 bar.update(count, t)
         c1 = clock()
         for s in pipeline.flush():
