@@ -158,6 +158,9 @@ def format_table(result: ReplayResult) -> str:
         if gap.sigma_position is not None:
             growth = (f'; position sigma {gap.sigma_position[0] * 1e3:.2f} -> '
                       f'{gap.sigma_position[1] * 1e3:.2f} mm')
+        if gap.sigma_velocity is not None:
+            growth += (f', velocity sigma {gap.sigma_velocity[0] * 1e3:.2f} -> '
+                       f'{gap.sigma_velocity[1] * 1e3:.2f} mm/s')
         rows.append((f'gap on {gap.stream}',
                      f'{gap.duration:.3f} s from t={gap.start:.3f} s'
                      f'{"" if gap.resumed else " (never resumed)"}{growth}'))

@@ -133,6 +133,8 @@ class Gap:
         resumed: False when the stream stopped for good.
         sigma_position: sqrt(trace) of the position covariance [m] at the start and end.
         sigma_yaw: Yaw standard deviation [rad] at the start and end.
+        sigma_velocity: sqrt(trace) of the linear-velocity covariance [m/s] at the start and
+            end.
 
     """
 
@@ -142,13 +144,16 @@ class Gap:
     resumed: bool = True
     sigma_position: tuple[float, float] | None = None
     sigma_yaw: tuple[float, float] | None = None
+    sigma_velocity: tuple[float, float] | None = None
 
     def as_dict(self) -> dict[str, object]:
         """Return the gap as JSON-ready data."""
         return {'stream': self.stream, 'start_s': self.start, 'duration_s': self.duration,
                 'resumed': self.resumed,
                 'sigma_position_m': list(self.sigma_position) if self.sigma_position else None,
-                'sigma_yaw_rad': list(self.sigma_yaw) if self.sigma_yaw else None}
+                'sigma_yaw_rad': list(self.sigma_yaw) if self.sigma_yaw else None,
+                'sigma_velocity_mps': (list(self.sigma_velocity) if self.sigma_velocity
+                                       else None)}
 
 
 @dataclass
@@ -749,4 +754,7 @@ def _gap_covariance(gap: Gap, est: Estimates) -> None:
     gap.sigma_position = (float(np.sqrt(np.trace(P0[:3, :3]))),
                           float(np.sqrt(np.trace(P1[:3, :3]))))
     gap.sigma_yaw = (float(np.sqrt(P0[5, 5])), float(np.sqrt(P1[5, 5])))
+    V0, V1 = est.twist_covariance[i0], est.twist_covariance[i1]
+    gap.sigma_velocity = (float(np.sqrt(np.trace(V0[:3, :3]))),
+                          float(np.sqrt(np.trace(V1[:3, :3]))))
 

@@ -71,7 +71,7 @@ def write_standing_bag(path: Path, robot: RobotModel, *, duration: float = 1.5,
                        omit: tuple[str, ...] = (), hook: Hook | None = None,
                        joint_names: list[str] | None = None,
                        silence: dict[str, tuple[float, float]] | None = None,
-                       connect_only: bool = False) -> Path:
+                       connect_only: bool = False, hook_truth: bool = False) -> Path:
     """Write a standing-still bag and return its path.
 
     Args:
@@ -88,6 +88,7 @@ def write_standing_bag(path: Path, robot: RobotModel, *, duration: float = 1.5,
             values follow the names (unknown names get 0).
         silence: Stream topic -> (start, end) times after T0 [s] with no messages.
         connect_only: Create the topics but write no message (an empty bag).
+        hook_truth: Pass the ground-truth messages through ``hook`` too.
 
     """
     rng = np.random.default_rng(seed)
@@ -160,7 +161,7 @@ def write_standing_bag(path: Path, robot: RobotModel, *, duration: float = 1.5,
                     out.write(topic, msgtype, m, log_ns)
             if GT_TOPIC not in omit:
                 p = oMb.translation
-                out.write(GT_TOPIC, bags.ODOMETRY, T[bags.ODOMETRY](
+                gt = T[bags.ODOMETRY](
                     header=header('world'), child_frame_id=robot.base_frame,
                     pose=T['geometry_msgs/msg/PoseWithCovariance'](
                         pose=T['geometry_msgs/msg/Pose'](
@@ -170,7 +171,10 @@ def write_standing_bag(path: Path, robot: RobotModel, *, duration: float = 1.5,
                     twist=T['geometry_msgs/msg/TwistWithCovariance'](
                         twist=T['geometry_msgs/msg/Twist'](
                             linear=V3(x=0.0, y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=0.0)),
-                        covariance=np.zeros(36))), ns)
+                        covariance=np.zeros(36)))
+                if hook_truth and hook is not None:
+                    gt = hook(GT_TOPIC, k, gt)
+                out.write(GT_TOPIC, bags.ODOMETRY, gt, ns)
             if k == 0:
                 for foot in ('left', 'right'):
                     out.write(bags.TRUE_CONTACT_TOPIC.format(foot=foot), bags.BOOL,

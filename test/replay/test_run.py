@@ -10,7 +10,15 @@ from humanoid_estimator.core.errors import BagError
 from humanoid_estimator.replay.run import BIAS_TOPIC, CONTACT_TOPIC, run_bag
 
 from .doubles import RecordingEstimator
-from .synth import IMU_TOPIC, JOINT_TOPIC, T0, WRENCH_TOPICS, with_stamp, write_standing_bag
+from .synth import (
+    GT_TOPIC,
+    IMU_TOPIC,
+    JOINT_TOPIC,
+    T0,
+    WRENCH_TOPICS,
+    with_stamp,
+    write_standing_bag,
+)
 
 
 @pytest.fixture(scope='module')
@@ -247,3 +255,39 @@ def test_bag_without_ground_truth_is_not_scored(tmp_path, talos, talos_config):
     result, _ = _replay(bag, talos, talos_config)
     assert result.metrics is None and len(result.estimates) == 100
     assert any('no ground truth' in msg for _, msg in result.warnings)
+
+
+def test_joint_gap_grows_the_ins_covariance(tmp_path, talos, talos_config):
+    # Without leg kinematics the filter only integrates the IMU: its covariance must grow over
+    # the gap, and the report must say so.
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=2.5, rate=200.0,
+                             silence={JOINT_TOPIC: (1.0, 2.0)})
+    result = run_bag(bag, talos_config, 'ins', robot=talos)
+    (gap,) = result.gaps
+    assert gap.stream == 'joints' and gap.duration == pytest.approx(1.0, abs=0.01)
+    before, after = gap.sigma_position
+    assert after > 1.2 * before
+    v_before, v_after = gap.sigma_velocity
+    # IMU-only over 1 s: velocity sigma grows by about accel_noise * sqrt(1 s) = 20 mm/s.
+    assert v_after > 1.4 * v_before and v_after - v_before > 0.005
+    assert result.report()['gaps'][0]['sigma_position_m'] == [before, after]
+    assert np.isfinite(result.estimates.position).all()
+    # Standing still: the pose is held through the gap by the IMU alone (to within cm).
+    assert result.metrics['ate_rmse_m'] < 0.02
+
+
+def test_non_finite_ground_truth_rows_are_dropped(tmp_path, talos, talos_config):
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=0.3, rate=200.0)
+    result, _ = _replay(bag, talos, talos_config)
+    n_truth = len(result.truth)
+    # Same bag with NaN in some ground-truth poses: they are dropped, the rest is scored.
+    def corrupt(topic, k, msg):
+        if topic == GT_TOPIC and k % 10 == 0:
+            msg.pose.pose.position.x = math.nan
+        return msg
+
+    bag2 = write_standing_bag(tmp_path / 'c', talos, duration=0.3, rate=200.0, hook=corrupt,
+                              hook_truth=True)
+    result2, _ = _replay(bag2, talos, talos_config)
+    assert len(result2.truth) == n_truth - 6
+    assert np.isfinite(result2.metrics['ate_rmse_m'])
