@@ -35,6 +35,7 @@ Ground truth (scoring only) is collected in the same pass: ``ground_truth.topic`
 from __future__ import annotations
 
 import math
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -458,6 +459,10 @@ class _Progress:
             self.shown = False
 
 
+def _counter_text(counts: dict[str, int]) -> str:
+    return ', '.join(f'{k} {v}' for k, v in counts.items())
+
+
 def _rejection_reason(err: MeasurementError) -> str:
     if isinstance(err, NonFiniteError):
         return 'NaN/Inf'
@@ -681,13 +686,27 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
             else:
                 non_finite += 1
         t_estimate += clock() - c1
-    finally:
+    except BaseException:
         bar.clear()
         if output is not None:
-            c0 = clock()
-            output.close()
-            t_write += clock() - c0
+            # A replay that failed leaves no half-written bag behind (the directory is ours).
+            try:
+                output.close()
+            finally:
+                shutil.rmtree(output.writer.path, ignore_errors=True)
+        raise
+    bar.clear()
+    if output is not None:
+        c0 = clock()
+        output.close()
+        t_write += clock() - c0
     loop_s = clock() - loop0
+    late = sum(pipeline.stats.late.values())
+    if late:
+        emit('warn', f'{late} sample(s) arrived later than time.tolerance '
+                     f'({pipeline.tolerance * 1e3:.1f} ms) behind newer ones and were dropped '
+                     f'({_counter_text(pipeline.stats.late)}); if the bag was recorded with '
+                     'that much transport latency, raise time.tolerance')
     if non_finite:
         emit('warn', f'{non_finite} estimate(s) held NaN/Inf and were neither written nor '
                      'scored')

@@ -109,11 +109,13 @@ def test_joint_order_and_extra_joints_do_not_matter(tmp_path, talos, talos_confi
 def test_missing_joint_is_one_clear_error(tmp_path, talos, talos_config):
     names = [n for n in talos.joint_names if n not in ('leg_left_4_joint', 'arm_right_2_joint')]
     bag = write_standing_bag(tmp_path / 'b', talos, duration=0.2, joint_names=names)
+    out = tmp_path / 'out'
     with pytest.raises(BagError) as err:
-        _replay(bag, talos, talos_config)
+        _replay(bag, talos, talos_config, out_bag=out)
     text = str(err.value)
     assert '\n' not in text and JOINT_TOPIC in text
     assert 'leg_left_4_joint' in text and 'arm_right_2_joint' in text
+    assert not out.exists()        # no half-written output left behind
 
 
 @pytest.mark.parametrize('topic', [IMU_TOPIC, JOINT_TOPIC])
@@ -206,6 +208,7 @@ def test_late_and_duplicate_stamps_are_counted(tmp_path, talos, talos_config):
     result, est = _replay(bag, talos, talos_config)
     assert result.pipeline.duplicate['joints'] == 1
     assert result.pipeline.late['imu'] == 1
+    assert any('raise time.tolerance' in msg for _, msg in result.warnings)
     stamps = [t for _, t in est.calls]
     assert stamps == sorted(stamps)
 
