@@ -168,7 +168,9 @@ def format_table(result: ReplayResult) -> str:
         ('per-tick compute median / p99', f'{_num(tim["tick_median_us"], ".1f")} / '
                                           f'{_num(tim["tick_p99_us"], ".1f", " us")}'),
         ('speed', f'{tim["bag_duration_s"]:.2f} s of bag in {tim["wall_s"]:.2f} s = '
-                  f'{_num(tim["realtime_factor"], ".1f", "x real time")}'),
+                  f'{_num(tim["realtime_factor"], ".1f", "x real time")} '
+                  f'(CPU time {tim["cpu_s"]:.2f} s: '
+                  f'{_num(tim["realtime_factor_cpu"], ".1f", "x")})'),
         ('wall time by stage', ', '.join(f'{k} {v:.2f} s'
                                          for k, v in tim['stages_s'].items())),
     ]

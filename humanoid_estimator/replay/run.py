@@ -165,6 +165,8 @@ class Timing:
         tick_ns: Estimator work per IMU tick [ns]: propagation, the joint and wrench updates
             applied at that tick, and building the estimate.
         wall_s: Wall time of the whole replay, bag I/O and output included [s].
+        cpu_s: CPU time of the process over the replay [s] (less sensitive than wall time to
+            other processes sharing the machine).
         bag_duration_s: Log-time span of the bag [s].
         stages: Wall time per stage [s]: read (bag I/O), decode (CDR), convert, estimate
             (pipeline and estimator), write (output bag), setup (model, estimator).
@@ -173,6 +175,7 @@ class Timing:
 
     tick_ns: np.ndarray
     wall_s: float
+    cpu_s: float
     bag_duration_s: float
     stages: dict[str, float]
 
@@ -185,10 +188,12 @@ class Timing:
                   'tick_max_us': float(np.max(ticks))} if ticks.size else
                  {'tick_median_us': None, 'tick_p99_us': None, 'tick_mean_us': None,
                   'tick_max_us': None})
-        return {**stats, 'ticks': int(ticks.size), 'wall_s': self.wall_s,
+        return {**stats, 'ticks': int(ticks.size), 'wall_s': self.wall_s, 'cpu_s': self.cpu_s,
                 'bag_duration_s': self.bag_duration_s,
                 'realtime_factor': (self.bag_duration_s / self.wall_s
                                     if self.wall_s > 0 else None),
+                'realtime_factor_cpu': (self.bag_duration_s / self.cpu_s
+                                        if self.cpu_s > 0 else None),
                 'stages_s': dict(self.stages)}
 
 
@@ -530,6 +535,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
 
     """
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     bag = Path(bag_path)
     events: list[tuple[str, str]] = []
 
@@ -738,7 +744,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     stages = {'setup': setup_s, 'read': loop_s - t_decode - t_convert - t_estimate - t_write,
               'decode': t_decode, 'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
               'score': wall - setup_s - loop_s}
-    timing = Timing(np.asarray(timed.ticks, dtype=float), wall, summary.duration_s, stages)
+    timing = Timing(np.asarray(timed.ticks, dtype=float), wall, time.process_time() - cpu0,
+                    summary.duration_s, stages)
     return ReplayResult(
         bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,
         pipeline=pipeline.stats, estimator_stats=inner.stats, timing=timing,
