@@ -115,7 +115,8 @@ def format_table(result: ReplayResult) -> str:
             ('final yaw error', _num(m['final_yaw_error_deg'], '+.3f', ' deg')),
             ('base linear velocity RMSE', _num(m['linear_velocity_rmse_mps'], '.4f', ' m/s')),
         ]
-        for key, label in (('pose', 'pose'), ('velocity', 'velocity')):
+        for key, label in (('pose', 'pose'), ('position', '  position block'),
+                           ('orientation', '  orientation block'), ('velocity', 'velocity')):
             n = nees[key]
             band = n['band']
             band_text = (f'[{band[0]:.2f}, {band[1]:.2f}]' if band else 'n/a')

@@ -411,9 +411,10 @@ def evaluate(est: Estimates, truth: Truth, max_gap: float = 0.1) -> dict[str, ob
         ``ate_rmse_m``, ``final_vertical_error_m`` (estimate minus truth), ``roll_rmse_deg``,
         ``pitch_rmse_deg``, ``tilt_rmse_deg`` (angle between gravity directions),
         ``yaw_rmse_deg``, ``final_yaw_error_deg``, ``linear_velocity_rmse_mps`` (3D, base
-        frame), ``angular_velocity_rmse_radps``, ``nees`` (``pose``, ``velocity``: see
-        :func:`nees_summary`), ``contacts`` and ``bias`` (final bias errors, when the bag has
-        true biases).
+        frame), ``angular_velocity_rmse_radps``, ``nees`` (``pose`` 6 dof, ``velocity`` 3 dof,
+        and the pose's ``position`` and ``orientation`` blocks, 3 dof each: see
+        :func:`nees_summary`), ``contacts`` (see :func:`contact_agreement`) and ``bias``
+        (final bias errors, when the bag has true biases).
 
     Raises:
         ValueError: No estimate stamp is covered by the truth.
@@ -446,6 +447,11 @@ def evaluate(est: Estimates, truth: Truth, max_gap: float = 0.1) -> dict[str, ob
         'nees': {
             'pose': nees_summary(nees_values(s.pose_error, s.pose_covariance), 6),
             'velocity': nees_summary(nees_values(s.velocity_error, s.velocity_covariance), 3),
+            # Blocks of the pose, to tell which part is (in)consistent.
+            'position': nees_summary(nees_values(s.pose_error[:, :3],
+                                                 s.pose_covariance[:, :3, :3]), 3),
+            'orientation': nees_summary(nees_values(s.pose_error[:, 3:],
+                                                    s.pose_covariance[:, 3:, 3:]), 3),
         },
         'contacts': contact_agreement(est, truth),
     }

@@ -141,6 +141,8 @@ def test_consistent_gaussian_errors_give_nees_near_dof():
     assert vel['mean'] == pytest.approx(3.0, rel=0.05)
     assert pose['verdict'] == 'consistent' and vel['verdict'] == 'consistent'
     assert pose['band'][0] < 6.0 < pose['band'][1]
+    assert m['nees']['position']['mean'] == pytest.approx(3.0, rel=0.06)
+    assert m['nees']['orientation']['mean'] == pytest.approx(3.0, rel=0.06)
 
 
 def test_too_large_covariance_is_flagged_under_confident():
