@@ -6,6 +6,11 @@ Examples (the sample bags; each is regenerated bit for bit)::
     humanoid-estimator-sim sway --seed 2 --out bags/sway
     humanoid-estimator-sim turn --turn-angle 45 --seed 3 --out out/turn
 
+``--check`` regenerates into a temporary directory and compares the files byte for byte with
+the existing bag at ``--out`` (exit status 1 when they differ)::
+
+    humanoid-estimator-sim walk --seed 1 --out bags/walk --check
+
 Prints one summary line (distance, fall, tracking error, stance-foot slip, timings) on stdout.
 An invalid option or model problem prints one line ``humanoid-estimator-sim: error: ...`` on
 stderr and exits with status 2.
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import tempfile
 from dataclasses import fields
 from pathlib import Path
 
@@ -53,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', type=Path, required=True, help='output bag directory (must not '
                    'exist)')
     p.add_argument('--seed', type=int, default=1, help='seed of the sensor noise (default 1)')
+    p.add_argument('--check', action='store_true',
+                   help='regenerate and compare byte for byte with the existing bag at --out')
     p.add_argument('--config', type=Path, default=None,
                    help='ROS 2 parameter file (URDF, frames, topics; default config/talos.yaml)')
     g = p.add_argument_group('motion')
@@ -114,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
     from humanoid_estimator.sim.scenarios import ScenarioOptions
     from humanoid_estimator.sim.sensors import SensorNoise
 
-    if args.out.exists():
+    if args.check and not args.out.is_dir():
+        raise EstimatorError(f'--check: no bag at {args.out} to compare with')
+    if args.out.exists() and not args.check:
         raise EstimatorError(f'output bag {args.out} exists already')
     for name in ('mass_scale', 'friction'):
         value = getattr(args, name)
@@ -137,8 +147,12 @@ def run(args: argparse.Namespace) -> int:
     result = run_scenario(robot, args.scenario, options,
                           SimOptions(mass_scale=args.mass_scale, friction=args.friction),
                           noise, args.seed)
-    count = record(result, args.out, robot, config, noise, args.start_time, args.truth_rate,
-                   quantise_truth=not args.no_noise)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / args.out.name if args.check else args.out
+        count = record(result, out, robot, config, noise, args.start_time, args.truth_rate,
+                       quantise_truth=not args.no_noise)
+        if args.check:
+            return _compare(out, args.out)
     m = evaluate(robot, result.plan, result.log)
     timing = ' '.join(f'{k} {v:.1f} s' for k, v in result.timing.items())
     print(f'{args.scenario}: {result.log.n * result.log.dt:.1f} s simulated, {count} messages '
@@ -146,6 +160,21 @@ def run(args: argparse.Namespace) -> int:
           f'fell {m.fell}, base error {1e3 * m.base_error:.1f} mm, stance slip '
           f'{1e3 * m.slip:.2f} mm; {timing}')
     return 0 if not m.fell else 1
+
+
+def _compare(new: Path, old: Path) -> int:
+    """Print whether two bag directories hold identical files; return 0 if they do, else 1."""
+    names = sorted(p.name for p in new.iterdir())
+    old_names = sorted(p.name for p in old.iterdir())
+    if names != old_names:
+        print(f'{old}: files differ from a regenerated bag ({old_names} vs {names})')
+        return 1
+    for name in names:
+        if (new / name).read_bytes() != (old / name).read_bytes():
+            print(f'{old}: {name} differs from a regenerated bag')
+            return 1
+    print(f'{old}: identical to a regenerated bag ({", ".join(names)})')
+    return 0
 
 
 if __name__ == '__main__':

@@ -60,7 +60,7 @@ def run_scenario(robot: RobotModel, scenario: str, options: ScenarioOptions | No
     noise.validate()
     sim = SimModel(robot, sim_options)
     ref, q0 = build_reference(robot, scenario, options, sim_options.timestep)
-    plan = solve_joint_plan(robot, ref, q0)
+    plan = solve_joint_plan(robot, ref, q0, mass_scale=sim_options.mass_scale)
     timing['plan'] = time.perf_counter() - start
     start = time.perf_counter()
     log = simulate(sim, plan)

@@ -33,7 +33,8 @@ class ScenarioOptions:
         step_height: Swing-foot clearance [m].
         rest_start: Time at rest at the start [s].
         rest_end: Time at rest at the end [s].
-        duration: Duration of the motion between the rests [s] (stand, sway).
+        duration: Duration of the motion between the rests [s] (stand, sway); the default
+            makes them 10 s long.
         sway_amplitude: Lateral CoM sway amplitude [m] (sway).
         squat_depth: CoM lowering of each squat [m] (sway).
         arm_amplitude: Shoulder swing amplitude of the arm waving [rad] (sway).
@@ -48,7 +49,7 @@ class ScenarioOptions:
     step_height: float = 0.05
     rest_start: float = 1.0
     rest_end: float = 0.5
-    duration: float = 8.0
+    duration: float = 8.5
     sway_amplitude: float = 0.05
     squat_depth: float = 0.06
     arm_amplitude: float = 0.5

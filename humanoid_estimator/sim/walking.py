@@ -233,7 +233,8 @@ class JointPlan:
 
 
 def solve_joint_plan(robot: RobotModel, ref: Reference, q0: np.ndarray,
-                     progress: Callable[[int], None] | None = None) -> JointPlan:
+                     progress: Callable[[int], None] | None = None,
+                     mass_scale: float = 1.0) -> JointPlan:
     """Solve IK at every sample, differentiate, and compute the ID feedforward.
 
     Args:
@@ -241,6 +242,8 @@ def solve_joint_plan(robot: RobotModel, ref: Reference, q0: np.ndarray,
         ref: Task-space reference.
         q0: Initial guess of the first sample (nq).
         progress: Called with the sample index every 1000 samples.
+        mass_scale: Scale of the simulated robot's masses and inertias: the robot's own
+            controller knows its body (only the estimator keeps the URDF).
 
     Returns:
         The joint plan.
@@ -267,12 +270,13 @@ def solve_joint_plan(robot: RobotModel, ref: Reference, q0: np.ndarray,
     v[1:-1] = 0.5 * (dq[:-1] + dq[1:])
     a = np.zeros((n, robot.nv))
     a[1:-1] = (dq[1:] - dq[:-1]) / dt
-    tau, wrench = feedforward(robot, qs, v, a, ref.support)
+    tau, wrench = feedforward(robot, qs, v, a, ref.support, mass_scale)
     return JointPlan(dt, qs, v, a, tau, wrench, ref)
 
 
 def feedforward(robot: RobotModel, q: np.ndarray, v: np.ndarray, a: np.ndarray,
-                support: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+                support: dict[str, np.ndarray], mass_scale: float = 1.0
+                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Return inverse-dynamics torques with the contact wrench split between the feet.
 
     The floating-base rows of M a + h = S^T tau + sum J_f^T w_f fix the total contact wrench;
@@ -285,12 +289,19 @@ def feedforward(robot: RobotModel, q: np.ndarray, v: np.ndarray, a: np.ndarray,
         v: Velocities (N, nv).
         a: Accelerations (N, nv).
         support: Support fraction per foot {foot: (N,)}.
+        mass_scale: Factor on every link mass and inertia of the model used.
 
     Returns:
         Joint torques (N, nj) [N m] and sole wrenches {foot: (N, 6)} in the sole frames.
 
     """
-    model, data = robot.model, robot.create_data()
+    model = robot.model
+    if mass_scale != 1.0:
+        model = model.copy()
+        for i, inertia in enumerate(model.inertias):
+            model.inertias[i] = pin.Inertia(inertia.mass * mass_scale, inertia.lever,
+                                            inertia.inertia * mass_scale)
+    data = model.createData()
     n = len(q)
     tau = np.empty((n, robot.nj))
     wrench = {f: np.zeros((n, 6)) for f in FEET}

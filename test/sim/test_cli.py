@@ -41,3 +41,13 @@ def test_bad_config_and_existing_output(tmp_path, capsys):
     assert 'none.yaml' in line
     line = _one_line_error(capsys, ['stand', '--out', str(tmp_path)])
     assert 'exists already' in line
+
+
+def test_check_compares_with_a_regenerated_bag(tmp_path, capsys):
+    out = tmp_path / 'bag'
+    argv = ['stand', '--duration', '0.5', '--rest-end', '0', '--out', str(out)]
+    assert main([*argv, '--seed', '4']) == 0
+    assert main([*argv, '--seed', '4', '--check']) == 0
+    assert 'identical' in capsys.readouterr().out
+    assert main([*argv, '--seed', '5', '--check']) == 1
+    assert 'differs' in capsys.readouterr().out

@@ -29,9 +29,19 @@ def test_sizes_and_mass(sim, talos):
     assert sorted(colliding) == sorted([*sim.sole_geoms.values(), sim.floor_geom])
 
 
-def test_mass_scale(talos):
+def test_mass_scale(talos, sim):
     scaled = SimModel(talos, SimOptions(mass_scale=1.1))
     assert scaled.mass == pytest.approx(1.1 * talos.mass, rel=1e-12)
+    q, v = _random_state(talos, np.random.default_rng(11))
+    mats = []
+    for model in (sim.model, scaled.model):
+        data = mujoco.MjData(model)
+        sim.set_state(data, q, v)
+        mujoco.mj_forward(model, data)
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        mats.append(full)
+    np.testing.assert_allclose(mats[1], 1.1 * mats[0], rtol=1e-12, atol=1e-12)
 
 
 def test_state_conversion_round_trip(sim, talos):
