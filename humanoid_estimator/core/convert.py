@@ -6,6 +6,7 @@ they accept rclpy messages and rosbags' deserialised messages alike and import n
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,7 +38,7 @@ def _vec3(v: Any) -> np.ndarray:
 
 def _finite(name: str, *arrays: np.ndarray) -> None:
     for arr in arrays:
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():   # the method form is twice as fast on 3-vectors
             raise NonFiniteError(f'{name} holds NaN or Inf')
 
 
@@ -54,7 +55,7 @@ def imu_sample(msg: Any, saturation_gyro: float = np.inf,
     gyro = _vec3(msg.angular_velocity)
     accel = _vec3(msg.linear_acceleration)
     _finite('Imu', gyro, accel)
-    if np.max(np.abs(gyro)) >= saturation_gyro or np.max(np.abs(accel)) >= saturation_accel:
+    if np.abs(gyro).max() >= saturation_gyro or np.abs(accel).max() >= saturation_accel:
         raise MeasurementError('Imu saturated')
     return ImuSample(t, gyro, accel)
 
@@ -144,7 +145,7 @@ class WrenchConverter:
         force = _vec3(msg.wrench.force)
         torque = _vec3(msg.wrench.torque)
         _finite('WrenchStamped', force, torque)
-        if np.linalg.norm(force) > self.max_force:
+        if math.sqrt(force @ force) > self.max_force:
             raise MeasurementError(f'{self.foot} foot force beyond {self.max_force:g} N')
         frame = msg.header.frame_id or self.sole_frame
         if frame != self.sole_frame:
