@@ -158,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     print(f'{args.scenario}: {result.log.n * result.log.dt:.1f} s simulated, {count} messages '
           f'-> {args.out}; distance {m.distance:.3f} m, yaw {math.degrees(m.yaw):.1f} deg, '
           f'fell {m.fell}, base error {1e3 * m.base_error:.1f} mm, stance slip '
-          f'{1e3 * m.slip:.2f} mm; {timing}')
+          f'{1e3 * m.slip:.2f} mm, peak torque {100 * m.effort_ratio:.0f} % of the URDF '
+          f'limit, joint-limit excess {m.position_excess:.3f} rad; {timing}')
     return 0 if not m.fell else 1
 
 

@@ -26,7 +26,11 @@ class RunMetrics:
         base_error: Largest distance of the base from its planned position [m].
         slip: Largest horizontal drift of a sole while it is a loaded stance foot [m].
         slip_yaw: Largest yaw drift of a sole while it is a loaded stance foot [rad].
-        min_normal: Smallest total normal force over the run / (m g) [-].
+        min_normal: Smallest total normal force over the run / (m g) [-], m the URDF mass.
+        position_excess: Largest excursion of a joint beyond its URDF position limits [rad]
+            (MuJoCo's limits are disabled, so 0 means the motion respected them).
+        effort_ratio: Largest |applied torque| / URDF effort limit over all joints [-]
+            (above 1: the motion needs more torque than the real actuator has).
 
     """
 
@@ -37,6 +41,8 @@ class RunMetrics:
     slip: float
     slip_yaw: float
     min_normal: float
+    position_excess: float
+    effort_ratio: float
 
 
 def _yaw(rot: np.ndarray) -> float:
@@ -78,8 +84,13 @@ def evaluate(robot: RobotModel, plan: JointPlan, log: SimLog) -> RunMetrics:
     r0 = robot.base_placement(log.q[0]).rotation
     r1 = robot.base_placement(log.q[-1]).rotation
     total = sum(log.normal[f] for f in FEET)
+    joints = log.q[:, 7:]
+    excess = np.maximum(joints - model.upperPositionLimit[7:],
+                        model.lowerPositionLimit[7:] - joints)
+    effort = np.abs(log.tau) / model.effortLimit[6:]
     return RunMetrics(
         distance=float(np.linalg.norm(base[-1, :2] - base[0, :2])),
         yaw=float(np.angle(np.exp(1j * (_yaw(r1) - _yaw(r0))))),
         fell=fell, base_error=base_error, slip=slip, slip_yaw=slip_yaw,
-        min_normal=float(np.min(total[10:]) / (robot.mass * robot.gravity)))
+        min_normal=float(np.min(total[10:]) / (robot.mass * robot.gravity)),
+        position_excess=float(max(np.max(excess), 0.0)), effort_ratio=float(np.max(effort)))

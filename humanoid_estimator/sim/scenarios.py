@@ -146,7 +146,7 @@ def _in_place(robot: RobotModel, start: _Start, opts: ScenarioOptions, dt: float
             posture[f'arm_{side}_4_joint'] = posture[f'arm_{side}_4_joint'] - 0.5 * bend
             posture[f'arm_{side}_2_joint'] = posture[f'arm_{side}_2_joint'] + sign * 0.3 * (
                 opts.arm_amplitude * env)
-        posture['head_1_joint'] = posture['head_1_joint'] + 0.3 * env * np.sin(
+        posture['head_1_joint'] = posture['head_1_joint'] + 0.2 * env * np.sin(
             2.0 * np.pi * tm / 3.0)
         posture['torso_1_joint'] = posture['torso_1_joint'] + 0.15 * env * np.sin(
             2.0 * np.pi * tm / 5.0)

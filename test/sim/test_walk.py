@@ -23,6 +23,17 @@ def test_walk_advances_without_falling_or_slipping(talos, walk):
     assert m.slip <= 2.0e-3
     assert m.base_error <= 6.0e-3
     assert abs(m.yaw) < 0.01
+    assert m.effort_ratio < 1.0           # within Talos' actuator limits
+    assert m.position_excess < 1e-3       # within the joint limits (up to tracking error)
+
+
+def test_sway_stays_in_place(talos, sway_run):
+    m = evaluate(talos, sway_run.plan, sway_run.log)
+    assert not m.fell
+    assert m.base_error < 2e-3 and m.slip < 1e-3 and m.distance < 2e-3
+    assert m.effort_ratio < 1.0 and m.position_excess < 1e-3
+    # It moves: the CoM sways and squats.
+    assert np.ptp(sway_run.log.q[:, 2]) > 0.01
 
 
 def test_walk_starts_at_rest(talos, walk):
