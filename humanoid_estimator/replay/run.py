@@ -80,7 +80,7 @@ BIAS_PERIOD = 0.01   # [s] between estimated-bias messages
 
 EventSink = Callable[[str, str], None]
 
-# Topic roles in the read loop.
+# Topic roles in the read loop (inputs first, then the ground truth: role >= _TRUTH).
 _IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
 
 
@@ -506,6 +506,144 @@ def _check_topics(bag: Path, summary: BagSummary, config: Config,
     return feet
 
 
+class _Gaps:
+    """Track the interval between samples of each stream; record gaps over the timeout."""
+
+    def __init__(self, streams: tuple[str, ...], timeout: float, emit: EventSink):
+        self.timeout = timeout
+        self.emit = emit
+        self.last: dict[str, float] = {}
+        self.longest: dict[str, float] = dict.fromkeys(streams, 0.0)
+        self.gaps: list[Gap] = []
+
+    def see(self, stream: str, t: float) -> None:
+        prev = self.last.get(stream)
+        if prev is None:
+            self.last[stream] = t
+            return
+        if t <= prev:
+            return              # out of order: the pipeline counts it
+        dt = t - prev
+        if dt > self.longest[stream]:
+            self.longest[stream] = dt
+        if dt > self.timeout:
+            self.gaps.append(Gap(stream, prev, dt))
+            self.emit('warn', f'{stream} stream silent for {dt:.3f} s from t={prev:.3f} s')
+        self.last[stream] = t
+
+    def finish(self, streams: tuple[str, ...], est: Estimates) -> None:
+        """Record streams that stopped before the end; fill every gap's covariance growth."""
+        end = max(self.last.values()) if self.last else 0.0
+        for stream in streams:
+            last = self.last.get(stream)
+            if last is None:
+                self.emit('warn', f'{stream} stream had no usable sample')
+            elif end - last > self.timeout:
+                self.gaps.append(Gap(stream, last, end - last, resumed=False))
+                self.emit('warn', f'{stream} stream stopped at t={last:.3f} s, '
+                                  f'{end - last:.3f} s before the end of the bag')
+        for gap in self.gaps:
+            _gap_covariance(gap, est)
+
+
+class _Converter:
+    """Turn decoded input messages into samples; count and report the ones rejected."""
+
+    def __init__(self, bag: Path, config: Config, robot: RobotModel, pipeline: Pipeline,
+                 emit: EventSink):
+        self.bag = bag
+        self.robot = robot
+        self.pipeline = pipeline
+        self.emit = emit
+        self.joints = JointStateConverter(robot)
+        self.wrenches = {foot: WrenchConverter(robot, foot, config['feet.max_force'])
+                         for foot in FEET}
+        self.sat_gyro = config['imu.saturation_gyro']
+        self.sat_accel = config['imu.saturation_accel']
+        self.frame_warned = False
+        self.reported: set[tuple[str, str]] = set()
+
+    def __call__(self, topic: str, stream: str, msg: Any, log_time: int) -> Any:
+        """Return the sample of ``msg`` on ``stream``, or None when it was rejected (counted).
+
+        Raises:
+            BagError: A JointState lacks a configured joint.
+
+        """
+        try:
+            if stream == 'imu':
+                sample = imu_sample(msg, self.sat_gyro, self.sat_accel)
+                if not self.frame_warned and msg.header.frame_id not in (
+                        '', self.robot.imu_frame):
+                    self.frame_warned = True
+                    self.emit('warn', f'{topic}: header.frame_id {msg.header.frame_id!r} is '
+                                      f'not the configured IMU frame {self.robot.imu_frame!r} '
+                                      '(imu.frame); using the configured frame')
+                return sample
+            if stream == 'joints':
+                try:
+                    return self.joints(msg)
+                except JointNameError as err:
+                    self._missing_joints(topic, msg, err)
+                    raise
+            return self.wrenches[stream](msg)
+        except MeasurementError as err:
+            reason = _rejection_reason(err)
+            self.pipeline.count_rejection(stream, reason)
+            if (stream, reason) not in self.reported:
+                self.reported.add((stream, reason))
+                self.emit('warn', f'{topic}: message rejected ({reason}) at log time '
+                                  f'{log_time * 1e-9:.3f} s; further ones are counted')
+            return None
+
+    def _missing_joints(self, topic: str, msg: Any, err: JointNameError) -> None:
+        names = set(msg.name)
+        missing = [j for j in self.robot.joint_names if j not in names]
+        if missing:
+            shown = ', '.join(missing[:8]) + (
+                f' ... ({len(missing)} in all)' if len(missing) > 8 else '')
+            raise BagError(f'bag {self.bag}: {topic} message at t='
+                           f'{stamp_to_sec(msg.header.stamp):.3f} s lacks configured '
+                           f'joint(s): {shown}') from err
+
+
+class _Sink:
+    """Keep the estimates and write them to the output bag; drop (and count) non-finite ones."""
+
+    def __init__(self, log: _EstimateLog, output: _OutputBag | None):
+        self.log = log
+        self.output = output
+        self.non_finite = 0
+
+    def __call__(self, states: list[BaseState]) -> None:
+        for s in states:
+            if self.log.append(s):
+                if self.output is not None:
+                    self.output.write(s)
+            else:
+                self.non_finite += 1
+
+
+def _roles(config: Config, summary: BagSummary, feet: dict[str, str]
+           ) -> dict[str, tuple[int, str]]:
+    """Return topic -> (role, stream or foot) of every topic the replay reads."""
+    roles = {config['imu.topic']: (_IMU, 'imu'),
+             config['joint_states.topic']: (_JOINTS, 'joints')}
+    for foot, topic in feet.items():
+        roles[topic] = (_WRENCH, foot)
+    topics = summary.topics
+    gt_topic = config['ground_truth.topic']
+    if gt_topic in topics and topics[gt_topic][0] == bags.ODOMETRY:
+        roles[gt_topic] = (_TRUTH, '')
+    for foot in FEET:
+        topic = bags.TRUE_CONTACT_TOPIC.format(foot=foot)
+        if topic in topics and topics[topic][0] == bags.BOOL:
+            roles[topic] = (_CONTACT, foot)
+    if bags.TRUE_IMU_BIAS_TOPIC in topics and topics[bags.TRUE_IMU_BIAS_TOPIC][0] == bags.IMU:
+        roles[bags.TRUE_IMU_BIAS_TOPIC] = (_BIAS, '')
+    return roles
+
+
 def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = 'ins', *,
             robot: RobotModel | None = None, out_bag: str | Path | None = None,
             progress: bool = False, on_event: EventSink | None = None,
@@ -534,11 +672,11 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         ModelError: The robot model cannot be built.
 
     """
-    wall0 = time.perf_counter()
+    clock = time.perf_counter
+    wall0 = clock()
     cpu0 = time.process_time()
     bag = Path(bag_path)
     events: list[tuple[str, str]] = []
-
     bars: list[_Progress] = []
 
     def emit(level: str, message: str) -> None:
@@ -559,52 +697,27 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     timed = _TimedEstimator(inner)
     streams = ('imu', 'joints', *feet)
     pipeline = Pipeline(timed, config, streams=streams, on_event=emit)
-
-    imu_topic = config['imu.topic']
-    joint_topic = config['joint_states.topic']
-    roles: dict[str, tuple[int, Any]] = {imu_topic: (_IMU, None), joint_topic: (_JOINTS, None)}
-    for foot, topic in feet.items():
-        roles[topic] = (_WRENCH, WrenchConverter(robot, foot, config['feet.max_force']))
+    roles = _roles(config, summary, feet)
+    convert = _Converter(bag, config, robot, pipeline, emit)
     truth_rec = TruthRecorder()
-    gt_topic = config['ground_truth.topic']
-    if gt_topic in summary.topics and summary.topics[gt_topic][0] == bags.ODOMETRY:
-        roles[gt_topic] = (_TRUTH, None)
-    for foot in FEET:
-        topic = bags.TRUE_CONTACT_TOPIC.format(foot=foot)
-        if topic in summary.topics and summary.topics[topic][0] == bags.BOOL:
-            roles[topic] = (_CONTACT, foot)
-    if (bags.TRUE_IMU_BIAS_TOPIC in summary.topics
-            and summary.topics[bags.TRUE_IMU_BIAS_TOPIC][0] == bags.IMU):
-        roles[bags.TRUE_IMU_BIAS_TOPIC] = (_BIAS, None)
-    total = sum(summary.topics[t][1] for t in roles)
-
-    joints = JointStateConverter(robot)
-    sat_gyro = config['imu.saturation_gyro']
-    sat_accel = config['imu.saturation_accel']
-    imu_frame = robot.imu_frame
-    timeout = float(config['time.stream_timeout'])
-    log = _EstimateLog(summary.topics[imu_topic][1] + 16, FEET)
+    gaps = _Gaps(streams, float(config['time.stream_timeout']), emit)
+    log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET)
     output = _OutputBag(Path(out_bag), config, robot) if out_bag is not None else None
-    bar = _Progress(total, progress, f'replay {bag.name}', summary.duration_s)
+    sink = _Sink(log, output)
+    bar = _Progress(sum(summary.topics[t][1] for t in roles), progress, f'replay {bag.name}',
+                    summary.duration_s)
     bars.append(bar)
-    last_t: dict[str, float] = {}
-    longest: dict[str, float] = dict.fromkeys(streams, 0.0)
-    gaps: list[Gap] = []
-    reported: set[tuple[str, str]] = set()
-    frame_warned = False
-    non_finite = 0
-    clock = time.perf_counter
-    t_decode = t_convert = t_estimate = t_write = 0.0
     decoders: dict[int, Callable[[Any], Any]] = {
         _IMU: cdr.decode_imu, _JOINTS: cdr.JointStateDecoder(), _WRENCH: cdr.decode_wrench,
         _TRUTH: cdr.decode_odometry, _CONTACT: cdr.decode_bool, _BIAS: cdr.decode_imu}
+    t_decode = t_convert = t_estimate = t_write = 0.0
     count = 0
     setup_s = clock() - wall0
     loop0 = clock()
     try:
         for topic, msgtype, log_time, data in bags.read_messages(bag, roles, raw=roles):
             count += 1
-            role, extra = roles[topic]
+            role, stream = roles[topic]
             c0 = clock()
             try:
                 msg = decoders[role](data)
@@ -612,86 +725,35 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                 msg = _slow_decode(bag, topic, msgtype, role, data)
             c1 = clock()
             t_decode += c1 - c0
-            c0 = c1
-            try:
-                if role == _IMU:
-                    stream = 'imu'
-                    sample: Any = imu_sample(msg, sat_gyro, sat_accel)
-                    if not frame_warned and msg.header.frame_id not in ('', imu_frame):
-                        frame_warned = True
-                        emit('warn', f'{topic}: header.frame_id {msg.header.frame_id!r} is '
-                                     f'not the configured IMU frame {imu_frame!r} (imu.frame); '
-                                     'using the configured frame')
-                elif role == _JOINTS:
-                    stream = 'joints'
-                    try:
-                        sample = joints(msg)
-                    except JointNameError as err:
-                        names = set(msg.name)
-                        missing = [j for j in robot.joint_names if j not in names]
-                        if missing:
-                            shown = ', '.join(missing[:8]) + (
-                                f' ... ({len(missing)} in all)' if len(missing) > 8 else '')
-                            raise BagError(
-                                f'bag {bag}: {topic} message at t='
-                                f'{stamp_to_sec(msg.header.stamp):.3f} s lacks configured '
-                                f'joint(s): {shown}') from err
-                        raise
-                elif role == _WRENCH:
-                    stream = extra.foot
-                    sample = extra(msg)
+            if role >= _TRUTH:
+                if role == _TRUTH:
+                    truth_rec.add_odometry_values(*msg)
+                elif role == _CONTACT:
+                    truth_rec.add_contact(stream, log_time, msg)
                 else:
-                    if role == _TRUTH:
-                        truth_rec.add_odometry_values(*msg)
-                    elif role == _CONTACT:
-                        truth_rec.add_contact(extra, log_time, msg)
-                    else:
-                        truth_rec.add_bias(msg)
-                    t_convert += clock() - c0
-                    continue
-            except MeasurementError as err:
-                reason = _rejection_reason(err)
-                pipeline.count_rejection(stream, reason)
-                if (stream, reason) not in reported:
-                    reported.add((stream, reason))
-                    emit('warn', f'{topic}: message rejected ({reason}) at log time '
-                                 f'{log_time * 1e-9:.3f} s; further ones are counted')
-                t_convert += clock() - c0
+                    truth_rec.add_bias(msg)
+                t_convert += clock() - c1
                 continue
-            c1 = clock()
-            t_convert += c1 - c0
-            t = sample.t
-            prev = last_t.get(stream)
-            if prev is not None and t > prev:
-                dt = t - prev
-                if dt > longest[stream]:
-                    longest[stream] = dt
-                if dt > timeout:
-                    gaps.append(Gap(stream, prev, dt))
-                    emit('warn', f'{stream} stream silent for {dt:.3f} s from t={prev:.3f} s')
-            if prev is None or t > prev:
-                last_t[stream] = t
-            states = pipeline.push(sample)
+            sample = convert(topic, stream, msg, log_time)
             c2 = clock()
-            t_estimate += c2 - c1
+            t_convert += c2 - c1
+            if sample is None:
+                continue
+            gaps.see(stream, sample.t)
+            states = pipeline.push(sample)
+            c3 = clock()
+            t_estimate += c3 - c2
             if states:
-                for s in states:
-                    if log.append(s):
-                        if output is not None:
-                            output.write(s)
-                    else:
-                        non_finite += 1
-                t_write += clock() - c2
+                sink(states)
+                t_write += clock() - c3
             if count & 511 == 0 or bar.t0 is None:
-                bar.update(count, t)
+                bar.update(count, sample.t)
+        c0 = clock()
+        states = pipeline.flush()
         c1 = clock()
-        for s in pipeline.flush():
-            if log.append(s):
-                if output is not None:
-                    output.write(s)
-            else:
-                non_finite += 1
-        t_estimate += clock() - c1
+        sink(states)
+        t_estimate += c1 - c0
+        t_write += clock() - c1
     except BaseException:
         bar.clear()
         if output is not None:
@@ -713,22 +775,12 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                      f'({pipeline.tolerance * 1e3:.1f} ms) behind newer ones and were dropped '
                      f'({_counter_text(pipeline.stats.late)}); if the bag was recorded with '
                      'that much transport latency, raise time.tolerance')
-    if non_finite:
-        emit('warn', f'{non_finite} estimate(s) held NaN/Inf and were neither written nor '
-                     'scored')
+    if sink.non_finite:
+        emit('warn', f'{sink.non_finite} estimate(s) held NaN/Inf and were neither written '
+                     'nor scored')
 
     estimates = log.build()
-    end = max(last_t.values()) if last_t else 0.0
-    for stream in streams:
-        if stream in last_t and end - last_t[stream] > timeout:
-            gaps.append(Gap(stream, last_t[stream], end - last_t[stream], resumed=False))
-            emit('warn', f'{stream} stream stopped at t={last_t[stream]:.3f} s, '
-                         f'{end - last_t[stream]:.3f} s before the end of the bag')
-        elif stream not in last_t:
-            emit('warn', f'{stream} stream had no usable sample')
-    for gap in gaps:
-        _gap_covariance(gap, estimates)
-
+    gaps.finish(streams, estimates)
     truth = truth_rec.build()
     metrics = None
     if truth is not None and len(estimates):
@@ -737,7 +789,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         except ValueError as err:
             emit('warn', f'not scored: {err}')
     elif truth is None:
-        emit('info', f'bag {bag} has no ground truth on {gt_topic}: not scored')
+        emit('info', f'bag {bag} has no ground truth on {config["ground_truth.topic"]}: '
+                     'not scored')
     if not len(estimates):
         emit('warn', 'the estimator produced no estimate (it never initialised)')
     wall = clock() - wall0
@@ -749,9 +802,9 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     return ReplayResult(
         bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,
         pipeline=pipeline.stats, estimator_stats=inner.stats, timing=timing,
-        longest_gap=longest, gaps=gaps, warnings=events, streams=streams,
+        longest_gap=gaps.longest, gaps=gaps.gaps, warnings=events, streams=streams,
         out_bag=Path(out_bag) if out_bag is not None else None,
-        non_finite_estimates=non_finite)
+        non_finite_estimates=sink.non_finite)
 
 
 def _slow_decode(bag: Path, topic: str, msgtype: str, role: int, data: Any) -> Any:
