@@ -56,3 +56,17 @@ def test_replay_cli_refuses_existing_output(tmp_path, standing_bag, capsys):
     status = main(['replay', str(standing_bag), '--config', CONFIG,
                    '--out', str(tmp_path / 'exists')])
     assert status == 2 and 'exists already' in capsys.readouterr().err
+
+
+def test_progress_bar_draws_and_clears(standing_bag, capsys):
+    status = main(['replay', str(standing_bag), '--config', CONFIG, '--progress', '--quiet'])
+    assert status == 0
+    captured = capsys.readouterr()
+    assert captured.out == ''
+    assert 'replay stand [' in captured.err and '% ' in captured.err
+    assert captured.err.endswith('\r')          # the bar is wiped at the end
+
+
+def test_no_progress_bar_off_a_terminal(standing_bag, capsys):
+    assert main(['replay', str(standing_bag), '--config', CONFIG, '--quiet']) == 0
+    assert 'replay stand [' not in capsys.readouterr().err
