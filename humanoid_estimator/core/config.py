@@ -141,7 +141,7 @@ SCHEMA: tuple[Param, ...] = (
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
           'whose NIS exceeds the quantile is rejected and counted', 0.5, 1.0),
-    Param('filter.dynamics_model_noise', 1.0, 'Dynamics EKF: generalised-acceleration model '
+    Param('filter.dynamics_model_noise', 0.05, 'Dynamics EKF: generalised-acceleration model '
           'noise [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
     Param('init.position', [0.0, 0.0, 0.0], 'Initial base position in the odom frame [m]; '
           'z < 0 means "from leg kinematics, feet on the ground at z = 0"', length=3),
@@ -149,12 +149,19 @@ SCHEMA: tuple[Param, ...] = (
     Param('init.duration', 0.2, 'Time at rest averaged to initialise tilt and biases [s]',
           0.0, 10.0),
     # --- keys added for the ins estimator (core/ins.py, core/contact.py) ---
-    Param('contact.kinematics_rotation_noise', 2.0e-3, 'Extra noise of the sole orientation '
+    Param('contact.kinematics_rotation_noise', 5.0e-4, 'Extra noise of the sole orientation '
           'from leg kinematics (model error, sole compliance) [rad]', 0.0, 1.0),
     Param('contact.slip_timeout', 0.1, 'Kinematic updates rejected for this long re-anchor the '
           'stance feet at their measured pose (slip) [s]', 0.0, 10.0),
-    Param('init.position_std', 2.0e-3, 'Initial base position standard deviation [m]', 0.0,
-          10.0),
+    Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
+          'the output twist, which fuses the gyro with the rate the stance legs imply '
+          '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),
+    Param('contact.ground_tilt_std', 1.0e-3, 'Flat-ground prior: tilt of a sole at touchdown '
+          '[rad] (gated: a sole on a slope is not forced level); 0 turns it off', 0.0, 1.0),
+    Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
+          'above the initial soles [m]; 0 turns it off', 0.0, 10.0),
+    Param('init.position_std', 1.0e-4, 'Initial base position standard deviation [m] (the '
+          'odom frame is defined by the initial pose)', 0.0, 10.0),
     Param('init.velocity_std', 1.0e-2, 'Initial base velocity standard deviation (at rest) '
           '[m/s]', 0.0, 10.0),
     Param('init.yaw_std', 1.0e-3, 'Initial base yaw standard deviation [rad]', 0.0, math.pi),
@@ -162,19 +169,21 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.accel_model_noise', 0.5, 'Dynamics EKF: error of the IMU acceleration '
           'predicted by the dynamics model (mass, friction, compliance), added to the '
           'accelerometer noise [m/s^2]', 0.0, 100.0),
-    Param('dynamics.foot_velocity_noise', 0.01, 'Dynamics EKF: linear velocity noise of a '
+    Param('dynamics.foot_velocity_noise', 0.003, 'Dynamics EKF: linear velocity noise of a '
           'stance sole (the zero-velocity constraint) [m/s]', 1.0e-6, 10.0),
-    Param('dynamics.foot_angular_velocity_noise', 0.02, 'Dynamics EKF: angular velocity '
+    Param('dynamics.foot_angular_velocity_noise', 0.006, 'Dynamics EKF: angular velocity '
           'noise of a stance sole [rad/s]', 1.0e-6, 10.0),
     Param('dynamics.foot_pose', True, 'Dynamics EKF: use the foot pose constraint (a stance '
           'sole stays at the pose where its contact began; the anchor is estimated)'),
-    Param('dynamics.relinearise_process', True, 'Dynamics EKF: evaluate the process Jacobian '
-          'at the corrected state (one more ABA-derivative call per tick); false reuses the '
-          'derivatives of the predicted state'),
+    Param('dynamics.relinearise_process', False, 'Dynamics EKF: evaluate the process '
+          'Jacobian at the corrected state (one more ABA-derivative call per tick); false '
+          'reuses the ABA derivatives of the predicted state (same accuracy at 1 kHz)'),
     Param('dynamics.init_position_sigma', 1.0e-3, 'Dynamics EKF: initial base position '
           'standard deviation [m]', 0.0, 100.0),
-    Param('dynamics.init_attitude_sigma', 0.02, 'Dynamics EKF: initial base orientation '
-          'standard deviation (tilt and yaw) [rad]', 0.0, 3.2),
+    Param('dynamics.init_attitude_sigma', 0.02, 'Dynamics EKF: initial base tilt (roll, '
+          'pitch) standard deviation [rad]', 0.0, 3.2),
+    Param('dynamics.init_yaw_sigma', 0.002, 'Dynamics EKF: initial base yaw standard '
+          'deviation [rad] (init.yaw defines the odom frame)', 0.0, 3.2),
     Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '
           'deviation at rest [m/s, rad/s]', 0.0, 100.0),
     # --- keys added for the ROS 2 node (ros/) ---

@@ -453,6 +453,7 @@ class DynamicsEstimator(Estimator):
         self._init_acc: list[np.ndarray] = []
         self._init_t0: float | None = None
         self._lin: Linearisation | None = None
+        self._q_in: np.ndarray | None = None
         self._warned_tau = False
         self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
         self.contacts.reset()
@@ -579,7 +580,8 @@ class DynamicsEstimator(Estimator):
         c = cfg
         var = np.zeros(self.n)
         var[0:3] = c['dynamics.init_position_sigma'] ** 2
-        var[3:6] = c['dynamics.init_attitude_sigma'] ** 2
+        var[3:5] = c['dynamics.init_attitude_sigma'] ** 2
+        var[5] = c['dynamics.init_yaw_sigma'] ** 2
         var[6:nv] = self.jq_sigma ** 2
         var[nv:nv + 6] = c['dynamics.init_velocity_sigma'] ** 2
         var[nv + 6:2 * nv] = max(self.jv_sigma, 1e-4) ** 2
@@ -598,27 +600,39 @@ class DynamicsEstimator(Estimator):
         t0 = time.perf_counter()
         q, v = self.q, self.v
         lin = self._lin
-        if self.relinearise or lin is None:
-            lin = self.dyn.linearise(q, v, self.tau, self.wrenches)
+        dyn = self.dyn
+        if self.relinearise or lin is None or self._q_in is None:
+            lin = dyn.linearise(q, v, self.tau, self.wrenches)
+            q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
+                                        self.foot_torque_sigma)
         else:
-            # Derivatives of the predicted state (from the last update), mean of the posterior.
-            a = self.dyn.acceleration(q, v, self.tau, self.wrenches)
+            # ABA derivatives of the predicted state (from this tick's update), the mean and
+            # dIntegrate at the corrected one: the difference is of the order of one correction.
+            a = dyn.acceleration(q, v, self.tau, self.wrenches)
             lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
+            q_in = self._q_in
         t1 = time.perf_counter()
-        F, L = self.dyn.transition(lin, dt)
-        Qv = (dt * dt) * self.dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
-                                                   self.foot_torque_sigma)
-        Qv[np.diag_indices(self.nv)] += self.model_noise ** 2 * dt
-        self.q, self.v = self.dyn.step(q, v, lin.a, dt)
-        nx, P = self.nx, self.P
-        P[:nx, :nx] = F @ P[:nx, :nx] @ F.T + L @ Qv @ L.T
-        P[:nx, nx:] = F @ P[:nx, nx:]
-        P[nx:, :nx] = P[:nx, nx:].T
+        F, L = dyn.transition(lin, dt)
+        nv, nx, P = self.nv, self.nx, self.P
+        # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
+        Qv = (dt * dt) * q_in
+        Qv[np.diag_indices(nv)] += self.model_noise ** 2 * dt
+        B = L[:nv]
+        BQ = B @ Qv
+        self.q, self.v = dyn.step(q, v, lin.a, dt)
+        FP = F @ P[:nx]
+        Pxx = FP[:, :nx] @ F.T
+        Pxx[:nv, :nv] += BQ @ B.T
+        Pxx[:nv, nv:] += BQ
+        Pxx[nv:, :nv] += BQ.T
+        Pxx[nv:, nv:] += Qv
+        P[:nx, :nx] = 0.5 * (Pxx + Pxx.T)
+        P[:nx, nx:] = FP[:, nx:]
+        P[nx:, :nx] = FP[:, nx:].T
         for i, foot in enumerate(FEET):
             if self.anchors[foot] is not None:
                 k = nx + 6 * i
                 P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
-        P[:] = 0.5 * (P + P.T)
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += time.perf_counter() - t1
@@ -630,6 +644,7 @@ class DynamicsEstimator(Estimator):
         self._pending_imu = self._pending_joints = None
         t0 = time.perf_counter()
         lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches)
+        self._q_in = None
         t1 = time.perf_counter()
         self._update_anchors(lin)
         active = [f for f in FEET if self.anchors[f] is not None]
@@ -653,8 +668,9 @@ class DynamicsEstimator(Estimator):
             Ji = lin.imu_jac[:3]
             var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2)
             # Input noise reaches the predicted specific force through M^-1 (full 3x3).
-            Ra = Ji @ dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
-                                           self.foot_torque_sigma) @ Ji.T
+            self._q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
+                                              self.foot_torque_sigma)
+            Ra = Ji @ self._q_in @ Ji.T
             Ra[np.diag_indices(3)] += var
             groups.append(_Group('accel', imu.accel - f, np.diag(Ra).copy(), H=H[3:],
                                  R_full=Ra))

@@ -68,7 +68,7 @@ def test_factory_builds_it(standing_run):
     assert isinstance(standing_run[0], DynamicsEstimator)
 
 
-def test_standing_still_stays_put(standing_run, talos):
+def test_standing_still_stays_put(standing_run, talos, talos_config):
     est, sim, states = standing_run
     assert states[0] is None  # initialising at rest (init.duration)
     last = states[-1]
@@ -81,7 +81,7 @@ def test_standing_still_stays_put(standing_run, talos):
     assert last.contacts == {'left': True, 'right': True}
     # Position and yaw are not observable: their sigma must not collapse below the prior.
     assert np.sqrt(last.pose_covariance[0, 0]) >= 0.9e-3
-    assert np.sqrt(last.pose_covariance[5, 5]) >= 0.9 * 0.02
+    assert np.sqrt(last.pose_covariance[5, 5]) >= 0.9 * talos_config["dynamics.init_yaw_sigma"]
 
 
 def test_updates_are_consistent(standing_run):
