@@ -8,11 +8,13 @@ This is the reusable API behind ``humanoid-estimator replay``, the tests and the
 Input (topic names from the config): ``imu.topic`` (sensor_msgs/Imu) and
 ``joint_states.topic`` (sensor_msgs/JointState) are required; a missing
 ``feet.{left,right}.wrench_topic`` is a warning and the replay runs without that foot. Messages are
-read once, in bag (log-time) order, converted with ``core.convert`` and pushed into
+read once, in bag log-time order (the order a live node would have received them), decoded by
+``replay.cdr`` (rosbags for anything unusual), converted with ``core.convert`` and pushed into
 ``core.pipeline.Pipeline``, which releases them to the estimator in header-stamp order within
-``time.tolerance`` and counts late and duplicate stamps. A message that cannot be converted
-(NaN/Inf, mismatched arrays, saturation, absurd force) is counted as a rejection; a JointState
-lacking a configured joint stops the replay with a BagError naming the joint(s).
+``time.tolerance`` and counts late and duplicate stamps, exactly as in the node. A message that
+cannot be converted (NaN/Inf, mismatched arrays, saturation, absurd force) is counted as a
+rejection; a JointState lacking a configured joint stops the replay with a BagError naming the
+joint(s).
 
 Output bag (MCAP, rosbag2 directory; log time = header stamp):
 
