@@ -4,20 +4,27 @@ ROS-free (numpy + Pinocchio). The filter navigates the IMU frame, where strapdow
 exact whatever the joints do: on Talos the IMU sits on the torso, behind two torso joints and
 mounted upside down, so the base is reached through forward kinematics at output time.
 
-Nominal state: IMU orientation ``R`` (world-from-IMU) and position ``p`` and velocity ``v`` in the
-world, gyro bias ``bg`` and accelerometer bias ``ba`` (IMU frame), and the world pose
-(``Rf``, ``pf``) of each foot in contact. Error state (27 entries, fixed layout)::
+Nominal state: IMU orientation ``R`` (world-from-IMU), position ``p`` and velocity ``v`` in the
+world, gyro bias ``bg`` and accelerometer bias ``ba`` (IMU frame), and the world pose of each
+foot in contact. Error state (27 entries, fixed layout)::
 
-    0:3 dp   3:6 dv   6:9 dtheta (local: R = R_hat exp(dtheta))   9:12 dbg   12:15 dba
-    15:21 left foot (dpf world, dphi local)   21:27 right foot
+    0:3 dp   3:6 dtheta (local: R = R_hat exp(dtheta))   6:9 dba   9:12 dv   12:15 dbg
+    15:21 left foot (dp world, dphi local)   21:27 right foot
 
-A foot out of contact has zero rows and columns in P. Prediction integrates the IMU with
-``pin.exp3`` (gravity along -z from the robot model). Each joint sample gives the pose of every
-stance sole relative to the IMU frame by Pinocchio forward kinematics (chain IMU <- torso <- base
--> leg -> sole), whose covariance is the encoder noise mapped through the relative Jacobian plus
-``contact.kinematics_noise``. A foot entering contact (``ContactDetector``) is added to the state
-from the current estimate and the kinematics, with its cross-covariance; a foot leaving it is
-marginalised out. Updates go through ``ekf.kalman_update`` (Joseph form, Cholesky, NIS gate).
+(pose first: its covariance is one block; rotation and accel bias side by side: they share the
+velocity and position rows of the transition). A foot out of contact has zero rows and columns
+in P. Prediction integrates the IMU with ``pin.exp3`` (gravity along -z from the robot model).
+Each joint sample gives the pose of every stance sole relative to the IMU frame by Pinocchio
+forward kinematics (chain IMU <- torso <- base -> leg -> sole), whose covariance is the encoder
+noise mapped through the relative Jacobian plus ``contact.kinematics_noise``. A foot entering
+contact (``ContactDetector``) is added to the state from the current estimate and the
+kinematics, with its cross-covariance, optionally with a flat-ground prior on its tilt and
+height; a foot leaving it is marginalised out. Updates go through ``ekf.kalman_update`` (Joseph
+form, Cholesky, NIS gate).
+
+The output base twist uses the gyro fused with the angular rate implied by the stance legs
+(a stance sole does not rotate, up to ``contact.angular_rate_noise``), which removes most of the
+gyro's white noise from the angular velocity and from the lever-arm term of the linear velocity.
 """
 
 from __future__ import annotations
@@ -39,22 +46,22 @@ from humanoid_estimator.core.measurements import (
 )
 from humanoid_estimator.core.robot import FEET, RobotModel
 
-# Error-state layout: position and rotation first (the pose covariance is one block), then
-# rotation, velocity and gyro bias contiguous (the twist covariance is one block).
-IP, ITH, IV, IBG, IBA = 0, 3, 6, 9, 12
+IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
 NCORE = 15
 FOOT_SLOT = {'left': 15, 'right': 21}
 NSTATE = 27
 
 _I3 = np.eye(3)
+_EZ = np.array([0.0, 0.0, 1.0])
 _skew = pin.skew
+_RATE_GATE = 21.1   # chi-square 99.99 % quantile, 3 dof
 
 
-class _Kinematics:
+class Kinematics:
     """Leg and torso kinematics of one joint sample, relative to the IMU frame.
 
-    Jacobians are with respect to the joint positions; relative sole Jacobians are formed on
-    demand (``foot_jacobian``) for the feet that need them.
+    Jacobians are with respect to the joint positions; the relative sole Jacobians are formed
+    on demand (``foot_jacobian``) for the feet that need them.
 
     Attributes:
         t: Stamp of the joint sample [s].
@@ -66,7 +73,7 @@ class _Kinematics:
 
     """
 
-    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_Jm', '_JiJi')
+    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_Jm', '_imu_rate')
 
     def __init__(self, t: float, v: np.ndarray, iMb: pin.SE3, iMf: dict[str, pin.SE3],
                  Ji: np.ndarray, Jf: dict[str, np.ndarray]):
@@ -77,7 +84,7 @@ class _Kinematics:
         self.Ji = Ji
         self.Jf = Jf
         self._Jm: dict[str, np.ndarray] = {}
-        self._JiJi: np.ndarray | None = None
+        self._imu_rate: dict[str, tuple[np.ndarray, float]] = {}
 
     def foot_jacobian(self, foot: str) -> np.ndarray:
         """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame.
@@ -89,16 +96,27 @@ class _Kinematics:
         if J is None:
             M = self.iMf[foot]
             # Sole twist relative to the IMU, in the sole frame, per joint velocity.
-            xi = self.Jf[foot] - M.actInv(pin.SE3.Identity()).toActionMatrix() @ self.Ji
-            xi[:3] = M.rotation @ xi[:3]
-            self._Jm[foot] = J = xi
+            J = self.Jf[foot] - M.actInv(pin.SE3.Identity()).toActionMatrix() @ self.Ji
+            J[:3] = M.rotation @ J[:3]
+            self._Jm[foot] = J
         return J
 
-    def imu_jacobian_gram(self) -> np.ndarray:
-        """Return Ji Ji^T (6 x 6), used for the joint-velocity noise of the output twist."""
-        if self._JiJi is None:
-            self._JiJi = self.Ji @ self.Ji.T
-        return self._JiJi
+    def imu_rate_from_foot(self, foot: str) -> tuple[np.ndarray, float]:
+        """Return the IMU angular velocity [rad/s, IMU frame] implied by a static sole.
+
+        Returns:
+            The rate and the trace of its Jacobian's Gram matrix w.r.t. the joint velocities
+            (variance per unit joint-velocity variance, summed over the three axes).
+
+        """
+        out = self._imu_rate.get(foot)
+        if out is None:
+            # Sole fixed in the world: the IMU turns at minus the sole's rate relative to it.
+            A = self.iMf[foot].rotation @ self.foot_jacobian(foot)[3:]
+            flat = A.reshape(-1)
+            out = (-(A @ self.v), float(flat @ flat))
+            self._imu_rate[foot] = out
+        return out
 
 
 class InsEstimator(Estimator):
@@ -114,6 +132,7 @@ class InsEstimator(Estimator):
         initialised: True once the rest phase has been averaged and the state set.
         t: Filter time [s] (stamp of the last IMU sample), None before the first sample.
         P: Error-state covariance (27 x 27, layout in the module docstring).
+        active: Feet whose pose is in the state.
 
     """
 
@@ -133,7 +152,10 @@ class InsEstimator(Estimator):
         self._ba_prior2 = float(config['imu.accel_bias_prior']) ** 2
         self._sq2 = float(config['joints.position_noise']) ** 2
         self._sqd2 = float(config['joints.velocity_noise']) ** 2
+        self._rate2 = float(config['contact.angular_rate_noise']) ** 2
         self._slip_timeout = float(config['contact.slip_timeout'])
+        self._ground_tilt2 = float(config['contact.ground_tilt_std']) ** 2
+        self._ground_height2 = float(config['contact.ground_height_std']) ** 2
         self._init_duration = float(config['init.duration'])
         self._init_position = np.array(config['init.position'], dtype=float)
         self._init_yaw = float(config['init.yaw'])
@@ -162,6 +184,8 @@ class InsEstimator(Estimator):
         self.P = np.zeros((NSTATE, NSTATE))
         self._Pdiag = self.P.reshape(-1)[::NSTATE + 1]
         self._F = np.eye(NCORE)
+        self._Sa = np.zeros((3, 6))      # [skew(a) | I]: R @ it gives the rotation/bias rows
+        self._Sa[:, 3:] = _I3
         self._H: dict[tuple[str, ...], np.ndarray] = {}
         for stance in (('left',), ('right',), FEET):
             H = np.zeros((6 * len(stance), NSTATE))
@@ -170,10 +194,9 @@ class InsEstimator(Estimator):
                 H[6 * k + 3:6 * k + 6, slot + 3:slot + 6] = _I3
             self._H[stance] = H
         self._J2 = np.zeros((12, self._nj))
-        self._G = np.zeros((6, 6))
-        self._G[0:3, 0:3] = _I3
-        self._T = np.zeros((6, 9))   # twist from (dtheta, dv, dbg)
-        self._T[3:6, 6:9] = -_I3
+        # Output Jacobian: (base pose, IMU local twist) from (dp, dtheta, dba, dv, dbg).
+        self._G = np.zeros((12, NCORE))
+        self._G[0:3, IP:IP + 3] = _I3
         self.reset()
 
     # ------------------------------------------------------------------ state handling
@@ -193,9 +216,10 @@ class InsEstimator(Estimator):
         self.active: dict[str, bool] = {foot: False for foot in FEET}
         self.P[:] = 0.0
         self._qdiag[NCORE:] = 0.0
+        self._ground_z = 0.0
         self._gyro = np.zeros(3)
-        self._last_dt = 0.0
-        self._kin: _Kinematics | None = None
+        self._last_dt = 1e-3
+        self._kin: Kinematics | None = None
         self._init_sum_gyro = np.zeros(3)
         self._init_sum_accel = np.zeros(3)
         self._init_count = 0
@@ -225,7 +249,7 @@ class InsEstimator(Estimator):
         gyro = np.asarray(imu.gyro, dtype=float)
         accel = np.asarray(imu.accel, dtype=float)
         if (not math.isfinite(t) or gyro.shape != (3,) or accel.shape != (3,)
-                or not math.isfinite(float(gyro.sum() + accel.sum()))):
+                or not math.isfinite(float(gyro @ gyro + accel @ accel))):
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
         if self.t is not None and t <= self.t:
@@ -253,14 +277,14 @@ class InsEstimator(Estimator):
         self.p += (self.v + acc * (0.5 * dt)) * dt
         self.v += acc * dt
         dR = pin.exp3(wdt)
-        RaX = R @ _skew(a)
+        Sa = self._Sa
+        Sa[:, :3] = _skew(a)
+        RS = R @ Sa   # [R [a]x | R]: sensitivity of the acceleration to (dtheta, dba), negated
         # Error-state transition (right perturbation of R, evaluated at the prior R).
         F = self._F
         F[0, IV] = F[1, IV + 1] = F[2, IV + 2] = dt
-        F[IP:IP + 3, ITH:ITH + 3] = RaX * -hdt2
-        F[IP:IP + 3, IBA:IBA + 3] = R * -hdt2
-        F[IV:IV + 3, ITH:ITH + 3] = RaX * -dt
-        F[IV:IV + 3, IBA:IBA + 3] = R * -dt
+        F[IP:IP + 3, ITH:ITH + 6] = RS * -hdt2
+        F[IV:IV + 3, ITH:ITH + 6] = RS * -dt
         F[ITH:ITH + 3, ITH:ITH + 3] = dR.T
         F[ITH:ITH + 3, IBG:IBG + 3] = pin.Jexp3(wdt) * -dt
         self.R = R @ dR
@@ -297,7 +321,7 @@ class InsEstimator(Estimator):
             self._restart_init()
             return
         u = f / fn   # world up, in the IMU frame
-        R = pin.Quaternion.FromTwoVectors(u, np.array([0.0, 0.0, 1.0])).matrix()
+        R = pin.Quaternion.FromTwoVectors(u, _EZ).matrix()
         # Rotate about the vertical so that the base yaw is init.yaw.
         Rb = R @ kin.iMb.rotation
         yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
@@ -306,10 +330,12 @@ class InsEstimator(Estimator):
         # Position: base at init.position, or its height from the stance soles at z = 0.
         t_ib = kin.iMb.translation.copy()
         base = self._init_position.copy()
+        feet = [foot for foot in FEET if self.contacts.in_contact(foot)] or list(FEET)
+        heights = [float((R @ (kin.iMf[foot].translation - t_ib))[2]) for foot in feet]
         if base[2] < 0.0:
-            feet = [foot for foot in FEET if self.contacts.in_contact(foot)] or list(FEET)
-            heights = [(R @ (kin.iMf[foot].translation - t_ib))[2] for foot in feet]
             base[2] = -float(np.mean(heights))
+        # The ground (for the optional flat-ground prior) is at the initial soles' height.
+        self._ground_z = base[2] + float(np.mean(heights))
         self.R = R
         self.p = base - R @ t_ib
         self.v = np.zeros(3)
@@ -338,8 +364,7 @@ class InsEstimator(Estimator):
         P[IP:IP + 3, IP:IP + 3] = self._init_pos2 * _I3 + L @ Pth @ L.T
         P[IP:IP + 3, ITH:ITH + 3] = L @ Pth
         P[IP:IP + 3, IBA:IBA + 3] = L @ Pth_ba
-        upper = np.triu(P, 1)
-        P[:] = np.triu(P) + upper.T
+        P[:] = np.triu(P) + np.triu(P, 1).T
         self.initialised = True
         rpy = np.degrees(pin.rpy.matrixToRpy(R @ kin.iMb.rotation))
         self.stats.events.append(
@@ -359,7 +384,15 @@ class InsEstimator(Estimator):
 
     # ------------------------------------------------------------------ kinematics
 
-    def _kinematics(self, t: float, q: np.ndarray, v: np.ndarray) -> _Kinematics:
+    def kinematics(self, t: float, q: np.ndarray, v: np.ndarray) -> Kinematics:
+        """Return the IMU-relative kinematics of one joint sample (one FK + Jacobians pass).
+
+        Args:
+            t: Stamp [s].
+            q: Joint positions [rad] (nj,), model order.
+            v: Joint velocities [rad/s] (nj,), kept by reference.
+
+        """
         model, data = self.model, self.data
         self._q[7:] = q
         pin.computeJointJacobians(model, data, self._q)
@@ -371,7 +404,7 @@ class InsEstimator(Estimator):
         for foot, fid in self._foot_ids.items():
             iMf[foot] = iMo * data.oMf[fid]
             Jf[foot] = pin.getFrameJacobian(model, data, fid, pin.LOCAL)[:, 6:]
-        return _Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf)
+        return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf)
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply the leg-kinematics update of every stance foot at the current filter time.
@@ -389,11 +422,11 @@ class InsEstimator(Estimator):
         q = np.asarray(joints.q, dtype=float)
         v = np.asarray(joints.v, dtype=float)
         if (q.shape != (self._nj,) or v.shape != (self._nj,) or not math.isfinite(t)
-                or not math.isfinite(float(q.sum() + v.sum()))):
+                or not math.isfinite(float(q @ q + v @ v))):
             self._reject_input('joints_input', t,
                                f'expected {self._nj} finite positions and velocities')
             return
-        kin = self._kinematics(t, q, v.copy())
+        kin = self.kinematics(t, q, v.copy())
         self._kin = kin
         if not self.initialised:
             return
@@ -409,7 +442,7 @@ class InsEstimator(Estimator):
         if stance:
             self._kinematic_update(tuple(stance), kin)
 
-    def _foot_noise(self, stance: tuple[str, ...], kin: _Kinematics) -> np.ndarray:
+    def _foot_noise(self, stance: tuple[str, ...], kin: Kinematics) -> np.ndarray:
         """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
         if len(stance) == 1:
             J = kin.foot_jacobian(stance[0])
@@ -422,7 +455,7 @@ class InsEstimator(Estimator):
         Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
         return Rn
 
-    def _add_foot(self, foot: str, kin: _Kinematics) -> None:
+    def _add_foot(self, foot: str, kin: Kinematics) -> None:
         """Add a foot entering contact: its world pose from the estimate and the kinematics."""
         slot = FOOT_SLOT[foot]
         M = kin.iMf[foot]
@@ -445,6 +478,32 @@ class InsEstimator(Estimator):
         self._qdiag[slot:slot + 6] = self._foot_q
         self.active[foot] = True
         self._rejected_since = None
+        if self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0:
+            self._ground_update(foot)
+
+    def _ground_update(self, foot: str) -> None:
+        """Apply the flat-ground prior to a sole at touchdown: level, at the ground height."""
+        slot = FOOT_SLOT[foot]
+        M = self.feet[foot]
+        rows, res, var = [], [], []
+        if self._ground_tilt2 > 0.0:
+            # Sole normal z_f = Rf e_z; d(z_f) = -Rf [e_z]x dphi; measured horizontal part 0.
+            h = np.zeros((2, NSTATE))
+            h[:, slot + 3:slot + 6] = -(M.rotation @ _skew(_EZ))[:2]
+            rows.append(h)
+            res.extend(-M.rotation[:2, 2])
+            var += [self._ground_tilt2] * 2
+        if self._ground_height2 > 0.0:
+            h = np.zeros((1, NSTATE))
+            h[0, slot + 2] = 1.0
+            rows.append(h)
+            res.append(self._ground_z - M.translation[2])
+            var.append(self._ground_height2)
+        H = np.vstack(rows)
+        dx, info = kalman_update(self.P, H, np.array(res), np.diag(var), 'ground', self._gate)
+        self.stats.record(info)
+        if dx is not None and math.isfinite(float(dx.sum())):
+            self._apply(dx)
 
     def _remove_foot(self, foot: str) -> None:
         """Marginalise a foot leaving contact out of the state."""
@@ -454,7 +513,20 @@ class InsEstimator(Estimator):
         self._qdiag[slot:slot + 6] = 0.0
         self.active[foot] = False
 
-    def _kinematic_update(self, stance: tuple[str, ...], kin: _Kinematics) -> None:
+    def kinematic_residual(self, stance: tuple[str, ...], kin: Kinematics
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the residual and Jacobian of the stance-sole poses relative to the IMU.
+
+        Args:
+            stance: Feet in the state whose kinematics are used, in FEET order.
+            kin: Kinematics of the current joint sample.
+
+        Returns:
+            Residual (6 per foot: position [m] in the IMU frame, rotation [rad] local to the
+            sole, measured minus predicted) and its Jacobian w.r.t. the error state (the
+            returned H is a work array, overwritten by the next call).
+
+        """
         H = self._H[stance]
         r = np.empty(H.shape[0])
         oMi = pin.SE3(self.R, self.p)
@@ -472,6 +544,10 @@ class InsEstimator(Estimator):
             H[o:o + 3, ITH:ITH + 3] = _skew(y)
             H[o:o + 3, slot:slot + 3] = Rt
             H[o + 3:o + 6, ITH:ITH + 3] = -pred.rotation.T
+        return r, H
+
+    def _kinematic_update(self, stance: tuple[str, ...], kin: Kinematics) -> None:
+        r, H = self.kinematic_residual(stance, kin)
         Rn = self._foot_noise(stance, kin)
         dx, info = kalman_update(self.P, H, r, Rn, 'kinematics', self._gate)
         if dx is not None and not math.isfinite(float(dx.sum())):
@@ -485,7 +561,7 @@ class InsEstimator(Estimator):
         self._rejected_since = None
         self._apply(dx)
 
-    def _handle_rejection(self, stance: tuple[str, ...], kin: _Kinematics) -> None:
+    def _handle_rejection(self, stance: tuple[str, ...], kin: Kinematics) -> None:
         """Re-anchor the stance feet after rejected updates lasting contact.slip_timeout."""
         if self._rejected_since is None:
             self._rejected_since = kin.t
@@ -503,9 +579,9 @@ class InsEstimator(Estimator):
     def _apply(self, dx: np.ndarray) -> None:
         self.p += dx[IP:IP + 3]
         self.R = self.R @ pin.exp3(dx[ITH:ITH + 3])
+        self.ba += dx[IBA:IBA + 3]
         self.v += dx[IV:IV + 3]
         self.bg += dx[IBG:IBG + 3]
-        self.ba += dx[IBA:IBA + 3]
         for foot, slot in FOOT_SLOT.items():
             if self.active[foot]:
                 M = self.feet[foot]
@@ -526,7 +602,7 @@ class InsEstimator(Estimator):
         force = np.asarray(wrench.force, dtype=float)
         t = float(wrench.t)
         if (wrench.foot not in FOOT_SLOT or force.shape != (3,) or not math.isfinite(t)
-                or not math.isfinite(float(force.sum()))):
+                or not math.isfinite(float(force @ force))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
         if not self.contacts.update(wrench):
@@ -540,6 +616,37 @@ class InsEstimator(Estimator):
             self._remove_foot(wrench.foot)
 
     # ------------------------------------------------------------------ output
+
+    def _imu_rate(self, kin: Kinematics) -> tuple[np.ndarray, float, float]:
+        """Fuse the gyro with the angular rate implied by each static stance sole.
+
+        Isotropic variances: the gyro's white noise per sample, and per foot the joint-velocity
+        noise through the leg Jacobian plus contact.angular_rate_noise (0 turns fusion off). A
+        foot whose rate disagrees with the gyro beyond the 99.99 % chi-square bound (3 dof) is
+        left out (it is rolling or slipping).
+
+        Returns:
+            IMU angular velocity [rad/s, IMU frame], the weight of the gyro in it, and the
+            variance of its white-noise part [rad^2/s^2 per axis].
+
+        """
+        omega = self._gyro - self.bg
+        var_g = self._sg2 / self._last_dt
+        if self._rate2 <= 0.0 or var_g <= 0.0:
+            return omega, 1.0, var_g
+        info = 1.0 / var_g
+        total = omega * info
+        for foot in FEET:
+            if self.active[foot]:
+                rate, gram = kin.imu_rate_from_foot(foot)
+                var_f = self._sqd2 * gram / 3.0 + self._rate2
+                d = rate - omega
+                if float(d @ d) > _RATE_GATE * (var_g + var_f):
+                    continue
+                total = total + rate / var_f
+                info += 1.0 / var_f
+        var = 1.0 / info
+        return total * var, var / var_g, var
 
     def estimate(self) -> BaseState | None:
         """Return the base estimate (pose in odom, twist in the base frame), or None.
@@ -556,28 +663,28 @@ class InsEstimator(Estimator):
         oMb = pin.SE3(R, self.p) * iMb
         # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
         Rt_v = R.T @ self.v
-        nu_i = pin.Motion(Rt_v, self._gyro - self.bg)
-        nu_b = iMb.actInv(nu_i - pin.Motion(kin.Ji @ kin.v)).vector
-        P = self.P
-        # Pose covariance: dp_b = dp - R [t_ib]x dtheta ; rotation about odom axes = R dtheta.
+        omega, w_gyro, var_w = self._imu_rate(kin)
+        nu_b = iMb.actInv(pin.Motion(Rt_v, omega) - pin.Motion(kin.Ji @ kin.v)).vector
+        # Covariances: base pose (dp_b = dp - R [t_ib]x dtheta, rotation about odom axes
+        # R dtheta) and IMU local twist (d(R^T v) = [R^T v]x dtheta + R^T dv,
+        # d(omega) = -w_gyro dbg + white noise), in one product.
         G = self._G
-        G[0:3, 3:6] = R @ _skew(-iMb.translation)
-        G[3:6, 3:6] = R
-        pose_cov = G @ P[0:6, 0:6] @ G.T
-        # Twist: d(R^T v) = [R^T v]x dtheta + R^T dv ; d(omega) = -dbg + gyro noise.
-        T = self._T
-        T[0:3, 0:3] = _skew(Rt_v)
-        T[0:3, 3:6] = R.T
-        Ci = T @ P[ITH:IBA, ITH:IBA] @ T.T
-        Ci += self._sqd2 * kin.imu_jacobian_gram()
-        Ci[3, 3] += self._sg2 / self._last_dt
-        Ci[4, 4] += self._sg2 / self._last_dt
-        Ci[5, 5] += self._sg2 / self._last_dt
+        G[0:3, ITH:ITH + 3] = R @ _skew(-iMb.translation)
+        G[3:6, ITH:ITH + 3] = R
+        G[6:9, ITH:ITH + 3] = _skew(Rt_v)
+        G[6:9, IV:IV + 3] = R.T
+        G[9, IBG] = G[10, IBG + 1] = G[11, IBG + 2] = -w_gyro
+        C = G @ self.P[:NCORE, :NCORE] @ G.T
+        Ci = C[6:, 6:]
+        Ci += self._sqd2 * (kin.Ji @ kin.Ji.T)
+        Ci[3, 3] += var_w
+        Ci[4, 4] += var_w
+        Ci[5, 5] += var_w
         bXi = iMb.actInv(pin.SE3.Identity()).toActionMatrix()
         twist_cov = bXi @ Ci @ bXi.T
+        pose_cov = C[:6, :6].copy()
         position = oMb.translation.copy()
-        if not math.isfinite(float(pose_cov.sum() + twist_cov.sum() + position.sum()
-                                   + nu_b.sum())):
+        if not math.isfinite(float(C.sum() + twist_cov.sum() + position.sum() + nu_b.sum())):
             self.stats.events.append((float(self.t), 'state not finite: filter reset'))
             self.stats.rejected['state'] += 1
             self.reset()
