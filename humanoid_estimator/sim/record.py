@@ -55,7 +55,8 @@ def truth_arrays(robot: RobotModel, log: SimLog, quantise: bool = True
         quantise: Round to TRUTH_RESOLUTION.
 
     Returns:
-        Arrays (N, 3), (N, 4), (N, 3), (N, 3) in the world frame (pose) and base frame (twist).
+        Arrays (N, 3), (N, 4), (N, 3), (N, 3) in the world frame (pose) and base frame (twist);
+        consecutive quaternions lie in the same hemisphere.
 
     """
     n = log.n
@@ -66,6 +67,8 @@ def truth_arrays(robot: RobotModel, log: SimLog, quantise: bool = True
         twist = robot.jMb.actInv(pin.Motion(log.v[k, :6]))
         pos[k] = oMb.translation
         quat[k] = pin.Quaternion(oMb.rotation).coeffs()
+        if k and quat[k] @ quat[k - 1] < 0.0:
+            quat[k] = -quat[k]   # keep the quaternion continuous (same hemisphere)
         lin[k] = twist.linear
         ang[k] = twist.angular
     if quantise:
@@ -132,9 +135,8 @@ def write_bag(path: str | Path, robot: RobotModel, config: Config, log: SimLog,
         def v3(x: np.ndarray) -> object:
             return vec(x=float(x[0]), y=float(x[1]), z=float(x[2]))
 
-        rate_hz = 1.0 / log.dt
-        gyro_var = (noise.gyro_noise ** 2) * rate_hz
-        accel_var = (noise.accel_noise ** 2) * rate_hz
+        gyro_var = (noise.gyro_noise ** 2) * rate
+        accel_var = (noise.accel_noise ** 2) * rate
         no_orientation = np.zeros(9)
         no_orientation[0] = -1.0
         gyro_cov = np.diag([gyro_var] * 3).ravel()

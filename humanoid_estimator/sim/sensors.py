@@ -1,8 +1,9 @@
 """Sensor model applied after the simulation: seeded noise, biases and quantisation.
 
-The white-noise figures are the same as the estimator's defaults (``core.config.SCHEMA``), so a
-filter with the default config is matched to the simulated sensors. IMU densities become
-discrete sigmas at the sample rate: sigma = density * sqrt(rate). At 1 kHz the defaults are
+The figures describe the simulated hardware, so they are fixed here rather than read from the
+estimator's config (whose tuning may change without changing the sample bags); they equal the
+config's defaults of ``imu.*``, ``joints.*`` and ``feet.*`` noise when this was written. IMU
+densities become discrete sigmas at the sample rate: sigma = density * sqrt(rate). At 1 kHz:
 
     gyro:  2.0e-3 rad/s/sqrt(Hz) -> 0.063 rad/s; bias N(0, 0.01 rad/s), walk 1e-5 rad/s^2/sqrt(Hz)
     accel: 2.0e-2 m/s^2/sqrt(Hz) -> 0.63 m/s^2; bias N(0, 0.1 m/s^2), walk 1e-4 m/s^3/sqrt(Hz)
@@ -22,16 +23,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from humanoid_estimator.core.config import schema_param
 from humanoid_estimator.core.errors import ConfigError
 from humanoid_estimator.core.robot import FEET
 from humanoid_estimator.sim.controller import SimLog
 
 ENCODER_BITS = 17
-
-
-def _default(key: str) -> float:
-    return float(schema_param(key).default)
 
 
 @dataclass(frozen=True)
@@ -55,18 +51,18 @@ class SensorNoise:
 
     """
 
-    gyro_noise: float = _default('imu.gyro_noise')
-    gyro_bias: float = _default('imu.gyro_bias_prior')
-    gyro_bias_walk: float = _default('imu.gyro_bias_walk')
-    accel_noise: float = _default('imu.accel_noise')
-    accel_bias: float = _default('imu.accel_bias_prior')
-    accel_bias_walk: float = _default('imu.accel_bias_walk')
-    joint_position: float = _default('joints.position_noise')
+    gyro_noise: float = 2.0e-3
+    gyro_bias: float = 1.0e-2
+    gyro_bias_walk: float = 1.0e-5
+    accel_noise: float = 2.0e-2
+    accel_bias: float = 1.0e-1
+    accel_bias_walk: float = 1.0e-4
+    joint_position: float = 5.0e-5
     encoder_bits: int = ENCODER_BITS
-    joint_velocity: float = _default('joints.velocity_noise')
-    joint_torque: float = _default('joints.torque_noise')
-    force: float = _default('feet.force_noise')
-    torque: float = _default('feet.torque_noise')
+    joint_velocity: float = 5.0e-3
+    joint_torque: float = 0.5
+    force: float = 5.0
+    torque: float = 0.5
     quantise: bool = True
 
     def validate(self) -> None:
