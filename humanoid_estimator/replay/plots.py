@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from humanoid_estimator.replay.run import ReplayResult
 
 EST = dict(color='tab:blue', lw=1.2)
-TRUE = dict(color='black', lw=1.0, ls='--')
+TRUE = dict(color='black', lw=1.0, ls='--', zorder=3)
 AXES = ('x', 'y', 'z')
 AXIS_COLORS = ('tab:red', 'tab:green', 'tab:blue')
 
@@ -81,16 +81,16 @@ def plot_replay(result: ReplayResult, path: str | Path, dpi: int = 110) -> Path:
         f'velocity RMSE {1e3 * m["linear_velocity_rmse_mps"]:.1f} mm/s', fontsize=12)
 
     ax = axs[0, 0]
-    ax.plot(s.p_true[:, 0], s.p_true[:, 1], label='ground truth', **TRUE)
     ax.plot(s.p_est[:, 0], s.p_est[:, 1], label='estimate (start aligned)', **EST)
+    ax.plot(s.p_true[:, 0], s.p_true[:, 1], label='ground truth', **TRUE)
     ax.plot(*s.p_true[0, :2], 'o', color='black', ms=5, label='start')
     ax.set(xlabel='x [m] (world)', ylabel='y [m] (world)', title='Top-down base path')
     ax.set_aspect('equal', adjustable='datalim')
     ax.legend(loc='best', fontsize=8)
 
     ax = axs[0, 1]
-    ax.plot(t, s.p_true[:, 2], label='ground truth', **TRUE)
     ax.plot(t, s.p_est[:, 2], label='estimate', **EST)
+    ax.plot(t, s.p_true[:, 2], label='ground truth', **TRUE)
     ax.set(xlabel='time [s]', ylabel='z [m]', title='Base height')
     ax.legend(loc='best', fontsize=8)
 
@@ -103,8 +103,8 @@ def plot_replay(result: ReplayResult, path: str | Path, dpi: int = 110) -> Path:
     ax.legend(loc='best', fontsize=8, ncol=2)
 
     ax = axs[1, 1]
-    ax.plot(t, deg(np.unwrap(s.rpy_true[:, 2])), label='ground truth', **TRUE)
     ax.plot(t, deg(np.unwrap(s.rpy_est[:, 2])), label='estimate (start aligned)', **EST)
+    ax.plot(t, deg(np.unwrap(s.rpy_true[:, 2])), label='ground truth', **TRUE)
     ax.set(xlabel='time [s]', ylabel='yaw [deg]', title='Yaw')
     ax.legend(loc='best', fontsize=8)
 
