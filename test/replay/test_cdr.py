@@ -105,3 +105,27 @@ def test_unexpected_payloads_raise_cdr_error():
         cdr.decode_wrench(b'\x00\x00' + data[2:])      # big-endian encapsulation
     with pytest.raises(cdr.CdrError):
         cdr.JointStateDecoder()(data[:20])
+
+
+def test_rosbags_fallback_gives_the_fast_decoders_output(tmp_path):
+    from humanoid_estimator.replay.run import _CONTACT, _IMU, _TRUTH, _slow_decode
+
+    rng = np.random.default_rng(4)
+    odom = STORE.serialize_cdr(T[bags.ODOMETRY](
+        header=_header('world'), child_frame_id='base_link',
+        pose=T['geometry_msgs/msg/PoseWithCovariance'](
+            pose=T['geometry_msgs/msg/Pose'](
+                position=T['geometry_msgs/msg/Point'](x=1.0, y=2.0, z=3.0),
+                orientation=T['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.6, w=0.8)),
+            covariance=rng.normal(size=36)),
+        twist=T['geometry_msgs/msg/TwistWithCovariance'](
+            twist=T['geometry_msgs/msg/Twist'](linear=_v3([0.1, 0.2, 0.3]),
+                                               angular=_v3([0.4, 0.5, 0.6])),
+            covariance=rng.normal(size=36))), bags.ODOMETRY)
+    t, values = _slow_decode(tmp_path, '/gt', bags.ODOMETRY, _TRUTH, odom)
+    t_fast, values_fast = cdr.decode_odometry(odom)
+    assert t == t_fast and np.array_equal(values, values_fast)
+    flag = STORE.serialize_cdr(T[bags.BOOL](data=True), bags.BOOL)
+    assert _slow_decode(tmp_path, '/c', bags.BOOL, _CONTACT, flag) is True
+    with pytest.raises(bags.BagError, match='/imu'):
+        _slow_decode(tmp_path, '/imu', bags.IMU, _IMU, b'\x00\x01\x00\x00\x01')
