@@ -68,3 +68,18 @@ def test_turn_reaches_its_heading(talos):
     assert not m.fell
     assert m.yaw == pytest.approx(np.radians(36.0), abs=np.radians(1.0))
     assert m.slip <= 2.0e-3
+
+
+def test_foot_wrenches_are_ground_on_foot_in_the_sole_frame(walk):
+    """MuJoCo's F/T readings (negated leg-on-sole) match the planned Pinocchio contact wrenches.
+
+    The plan's wrenches solve M a + h = S' tau + sum J_sole' w with LOCAL sole Jacobians: they
+    are the ground-on-foot wrenches in the sole frames, so every component must agree.
+    """
+    for foot in FEET:
+        measured = walk.log.wrench[foot][200:]
+        planned = walk.plan.wrench[foot][200:]
+        for axis in range(6):
+            corr = np.corrcoef(measured[:, axis], planned[:, axis])[0, 1]
+            assert corr > 0.85, (foot, axis, corr)
+        assert np.std(measured[:, 2] - planned[:, 2]) < 0.05 * np.std(planned[:, 2])
