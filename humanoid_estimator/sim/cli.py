@@ -28,6 +28,20 @@ from pathlib import Path
 from humanoid_estimator.core.errors import EstimatorError
 
 PROG = 'humanoid-estimator-sim'
+SENSOR_HELP = {
+    'gyro_noise': 'gyro white-noise density [rad/s/sqrt(Hz)]',
+    'gyro_bias': 'std of the constant gyro bias per axis [rad/s]',
+    'gyro_bias_walk': 'gyro bias random walk [rad/s^2/sqrt(Hz)]',
+    'accel_noise': 'accelerometer white-noise density [m/s^2/sqrt(Hz)]',
+    'accel_bias': 'std of the constant accelerometer bias per axis [m/s^2]',
+    'accel_bias_walk': 'accelerometer bias random walk [m/s^3/sqrt(Hz)]',
+    'joint_position': 'joint position noise before the encoder [rad]',
+    'encoder_bits': 'encoder resolution [bits per turn], 0: none',
+    'joint_velocity': 'joint velocity noise [rad/s]',
+    'joint_torque': 'joint torque noise [N m]',
+    'force': 'foot force noise per axis [N]',
+    'torque': 'foot torque noise per axis [N m]',
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -91,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         kind = int if f.name == 'encoder_bits' else float
         g.add_argument('--' + f.name.replace('_', '-'), type=kind,
-                       default=getattr(noise, f.name), help=f'(default {getattr(noise, f.name)})')
+                       default=getattr(noise, f.name),
+                       help=f'{SENSOR_HELP[f.name]} (default {getattr(noise, f.name)})')
     g.add_argument('--no-noise', action='store_true',
                    help='record the simulator values (no noise, bias or rounding)')
     g.add_argument('--truth-rate', type=float, default=1000.0,
