@@ -47,7 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the replay; return 0 on success (errors raise EstimatorError, printed by the CLI)."""
+    """Run the replay; return 0, or 1 when the estimator produced no estimate.
+
+    Errors (bad config, unreadable bag, missing topic or joint) raise EstimatorError, which the
+    ``humanoid-estimator`` dispatcher prints as one line (exit status 2).
+    """
     config = load_config(args.config)
     estimator = args.estimator or config['estimator']
     if args.out is not None and args.out.exists():
@@ -72,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
             plot_replay(result, args.plot)
     if not args.quiet:
         print(format_table(result))
-    return 0
+    return 0 if len(result.estimates) else 1
 
 
 def jsonable(value: Any) -> Any:
@@ -139,8 +143,12 @@ def format_table(result: ReplayResult) -> str:
             rows.append(('final bias error gyro / accel',
                          f'{bias["final_gyro_error_radps"]:.2e} rad/s / '
                          f'{bias["final_accel_error_mps2"]:.2e} m/s^2'))
-    else:
+    elif not len(result.estimates):
+        rows.append(('metrics', 'not scored: the estimator produced no estimate'))
+    elif result.truth is None:
         rows.append(('metrics', 'no ground truth in the bag: not scored'))
+    else:
+        rows.append(('metrics', 'not scored: no estimate lies within the ground truth'))
     pipe: dict[str, Any] = rep['pipeline']  # type: ignore[assignment]
     est: dict[str, Any] = rep['estimator_stats']  # type: ignore[assignment]
     rows += [

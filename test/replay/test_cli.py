@@ -70,3 +70,21 @@ def test_progress_bar_draws_and_clears(standing_bag, capsys):
 def test_no_progress_bar_off_a_terminal(standing_bag, capsys):
     assert main(['replay', str(standing_bag), '--config', CONFIG, '--quiet']) == 0
     assert 'replay stand [' not in capsys.readouterr().err
+
+
+def test_no_estimate_exits_1_and_says_why(tmp_path, talos, capsys):
+    # Every JointState holds NaN: counted rejections, ins never initialises.
+    def nan_joints(topic, k, msg):
+        if topic == '/joint_states':
+            msg.position[0] = float('nan')
+        return msg
+
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=0.4, hook=nan_joints)
+    report = tmp_path / 'r.json'
+    status = main(['replay', str(bag), '--config', CONFIG, '--report', str(report)])
+    assert status == 1
+    out = capsys.readouterr()
+    assert 'the estimator produced no estimate' in out.out
+    rep = json.loads(report.read_text())
+    assert rep['pipeline']['rejected'] == {'joints: NaN/Inf': 200}
+    assert rep['metrics'] is None and rep['estimates'] == 0
