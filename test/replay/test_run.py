@@ -294,3 +294,29 @@ def test_non_finite_ground_truth_rows_are_dropped(tmp_path, talos, talos_config)
     result2, _ = _replay(bag2, talos, talos_config)
     assert len(result2.truth) == n_truth - 6
     assert np.isfinite(result2.metrics['ate_rmse_m'])
+
+
+def test_non_finite_estimates_are_neither_written_nor_scored(tmp_path, standing_bag, talos,
+                                                             talos_config):
+    class Flaky(RecordingEstimator):
+        n = 0
+
+        def estimate(self):
+            state = super().estimate()
+            self.n += 1
+            if state is not None and self.n % 10 == 0:
+                state.position[1] = math.nan
+            return state
+
+    out = tmp_path / 'out'
+    est = Flaky(talos, talos_config)
+    result = run_bag(standing_bag, talos_config, est, out_bag=out)
+    bad = result.non_finite_estimates
+    assert bad == 75 and len(result.estimates) == 750 - bad
+    assert np.isfinite(result.estimates.position).all()
+    assert any('NaN/Inf' in msg for _, msg in result.warnings)
+    n = 0
+    for m in bags.read_messages(out, [talos_config['output.topic']]):
+        assert math.isfinite(m.msg.pose.pose.position.y)
+        n += 1
+    assert n == len(result.estimates)
