@@ -53,6 +53,10 @@ def test_state_conversion_round_trip(sim, talos):
         q2, v2 = sim.pin_state(data)
         np.testing.assert_allclose(q2, q, atol=1e-15)
         np.testing.assert_allclose(v2, v, atol=1e-14)
+        # The joint sensors read the joints in Pinocchio order.
+        mujoco.mj_forward(sim.model, data)
+        np.testing.assert_array_equal(data.sensordata[sim.s_q], q[7:])
+        np.testing.assert_array_equal(data.sensordata[sim.s_v], v[6:])
 
 
 def test_mass_matrix_and_bias_match_pinocchio(sim, talos):
