@@ -73,7 +73,7 @@ class Kinematics:
 
     """
 
-    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_Jm', '_imu_rate')
+    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_J', '_Jm', '_imu_rate', '_twist')
 
     def __init__(self, t: float, v: np.ndarray, iMb: pin.SE3, iMf: dict[str, pin.SE3],
                  Ji: np.ndarray, Jf: dict[str, np.ndarray]):
@@ -83,8 +83,11 @@ class Kinematics:
         self.iMf = iMf
         self.Ji = Ji
         self.Jf = Jf
+        # Relative sole Jacobians, stacked in FEET order (rows 0:6 left, 6:12 right).
+        self._J = np.empty((6 * len(FEET), Ji.shape[1]))
         self._Jm: dict[str, np.ndarray] = {}
         self._imu_rate: dict[str, tuple[np.ndarray, float]] = {}
+        self._twist: tuple[np.ndarray, np.ndarray] | None = None
 
     def foot_jacobian(self, foot: str) -> np.ndarray:
         """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame.
@@ -95,11 +98,35 @@ class Kinematics:
         J = self._Jm.get(foot)
         if J is None:
             M = self.iMf[foot]
+            o = 6 * FEET.index(foot)
+            J = self._J[o:o + 6]
             # Sole twist relative to the IMU, in the sole frame, per joint velocity.
-            J = self.Jf[foot] - M.actInv(pin.SE3.Identity()).toActionMatrix() @ self.Ji
-            J[:3] = M.rotation @ J[:3]
+            np.subtract(self.Jf[foot], M.inverse().toActionMatrix() @ self.Ji, out=J)
+            np.matmul(M.rotation, J[:3], out=J[:3])
             self._Jm[foot] = J
         return J
+
+    def stacked_foot_jacobian(self) -> np.ndarray:
+        """Return the relative Jacobians of both soles stacked (12 x nj, FEET order)."""
+        for foot in FEET:
+            self.foot_jacobian(foot)
+        return self._J
+
+    def twist_terms(self, joint_velocity_var: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return base-from-IMU twist transform and the joint-velocity noise of the IMU twist.
+
+        Args:
+            joint_velocity_var: Joint velocity noise variance [rad^2/s^2].
+
+        Returns:
+            The 6 x 6 action matrix taking IMU-frame twists to the base frame, and the 6 x 6
+            covariance of the IMU twist relative to the base from joint-velocity noise.
+
+        """
+        if self._twist is None:
+            self._twist = (self.iMb.inverse().toActionMatrix(),
+                           joint_velocity_var * (self.Ji @ self.Ji.T))
+        return self._twist
 
     def imu_rate_from_foot(self, foot: str) -> tuple[np.ndarray, float]:
         """Return the IMU angular velocity [rad/s, IMU frame] implied by a static sole.
@@ -193,7 +220,6 @@ class InsEstimator(Estimator):
                 slot = FOOT_SLOT[foot]
                 H[6 * k + 3:6 * k + 6, slot + 3:slot + 6] = _I3
             self._H[stance] = H
-        self._J2 = np.zeros((12, self._nj))
         # Output Jacobian: (base pose, IMU local twist) from (dp, dtheta, dba, dv, dbg).
         self._G = np.zeros((12, NCORE))
         self._G[0:3, IP:IP + 3] = _I3
@@ -246,8 +272,10 @@ class InsEstimator(Estimator):
 
         """
         t = float(imu.t)
-        gyro = np.asarray(imu.gyro, dtype=float)
-        accel = np.asarray(imu.accel, dtype=float)
+        gyro, accel = imu.gyro, imu.accel
+        if type(gyro) is not np.ndarray or type(accel) is not np.ndarray:
+            gyro = np.asarray(gyro, dtype=float)
+            accel = np.asarray(accel, dtype=float)
         if (not math.isfinite(t) or gyro.shape != (3,) or accel.shape != (3,)
                 or not math.isfinite(float(gyro @ gyro + accel @ accel))):
             self._reject_input('imu_input', t, 'non-finite or malformed')
@@ -444,12 +472,7 @@ class InsEstimator(Estimator):
 
     def _foot_noise(self, stance: tuple[str, ...], kin: Kinematics) -> np.ndarray:
         """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
-        if len(stance) == 1:
-            J = kin.foot_jacobian(stance[0])
-        else:
-            J = self._J2
-            J[:6] = kin.foot_jacobian(stance[0])
-            J[6:] = kin.foot_jacobian(stance[1])
+        J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.stacked_foot_jacobian()
         Rn = J @ J.T
         Rn *= self._sq2
         Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
@@ -538,12 +561,12 @@ class InsEstimator(Estimator):
             meas = kin.iMf[foot]
             y = pred.translation
             o = 6 * k
-            r[o:o + 3] = meas.translation - y
-            r[o + 3:o + 6] = pin.log3(pred.rotation.T @ meas.rotation)
+            np.subtract(meas.translation, y, out=r[o:o + 3])
+            r[o + 3:o + 6] = pin.log3(pred.actInv(meas).rotation)
             H[o:o + 3, IP:IP + 3] = mRt
             H[o:o + 3, ITH:ITH + 3] = _skew(y)
             H[o:o + 3, slot:slot + 3] = Rt
-            H[o + 3:o + 6, ITH:ITH + 3] = -pred.rotation.T
+            np.negative(pred.rotation.T, out=H[o + 3:o + 6, ITH:ITH + 3])
         return r, H
 
     def _kinematic_update(self, stance: tuple[str, ...], kin: Kinematics) -> None:
@@ -675,16 +698,16 @@ class InsEstimator(Estimator):
         G[6:9, IV:IV + 3] = R.T
         G[9, IBG] = G[10, IBG + 1] = G[11, IBG + 2] = -w_gyro
         C = G @ self.P[:NCORE, :NCORE] @ G.T
+        bXi, Cq = kin.twist_terms(self._sqd2)
         Ci = C[6:, 6:]
-        Ci += self._sqd2 * (kin.Ji @ kin.Ji.T)
+        Ci += Cq
         Ci[3, 3] += var_w
         Ci[4, 4] += var_w
         Ci[5, 5] += var_w
-        bXi = iMb.actInv(pin.SE3.Identity()).toActionMatrix()
         twist_cov = bXi @ Ci @ bXi.T
         pose_cov = C[:6, :6].copy()
-        position = oMb.translation.copy()
-        if not math.isfinite(float(C.sum() + twist_cov.sum() + position.sum() + nu_b.sum())):
+        position = oMb.translation
+        if not math.isfinite(float(C.sum() + position.sum() + nu_b.sum())):
             self.stats.events.append((float(self.t), 'state not finite: filter reset'))
             self.stats.rejected['state'] += 1
             self.reset()
