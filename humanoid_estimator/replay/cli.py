@@ -6,9 +6,25 @@ Example::
         --out out/walk_estimate --report out/walk_report.json --plot out/walk.png
 
 Prints a metrics table on stdout; warnings and the progress bar (on a terminal only) go to
-stderr. The report JSON is ``ReplayResult.report()``: ``metrics`` (see
-``replay.metrics.evaluate``), ``pipeline`` and ``estimator_stats`` counters, ``gaps``,
-``timing`` and ``warnings``.
+stderr. The report JSON is ``ReplayResult.report()``:
+
+- ``metrics`` (``replay.metrics.evaluate``; null without ground truth): ``distance_m``,
+  ``final_horizontal_drift_m`` / ``_percent``, ``ate_rmse_m``, ``final_vertical_error_m``,
+  ``roll_rmse_deg``, ``pitch_rmse_deg``, ``tilt_rmse_deg``, ``yaw_rmse_deg``,
+  ``final_yaw_error_deg``, ``linear_velocity_rmse_mps``, ``angular_velocity_rmse_radps``,
+  ``nees.{pose,position,orientation,velocity}`` (``mean``, ``band`` for the effective sample
+  count, ``band_independent``, ``effective_samples``, ``verdict``), ``contacts.{left,right}``
+  (``agreement``, touchdown counts and detection delays) and ``contacts.overall``, ``bias``;
+- ``pipeline``: samples ``received`` / ``processed``, ``late``, ``duplicate``, ``rejected``
+  (per stream and reason), ``resets``; ``estimator_stats``: updates ``accepted`` and gated
+  (``rejected``) per group, events;
+- ``longest_gap_s`` per stream and ``gaps`` (longer than ``time.stream_timeout``, with the
+  covariance growth); ``non_finite_estimates``; ``warnings``;
+- ``timing``: ``tick_median_us``, ``tick_p99_us`` (estimator work per IMU tick), ``wall_s``,
+  ``cpu_s``, ``bag_duration_s``, ``realtime_factor`` (bag duration / wall time, I/O included),
+  ``stages_s``.
+
+Exit status: 0, 1 when the estimator produced no estimate, 2 on an error (one line on stderr).
 """
 
 from __future__ import annotations
