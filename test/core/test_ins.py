@@ -362,3 +362,47 @@ def test_jacobians_match_finite_differences(talos, cfg, standing):
         M0, M1 = k0.iMf['left'], k1.iMf['left']
         fd = np.r_[M1.translation - M0.translation, pin.log3(M0.rotation.T @ M1.rotation)]
         np.testing.assert_allclose(fd / eps, J[:, j], atol=1e-5)
+
+
+# ---------------------------------------------------------------- bundled simulated bags
+
+# Contact thresholds that match the simulator's geometric contacts (recommended for Talos).
+BAG_TUNED = {**TUNED, 'contact.on_threshold': 0.02, 'contact.off_threshold': 0.01,
+             'contact.min_dwell': 0.005}
+
+# Bounds per bag: generous against the measured figures (walk: drift 0.03 %, ATE 0.6 mm,
+# roll/pitch 0.009/0.008 deg, velocity 6.3 mm/s, pose NEES 5.9; sway: ATE 0.2 mm,
+# roll/pitch 0.005/0.008 deg), tight enough to catch a broken filter.
+BAG_BOUNDS = {
+    'walk': {'drift_percent': 0.5, 'ate': 5e-3, 'z': 5e-3, 'tilt_deg': 0.15, 'vel': 0.01,
+             'nees': (1.5, 15.0)},
+    'sway': {'drift_percent': None, 'ate': 3e-3, 'z': 3e-3, 'tilt_deg': 0.1, 'vel': 0.01,
+             'nees': (0.2, 15.0)},
+}
+
+
+@pytest.mark.parametrize('name', sorted(BAG_BOUNDS))
+def test_bundled_bag_accuracy(name, talos, talos_config):
+    from humanoid_estimator.replay.run import run_bag
+
+    from ..conftest import BAG_DIR
+    bag = BAG_DIR / name
+    if not bag.is_dir():
+        pytest.skip(f'sample bag {bag} not generated')
+    cfg = talos_config.replace(**{'init.position': [0.0, 0.0, -1.0], **BAG_TUNED})
+    result = run_bag(bag, cfg, InsEstimator(talos, cfg))
+    m = result.metrics
+    b = BAG_BOUNDS[name]
+    assert result.non_finite_estimates == 0
+    if b['drift_percent'] is not None:
+        assert m['distance_m'] > 0.5
+        assert m['final_horizontal_drift_percent'] < b['drift_percent']
+    assert m['ate_rmse_m'] < b['ate']
+    assert abs(m['final_vertical_error_m']) < b['z']
+    assert m['roll_rmse_deg'] < b['tilt_deg'] and m['pitch_rmse_deg'] < b['tilt_deg']
+    assert m['linear_velocity_rmse_mps'] < b['vel']
+    low, high = b['nees']
+    assert low < m['nees']['pose']['mean'] < high
+    assert m['contacts']['overall'] > 0.985
+    st = result.estimator_stats
+    assert st.rejected['kinematics'] <= 0.01 * st.accepted['kinematics']
