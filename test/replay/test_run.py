@@ -81,6 +81,28 @@ def test_output_bag_topics_and_fields(tmp_path, standing_bag, talos, talos_confi
     assert bias[0].msg.orientation_covariance[0] == -1.0
 
 
+def test_output_bag_reads_with_mcap_ros2(tmp_path, standing_bag, talos, talos_config):
+    # Foxglove decodes with the ROS 2 schemas stored in the MCAP: mcap_ros2 does the same.
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out = tmp_path / 'out'
+    result, _ = _replay(standing_bag, talos, talos_config, out_bag=out)
+    seen = {}
+    with next(out.glob('*.mcap')).open('rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for schema, channel, _, ros_msg in reader.iter_decoded_messages():
+            seen[channel.topic] = schema.name
+            if channel.topic == '/estimator/odom':
+                assert ros_msg.header.frame_id == 'odom'
+                assert ros_msg.child_frame_id == 'base_link'
+                assert len(ros_msg.pose.covariance) == 36
+    assert seen == {'/estimator/odom': 'nav_msgs/msg/Odometry',
+                    '/estimator/contacts/left': 'std_msgs/msg/Bool',
+                    '/estimator/contacts/right': 'std_msgs/msg/Bool',
+                    '/estimator/imu_bias': 'sensor_msgs/msg/Imu'}
+
+
 def test_report_has_metrics_counters_and_timing(standing_bag, talos, talos_config):
     result, _ = _replay(standing_bag, talos, talos_config)
     rep = result.report()
