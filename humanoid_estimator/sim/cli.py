@@ -91,6 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help='swing-foot clearance [m]')
     g.add_argument('--duration', type=float, default=scen.duration,
                    help='motion duration of stand and sway [s]')
+    g.add_argument('--sway-amplitude', type=float, default=scen.sway_amplitude,
+                   help='lateral CoM sway amplitude of sway [m]')
+    g.add_argument('--squat-depth', type=float, default=scen.squat_depth,
+                   help='CoM lowering of the squats of sway [m]')
+    g.add_argument('--arm-amplitude', type=float, default=scen.arm_amplitude,
+                   help='arm waving amplitude of sway [rad]')
     g.add_argument('--rest-start', type=float, default=scen.rest_start,
                    help='time at rest at the start [s] (>= 1)')
     g.add_argument('--rest-end', type=float, default=scen.rest_end,
@@ -153,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         turn_angle=math.radians(args.turn_angle) if args.scenario == 'turn' else 0.0,
         single_support=args.single_support, double_support=args.double_support,
         step_height=args.step_height, rest_start=args.rest_start, rest_end=args.rest_end,
-        duration=args.duration)
+        duration=args.duration, sway_amplitude=args.sway_amplitude,
+        squat_depth=args.squat_depth, arm_amplitude=args.arm_amplitude)
     if args.no_noise:
         noise = SensorNoise.off()
     else:

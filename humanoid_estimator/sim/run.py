@@ -6,7 +6,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.errors import ConfigError
 from humanoid_estimator.core.robot import RobotModel
 from humanoid_estimator.sim.controller import SimLog, simulate
 from humanoid_estimator.sim.model import SimModel, SimOptions
@@ -61,6 +64,7 @@ def run_scenario(robot: RobotModel, scenario: str, options: ScenarioOptions | No
     sim = SimModel(robot, sim_options)
     ref, q0 = build_reference(robot, scenario, options, sim_options.timestep)
     plan = solve_joint_plan(robot, ref, q0, mass_scale=sim_options.mass_scale)
+    check_joint_limits(robot, plan.q, plan.dt)
     timing['plan'] = time.perf_counter() - start
     start = time.perf_counter()
     log = simulate(sim, plan)
@@ -69,6 +73,32 @@ def run_scenario(robot: RobotModel, scenario: str, options: ScenarioOptions | No
     measured = measure(log, noise, seed)
     timing['sensors'] = time.perf_counter() - start
     return ScenarioRun(plan, log, measured, timing)
+
+
+def check_joint_limits(robot: RobotModel, q: np.ndarray, dt: float,
+                       tolerance: float = 1.0e-3) -> None:
+    """Raise ConfigError when planned joint positions leave the URDF limits.
+
+    MuJoCo's copies of the limits are disabled (they would act silently), so the plan is
+    checked here instead.
+
+    Args:
+        robot: Robot model (URDF position limits).
+        q: Planned configurations (N, nq).
+        dt: Sample period [s] (for the message).
+        tolerance: Allowed excursion [rad].
+
+    """
+    model = robot.model
+    joints = q[:, 7:]
+    low, high = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    excess = np.maximum(joints - high, low - joints)
+    worst = np.unravel_index(np.argmax(excess), excess.shape)
+    if excess[worst] > tolerance:
+        k, j = worst
+        raise ConfigError(f'the motion needs {robot.joint_names[j]} at {joints[k, j]:.3f} rad '
+                          f'at t = {k * dt:.3f} s, beyond its limits [{low[j]:.3f}, '
+                          f'{high[j]:.3f}]: reduce the step or motion amplitudes')
 
 
 def record(run: ScenarioRun, path: str | Path, robot: RobotModel, config: Config,

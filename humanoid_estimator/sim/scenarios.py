@@ -68,7 +68,7 @@ class ScenarioOptions:
             ('duration', 0.5 <= self.duration <= 600.0, 'between 0.5 and 600 s'),
             ('sway_amplitude', 0.0 <= self.sway_amplitude <= 0.07, 'between 0 and 0.07 m'),
             ('squat_depth', 0.0 <= self.squat_depth <= 0.12, 'between 0 and 0.12 m'),
-            ('arm_amplitude', 0.0 <= self.arm_amplitude <= 1.0, 'between 0 and 1 rad'),
+            ('arm_amplitude', 0.0 <= self.arm_amplitude <= 0.5, 'between 0 and 0.5 rad'),
         ]
         for name, ok, what in checks:
             if not ok:

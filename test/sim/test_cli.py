@@ -1,9 +1,13 @@
 """The simulator command line: a short run writes a bag; bad input gives one clear line."""
 
+import numpy as np
 import pytest
 
 from humanoid_estimator.bags import bag_topics
+from humanoid_estimator.core.errors import ConfigError
 from humanoid_estimator.sim.cli import main
+from humanoid_estimator.sim.run import check_joint_limits
+from humanoid_estimator.sim.walking import half_sitting
 
 
 def _one_line_error(capsys, argv):
@@ -51,3 +55,11 @@ def test_check_compares_with_a_regenerated_bag(tmp_path, capsys):
     assert 'identical' in capsys.readouterr().out
     assert main([*argv, '--seed', '5', '--check']) == 1
     assert 'differs' in capsys.readouterr().out
+
+
+def test_motion_beyond_joint_limits_is_refused(talos):
+    q = np.tile(half_sitting(talos), (3, 1))
+    check_joint_limits(talos, q, 1e-3)
+    q[2, 7 + talos.joint_index['leg_left_4_joint']] = -0.1   # knee beyond its lower limit 0
+    with pytest.raises(ConfigError, match='leg_left_4_joint at -0.100 rad at t = 0.002 s'):
+        check_joint_limits(talos, q, 1e-3)
