@@ -1,11 +1,14 @@
 """The ins estimator replayed on the bundled simulated bags, scored against their ground truth.
 
-The bounds are generous (about 2-3x what ins reaches on these bags) but a broken filter, a
-wrong frame or sign, a lost contact or a mis-scored trajectory breaks them. The tilt bound is
-the loosest: the simulated accelerometer bias (about 0.3 m/s^2, seed 1) is not separable from
-tilt while the robot stands still at start-up, which leaves ins about 1.5 deg of roll offset.
+Run with config/talos.yaml as shipped (the README's command). Measured with it (ins of commit
+183daf2): walk ATE 0.9 mm, drift 0.06 %, tilt 0.03 deg, velocity 8.5 mm/s, pose NEES 0.5,
+contact agreement 94 %; sway ATE 1.5 mm, tilt 0.08 deg, velocity 8.6 mm/s, contacts 96 %.
+The bounds are the issue's targets where ins meets them with margin (drift 1 %, tilt 0.3 deg,
+height 1 cm), otherwise 2-10x the measured figure: generous enough not to flake, tight enough
+that a broken filter, a wrong frame or sign, a lost contact or a mis-scored trajectory fails.
+The contact bound is loose because the default thresholds (25 % / 10 % of the weight) detect
+touchdown about 130 ms late; see test/core/test_ins.py for the tuned figures.
 """
-
 import json
 
 import pytest
@@ -26,14 +29,14 @@ def test_walk_cli_report_within_bounds(tmp_path, capsys):
     rep = json.loads(report.read_text())
     m = rep['metrics']
     assert 1.5 < m['distance_m'] < 2.5                      # the walk was scored in full
-    assert m['final_horizontal_drift_percent'] < 2.0
-    assert m['ate_rmse_m'] < 0.03
-    assert abs(m['final_vertical_error_m']) < 0.03
-    assert m['tilt_rmse_deg'] < 2.5
-    assert abs(m['final_yaw_error_deg']) < 1.0
-    assert m['linear_velocity_rmse_mps'] < 0.04
+    assert m['final_horizontal_drift_percent'] < 1.0
+    assert m['ate_rmse_m'] < 0.01
+    assert abs(m['final_vertical_error_m']) < 0.01
+    assert m['tilt_rmse_deg'] < 0.3
+    assert abs(m['final_yaw_error_deg']) < 0.5
+    assert m['linear_velocity_rmse_mps'] < 0.02
     assert m['contacts']['overall'] > 0.9
-    assert 0.2 < m['nees']['pose']['mean'] < 30.0
+    assert 0.1 < m['nees']['pose']['mean'] < 20.0
     assert 0.3 < m['nees']['velocity']['mean'] < 10.0
     assert not rep['pipeline']['rejected'] and rep['pipeline']['resets'] == 0
     assert rep['non_finite_estimates'] == 0
@@ -45,11 +48,11 @@ def test_walk_cli_report_within_bounds(tmp_path, capsys):
 def test_sway_within_bounds(talos_config, talos):
     result = run_bag(BAG_DIR / 'sway', talos_config, 'ins', robot=talos)
     m = result.metrics
-    assert m['ate_rmse_m'] < 0.01
+    assert m['ate_rmse_m'] < 0.008
     assert abs(m['final_vertical_error_m']) < 0.01
-    assert m['tilt_rmse_deg'] < 1.5
-    assert m['linear_velocity_rmse_mps'] < 0.04
-    assert m['contacts']['overall'] > 0.85
+    assert m['tilt_rmse_deg'] < 0.4
+    assert m['linear_velocity_rmse_mps'] < 0.02
+    assert m['contacts']['overall'] > 0.9
     assert result.estimator_stats.accepted['kinematics'] > 0.95 * len(result.estimates)
 
 
