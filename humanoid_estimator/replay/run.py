@@ -164,8 +164,9 @@ class Timing:
     """Compute time of a replay.
 
     Attributes:
-        tick_ns: Estimator work per IMU tick [ns]: propagation, the joint and wrench updates
-            applied at that tick, and building the estimate.
+        tick_ns: Estimator work per IMU tick that produced an estimate [ns]: propagation, the
+            joint and wrench updates applied at that tick, and building the estimate (ticks
+            spent initialising, which only accumulate samples, are left out).
         wall_s: Wall time of the whole replay, bag I/O and output included [s].
         cpu_s: CPU time of the process over the replay [s] (less sensitive than wall time to
             other processes sharing the machine).
@@ -270,6 +271,7 @@ class _TimedEstimator(Estimator):
         self.config = inner.config
         self.name = inner.name
         self.ticks: list[int] = []
+        self.emitted: list[bool] = []     # per tick: an estimate came out of it
         self._clock = time.perf_counter_ns
 
     @property
@@ -282,6 +284,7 @@ class _TimedEstimator(Estimator):
         t0 = self._clock()
         self.inner.process_imu(imu)
         self.ticks.append(self._clock() - t0)
+        self.emitted.append(False)
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply encoders (time added to the current tick)."""
@@ -303,6 +306,8 @@ class _TimedEstimator(Estimator):
         state = self.inner.estimate()
         if self.ticks:
             self.ticks[-1] += self._clock() - t0
+            if state is not None:
+                self.emitted[-1] = True
         return state
 
     def reset(self) -> None:
@@ -799,7 +804,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     stages = {'setup': setup_s, 'read': loop_s - t_decode - t_convert - t_estimate - t_write,
               'decode': t_decode, 'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
               'score': wall - setup_s - loop_s}
-    timing = Timing(np.asarray(timed.ticks, dtype=float), wall, time.process_time() - cpu0,
+    ticks = np.asarray(timed.ticks, dtype=float)[np.asarray(timed.emitted, dtype=bool)]
+    timing = Timing(ticks, wall, time.process_time() - cpu0,
                     summary.duration_s, stages)
     return ReplayResult(
         bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,

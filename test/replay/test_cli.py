@@ -34,7 +34,7 @@ def test_replay_cli_writes_report_bag_and_plot(tmp_path, standing_bag, capsys):
     assert m['linear_velocity_rmse_mps'] < 5e-3
     assert m['contacts']['overall'] == 1.0
     assert rep['estimator'] == 'ins' and rep['estimator_stats']['accepted']['kinematics'] > 100
-    assert rep['timing']['ticks'] == rep['pipeline']['processed']['imu']
+    assert rep['timing']['ticks'] == rep['estimates'] < rep['pipeline']['processed']['imu']
     assert plot.stat().st_size > 50_000 and plot.read_bytes()[:4] == b'\x89PNG'
     topics = bags.bag_topics(out)
     assert topics['/estimator/odom'] == bags.ODOMETRY
