@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-$(shell cat setup.py | cksum | cut -d' ' -f1)
 OUT ?= out
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv demo test bench lint bags check-bags clean
 
 venv: $(STAMP)
 
@@ -28,6 +28,16 @@ test: venv
 
 bench: venv
 	OPENBLAS_NUM_THREADS=1 $(VENV)/bin/humanoid-estimator bench --out $(OUT)/bench.json
+
+# Regenerate the committed sample bags (fixed seeds; identical bytes on the same machine).
+bags: venv
+	rm -rf bags/walk bags/sway
+	$(VENV)/bin/humanoid-estimator-sim walk --seed 1 --out bags/walk
+	$(VENV)/bin/humanoid-estimator-sim sway --seed 2 --out bags/sway
+
+check-bags: venv
+	$(VENV)/bin/humanoid-estimator-sim walk --seed 1 --out bags/walk --check
+	$(VENV)/bin/humanoid-estimator-sim sway --seed 2 --out bags/sway --check
 
 lint: venv
 	$(VENV)/bin/ruff check humanoid_estimator test
