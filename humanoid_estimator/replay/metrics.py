@@ -113,10 +113,22 @@ def start_alignment(p_est: np.ndarray, R_est: np.ndarray, p_true: np.ndarray,
     return R_a, p_true - R_a @ p_est
 
 
-def horizontal_path_length(position: np.ndarray) -> float:
-    """Return the length [m] of the horizontal (x, y) path of positions (N, 3)."""
+def horizontal_path_length(t: np.ndarray, position: np.ndarray, period: float = 0.05) -> float:
+    """Return the length [m] of the horizontal (x, y) path of positions (N, 3).
+
+    Args:
+        t: Stamps [s] (N,), increasing.
+        position: Positions [m] (N, 3).
+        period: The path is sampled every ``period`` [s] (plus its last point), so that the
+            jitter of a motion-capture truth does not add length; 0 uses every sample.
+
+    """
     if position.shape[0] < 2:
         return 0.0
+    if period > 0:
+        grid = np.arange(t[0], t[-1], period)
+        keep = np.unique(np.append(np.searchsorted(t, grid), t.size - 1))
+        position = position[keep]
     return float(np.sum(np.linalg.norm(np.diff(position[:, :2], axis=0), axis=1)))
 
 
@@ -406,7 +418,7 @@ def evaluate(est: Estimates, truth: Truth, max_gap: float = 0.1) -> dict[str, ob
 
     Returns:
         JSON-ready metrics: ``samples``, ``duration_s``, ``distance_m`` (horizontal true path
-        length), ``displacement_m``, ``final_horizontal_drift_m``,
+        length, sampled at 20 Hz), ``displacement_m``, ``final_horizontal_drift_m``,
         ``final_horizontal_drift_percent`` (of distance; None below 1 cm of distance),
         ``ate_rmse_m``, ``final_vertical_error_m`` (estimate minus truth), ``roll_rmse_deg``,
         ``pitch_rmse_deg``, ``tilt_rmse_deg`` (angle between gravity directions),
@@ -424,7 +436,7 @@ def evaluate(est: Estimates, truth: Truth, max_gap: float = 0.1) -> dict[str, ob
     if s is None:
         raise ValueError('no estimate stamp lies within the ground truth')
     span = (truth.t >= s.t[0]) & (truth.t <= s.t[-1])
-    distance = horizontal_path_length(truth.position[span])
+    distance = horizontal_path_length(truth.t[span], truth.position[span])
     e_pos = s.p_est - s.p_true
     drift = float(np.linalg.norm(e_pos[-1, :2]))
     d_rpy = wrap_angle(s.rpy_est - s.rpy_true)

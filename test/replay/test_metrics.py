@@ -14,6 +14,7 @@ from humanoid_estimator.replay.metrics import (
     debounced_edges,
     effective_sample_size,
     evaluate,
+    horizontal_path_length,
     nees_summary,
     nees_values,
     rot_z,
@@ -236,6 +237,15 @@ def test_debounced_edges_ignore_chatter():
     s[(t >= 1.2) & (t < 1.202)] = False         # 2 ms blip in stance
     on, off = debounced_edges(t, s, 0.02)
     assert on == pytest.approx([0.5]) and off == pytest.approx([2.0])
+
+
+def test_path_length_ignores_motion_capture_jitter():
+    t = np.arange(0.0, 10.0, 0.001)
+    pos = np.stack((0.1 * t, np.zeros_like(t), np.zeros_like(t)), 1)     # 1 m straight
+    noisy = pos + np.random.default_rng(8).normal(0.0, 2e-4, pos.shape)   # 0.2 mm jitter
+    assert horizontal_path_length(t, pos) == pytest.approx(0.1 * t[-1], rel=1e-9)
+    assert horizontal_path_length(t, noisy) == pytest.approx(1.0, abs=0.01)
+    assert horizontal_path_length(t, noisy, period=0.0) > 1.2     # every sample: inflated
 
 
 def test_quaternion_round_trip():
