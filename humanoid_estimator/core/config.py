@@ -141,7 +141,7 @@ SCHEMA: tuple[Param, ...] = (
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
           'whose NIS exceeds the quantile is rejected and counted', 0.5, 1.0),
-    Param('filter.dynamics_model_noise', 0.05, 'Dynamics EKF: generalised-acceleration model '
+    Param('filter.dynamics_model_noise', 0.02, 'Dynamics EKF: generalised-acceleration model '
           'noise [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
     Param('init.position', [0.0, 0.0, 0.0], 'Initial base position in the odom frame [m]; '
           'z < 0 means "from leg kinematics, feet on the ground at z = 0"', length=3),
@@ -156,7 +156,7 @@ SCHEMA: tuple[Param, ...] = (
     Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
           'the output twist, which fuses the gyro with the rate the stance legs imply '
           '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),
-    Param('contact.ground_tilt_std', 1.0e-3, 'Flat-ground prior: tilt of a sole at touchdown '
+    Param('contact.ground_tilt_std', 3.0e-3, 'Flat-ground prior: tilt of a sole at touchdown '
           '[rad] (gated: a sole on a slope is not forced level); 0 turns it off', 0.0, 1.0),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
           'above the initial soles [m]; 0 turns it off', 0.0, 10.0),

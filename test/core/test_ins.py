@@ -371,7 +371,7 @@ BAG_TUNED = {**TUNED, 'contact.on_threshold': 0.02, 'contact.off_threshold': 0.0
              'contact.min_dwell': 0.005}
 
 # Bounds per bag: generous against the measured figures (walk: drift 0.03 %, ATE 0.6 mm,
-# roll/pitch 0.009/0.008 deg, velocity 6.3 mm/s, pose NEES 5.9; sway: ATE 0.2 mm,
+# roll/pitch 0.033/0.017 deg, velocity 6.3 mm/s, pose NEES 5.6; sway: ATE 0.2 mm,
 # roll/pitch 0.005/0.008 deg), tight enough to catch a broken filter.
 BAG_BOUNDS = {
     'walk': {'drift_percent': 0.5, 'ate': 5e-3, 'z': 5e-3, 'tilt_deg': 0.15, 'vel': 0.01,
