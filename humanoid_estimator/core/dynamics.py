@@ -432,6 +432,7 @@ class DynamicsEstimator(Estimator):
         self._jq_var = np.full(nj, self.jq_sigma ** 2)
         self._jv_var = np.full(nj, self.jv_sigma ** 2)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self._bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
         self.timings = TickTimings()
         self.reset()
 
@@ -841,7 +842,7 @@ class DynamicsEstimator(Estimator):
         robot = self.robot
         nv = self.nv
         oMb = robot.base_placement(self.q)
-        bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
+        bXj = self._bXj
         twist = bXj @ self.v[:6]
         R = oMb.rotation
         # Root error (local twist) -> base local -> world (position, rotation).
