@@ -390,15 +390,12 @@ class _OutputBag:
         self.Vector3 = T('geometry_msgs/msg/Vector3')
         self.encode = cdr.OdometryEncoder(config['output.frame_id'], robot.base_frame)
         self.topic = config['output.topic']
-        self.frame_id = config['output.frame_id']
-        self.child_frame_id = robot.base_frame
         self.imu_frame = robot.imu_frame
         self.contact: dict[str, bool] = {}
         self.last_bias_t = -math.inf
         self.no_orientation = np.zeros(9)
         self.no_orientation[0] = -1.0
         self.zeros9 = np.zeros(9)
-        self.count = 0
 
     def write(self, s: BaseState) -> None:
         v = odometry_values(s)
@@ -406,8 +403,9 @@ class _OutputBag:
         w = self.writer
         w.write_cdr(self.topic, bags.ODOMETRY, self.encode(*v), log_time)
         for foot, state in s.contacts.items():
-            if self.contact.get(foot) is not state:
-                self.contact[foot] = bool(state)
+            state = bool(state)
+            if self.contact.get(foot) != state:
+                self.contact[foot] = state
                 w.write_cdr(CONTACT_TOPIC.format(foot=foot), bags.BOOL,
                             cdr.encode_bool(state), log_time)
         if s.gyro_bias is not None and s.accel_bias is not None and (
@@ -424,7 +422,6 @@ class _OutputBag:
                 angular_velocity_covariance=self.zeros9,
                 linear_acceleration=V3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
                 linear_acceleration_covariance=self.zeros9), log_time)
-        self.count += 1
 
     def close(self) -> None:
         self.writer.__exit__(None, None, None)
