@@ -40,7 +40,7 @@ class RecordingEstimator(Estimator):
 
     def process_wrench(self, wrench: WrenchSample):
         self.calls.append((wrench.foot, wrench.t))
-        self.contacts[wrench.foot] = bool(wrench.force[2] > 100.0)
+        self.contacts[wrench.foot] = wrench.force[2] > 100.0     # a numpy bool, on purpose
 
     def estimate(self):
         if self.t is None:
