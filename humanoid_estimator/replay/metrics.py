@@ -18,7 +18,12 @@ Conventions (they match :class:`~humanoid_estimator.core.measurements.BaseState`
   strongly correlated (a drifting position error changes slowly), so that band is far too narrow:
   the report also gives the band for the effective number of independent samples, estimated from
   the autocorrelation of the NEES series (``N_eff = N / (1 + 2 sum rho_k)``, summed up to the
-  first negative ``rho_k``), and judges consistency with that one.
+  first negative ``rho_k``), and judges consistency with that one. ``N_eff`` is itself an
+  estimate; when it is a handful (an error that drifts slowly over the whole run) the band is
+  wide and one run says little: compare several seeds.
+- The alignment makes the start error zero while the filter keeps its prior on the initial
+  position and yaw (``init.position_std``, ``init.yaw_std``): early position and yaw NEES are
+  lowered by that prior, by little when it is small against the drift.
 """
 
 from __future__ import annotations
