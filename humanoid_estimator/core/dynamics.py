@@ -434,6 +434,9 @@ class DynamicsEstimator(Estimator):
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
         self._bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
         self.timings = TickTimings()
+        # Clock of the per-phase timings: wall time; time.thread_time gives CPU time (useful
+        # on a machine shared with other work).
+        self.clock = time.perf_counter
         self.reset()
 
     # --- Estimator interface ---
@@ -469,7 +472,7 @@ class DynamicsEstimator(Estimator):
         if self.q is None:
             self._accumulate_init(imu)
             return
-        t0 = time.perf_counter()
+        t0 = self.clock()
         phases = self._phases
         self._update(phases)
         dt_total = imu.t - self.t
@@ -480,7 +483,7 @@ class DynamicsEstimator(Estimator):
                 self._propagate(dt_total / steps, phases)
             self.t = imu.t
         self._pending_imu = imu
-        phases['total'] += time.perf_counter() - t0
+        phases['total'] += self.clock() - t0
         self.timings.add(phases)
         self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
 
@@ -522,9 +525,9 @@ class DynamicsEstimator(Estimator):
             return None
         if self._pending_imu is not None or self._pending_joints is not None:
             # The update's time counts towards the tick that the next IMU sample closes.
-            t0 = time.perf_counter()
+            t0 = self.clock()
             self._update(self._phases)
-            self._phases['total'] += time.perf_counter() - t0
+            self._phases['total'] += self.clock() - t0
         if self.q is None:
             return None
         return self._base_state()
@@ -598,7 +601,7 @@ class DynamicsEstimator(Estimator):
     # --- propagation and update ---
 
     def _propagate(self, dt: float, phases: dict[str, float]) -> None:
-        t0 = time.perf_counter()
+        t0 = self.clock()
         q, v = self.q, self.v
         lin = self._lin
         dyn = self.dyn
@@ -612,7 +615,7 @@ class DynamicsEstimator(Estimator):
             a = dyn.acceleration(q, v, self.tau, self.wrenches)
             lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
             q_in = self._q_in
-        t1 = time.perf_counter()
+        t1 = self.clock()
         F, L = dyn.transition(lin, dt)
         nv, nx, P = self.nv, self.nx, self.P
         # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
@@ -636,17 +639,17 @@ class DynamicsEstimator(Estimator):
                 P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
-        phases['linear_algebra'] += time.perf_counter() - t1
+        phases['linear_algebra'] += self.clock() - t1
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
         if imu is None and joints is None:
             return
         self._pending_imu = self._pending_joints = None
-        t0 = time.perf_counter()
+        t0 = self.clock()
         lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches)
         self._q_in = None
-        t1 = time.perf_counter()
+        t1 = self.clock()
         self._update_anchors(lin)
         active = [f for f in FEET if self.anchors[f] is not None]
         idx = self._active_index(active)
@@ -695,9 +698,9 @@ class DynamicsEstimator(Estimator):
                     res[rows] = -h
                 groups.append(_Group('foot_pose', res, np.tile(self.foot_pose_var,
                                                                len(active)), H=H))
-        t2 = time.perf_counter()
+        t2 = self.clock()
         dx = self._fuse(groups, idx)
-        t3 = time.perf_counter()
+        t3 = self.clock()
         if dx is not None:
             self._apply(dx, active)
         phases['dynamics_derivatives'] += t1 - t0
@@ -770,7 +773,7 @@ class DynamicsEstimator(Estimator):
             if g.R_full is not None:
                 k = g.residual.size
                 S[o:o + k, o:o + k] += g.R_full - np.diag(g.var)
-        S = 0.5 * (S + S.T)
+        # S is symmetric up to rounding; LAPACK's Cholesky reads its lower triangle only.
         keep = np.ones(m, dtype=bool)
         for g, o, e in zip(ordered, offsets[:-1], offsets[1:], strict=True):
             Sg = S[o:e, o:e]
@@ -778,7 +781,7 @@ class DynamicsEstimator(Estimator):
             nis = (float(g.residual @ dpotrs(Lg, g.residual, lower=1)[0]) if status == 0
                    else math.inf)
             ok = math.isfinite(nis) and nis <= chi2_gate(self.gate, g.residual.size)
-            self.stats.record(UpdateInfo(g.name, g.residual, Sg.copy(), nis, ok))
+            self.stats.record(UpdateInfo(g.name, g.residual, Sg, nis, ok))
             keep[o:e] = ok
         if not keep.any():
             return None
@@ -857,8 +860,8 @@ class DynamicsEstimator(Estimator):
                          0.5 * (twist_cov + twist_cov.T), dict(self.contacts.state))
 
 
-def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int = 0
-                 ) -> dict[str, dict[str, float]]:
+def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int = 0,
+                 cpu_time: bool = False) -> dict[str, dict[str, float]]:
     """Time the dynamics EKF's ticks on a synthetic double-support stance (benchmark helper).
 
     The robot stands still with torques and wrenches from static equilibrium; the sensors get
@@ -870,6 +873,7 @@ def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int
         config: The config (noise levels, thresholds).
         ticks: Number of timed ticks (after 300 warm-up ticks).
         seed: Seed of the sensor noise.
+        cpu_time: Time with the thread's CPU clock instead of the wall clock.
 
     Returns:
         Phase -> {'median', 'p99', 'mean'} [us] over the timed ticks; phases are
@@ -878,6 +882,8 @@ def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int
     """
     rng = np.random.default_rng(seed)
     est = DynamicsEstimator(robot, config)
+    if cpu_time:
+        est.clock = time.thread_time
     dyn = est.dyn
     q = standing_configuration(robot)
     tau, wrenches = dyn.static_torques(q)
@@ -898,6 +904,27 @@ def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int
         if k == warm:
             est.timings = TickTimings()
     return est.timings.summary()
+
+
+def profile_report(robot: RobotModel, config: Config, ticks: int = 2000) -> str:
+    """Return a printable per-tick breakdown (wall and CPU time) of the dynamics EKF.
+
+    Phases: dynamics_derivatives (ABA and kinematics derivatives), measurement_jacobians
+    (measurement models, noise, anchors), linear_algebra (covariance propagation, gating and
+    the Joseph-form update), total (the whole tick, bookkeeping included).
+    """
+    lines = [f'dynamics EKF per tick, {robot.nv} dof (error state {2 * robot.nv} + anchors), '
+             f'{ticks} ticks, double support [us]',
+             f'{"phase":<24}{"wall median":>12}{"wall p99":>10}{"cpu median":>12}'
+             f'{"cpu p99":>10}{"share":>8}']
+    wall = profile_tick(robot, config, ticks)
+    cpu = profile_tick(robot, config, ticks, cpu_time=True)
+    total = cpu['total']['mean']
+    for phase in TIMING_PHASES:
+        w, c = wall[phase], cpu[phase]
+        lines.append(f'{phase:<24}{w["median"]:>12.1f}{w["p99"]:>10.1f}{c["median"]:>12.1f}'
+                     f'{c["p99"]:>10.1f}{100.0 * c["mean"] / total:>7.0f}%')
+    return '\n'.join(lines)
 
 
 def standing_configuration(robot: RobotModel) -> np.ndarray:

@@ -143,3 +143,16 @@ def test_reset_forgets(standing_run, talos, config):
     assert est.estimate() is not None
     est.reset()
     assert est.estimate() is None
+
+
+def test_relinearised_process_jacobian_agrees(talos, config):
+    """Evaluating F at the corrected state changes the estimate only at rounding level."""
+    states = []
+    for relin in (False, True):
+        est = DynamicsEstimator(talos, config.replace(**{'dynamics.relinearise_process': relin}))
+        sim = Standing(talos, config, seed=4)
+        for k in range(400):
+            state = sim.feed(est, k)
+        states.append(state)
+    np.testing.assert_allclose(states[0].position, states[1].position, atol=1e-5)
+    np.testing.assert_allclose(states[0].linear_velocity, states[1].linear_velocity, atol=1e-4)
