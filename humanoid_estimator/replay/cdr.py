@@ -116,7 +116,7 @@ def _align(off: int, size: int) -> int:
 
 
 def _check(buf: bytes | memoryview) -> None:
-    if bytes(buf[:2]) != LE_HEADER[:2]:
+    if len(buf) < 4 or buf[0] != 0 or buf[1] != 1:
         raise CdrError('not a little-endian CDR payload')
 
 
@@ -129,11 +129,26 @@ def _string(buf: bytes | memoryview, off: int) -> tuple[str, int]:
     return bytes(buf[off:off + n - 1]).decode(), off + n
 
 
+_HEADER = struct.Struct('<iII')   # stamp sec, nanosec, frame_id length (offset 4: aligned)
+_FRAMES: dict[bytes, str] = {}   # frame_id bytes -> str (a bag holds a handful of frames)
+
+
 def _header(buf: bytes | memoryview) -> tuple[Header, int]:
     _check(buf)
-    sec, nanosec = _TIME.unpack_from(buf, 4)
-    frame, off = _string(buf, 12)
-    return Header(Time(sec, nanosec), frame), off
+    try:
+        sec, nanosec, n = _HEADER.unpack_from(buf, 4)
+    except struct.error as err:
+        raise CdrError('payload too short for a Header') from err
+    end = 16 + n
+    if n == 0 or end > len(buf):
+        raise CdrError('bad frame_id length')
+    raw = bytes(buf[16:end - 1])
+    frame = _FRAMES.get(raw)
+    if frame is None:
+        frame = raw.decode()
+        if len(_FRAMES) < 256:
+            _FRAMES[raw] = frame
+    return Header(Time(sec, nanosec), frame), end
 
 
 def decode_imu(buf: bytes | memoryview) -> ImuMsg:
