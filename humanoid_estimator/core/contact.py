@@ -52,11 +52,12 @@ class ContactDetector:
         self.min_dwell = float(config['contact.min_dwell'])
         self.rejected = 0
         self._feet = {foot: _FootTrigger() for foot in FEET}
+        self._state = {foot: False for foot in FEET}
 
     @property
     def state(self) -> dict[str, bool]:
-        """Return the contact state of each foot ('left'/'right' -> in contact)."""
-        return {foot: trig.state for foot, trig in self._feet.items()}
+        """Return the contact state of each foot ('left'/'right' -> in contact), a copy."""
+        return dict(self._state)
 
     def in_contact(self, foot: str) -> bool:
         """Return True when ``foot`` is in contact."""
@@ -97,6 +98,7 @@ class ContactDetector:
             return False
         trig.state = not trig.state
         trig.pending_since = None
+        self._state[wrench.foot] = trig.state
         return True
 
     def set_state(self, foot: str, state: bool) -> None:
@@ -104,8 +106,10 @@ class ContactDetector:
         trig = self._feet[foot]
         trig.state = bool(state)
         trig.pending_since = None
+        self._state[foot] = trig.state
 
     def reset(self) -> None:
         """Forget every foot's state: all feet out of contact, no pending crossing."""
         for foot in self._feet:
             self._feet[foot] = _FootTrigger()
+            self._state[foot] = False

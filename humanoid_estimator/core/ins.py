@@ -87,7 +87,7 @@ class Kinematics:
         self._J = np.empty((6 * len(FEET), Ji.shape[1]))
         self._Jm: dict[str, np.ndarray] = {}
         self._imu_rate: dict[str, tuple[np.ndarray, float]] = {}
-        self._twist: tuple[np.ndarray, np.ndarray] | None = None
+        self._twist: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def foot_jacobian(self, foot: str) -> np.ndarray:
         """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame.
@@ -112,20 +112,23 @@ class Kinematics:
             self.foot_jacobian(foot)
         return self._J
 
-    def twist_terms(self, joint_velocity_var: float) -> tuple[np.ndarray, np.ndarray]:
+    def twist_terms(self, joint_velocity_var: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return base-from-IMU twist transform and the joint-velocity noise of the IMU twist.
 
         Args:
             joint_velocity_var: Joint velocity noise variance [rad^2/s^2].
 
         Returns:
-            The 6 x 6 action matrix taking IMU-frame twists to the base frame, and the 6 x 6
-            covariance of the IMU twist relative to the base from joint-velocity noise.
+            The 6 x 6 action matrix taking IMU-frame twists to the base frame, the 6 x 6
+            covariance of the IMU twist relative to the base from joint-velocity noise, and
+            -[t_ib]x (t_ib: base origin in the IMU frame).
 
         """
         if self._twist is None:
             self._twist = (self.iMb.inverse().toActionMatrix(),
-                           joint_velocity_var * (self.Ji @ self.Ji.T))
+                           joint_velocity_var * (self.Ji @ self.Ji.T),
+                           -_skew(self.iMb.translation))
         return self._twist
 
     def imu_rate_from_foot(self, foot: str) -> tuple[np.ndarray, float]:
@@ -139,9 +142,10 @@ class Kinematics:
         out = self._imu_rate.get(foot)
         if out is None:
             # Sole fixed in the world: the IMU turns at minus the sole's rate relative to it.
-            A = self.iMf[foot].rotation @ self.foot_jacobian(foot)[3:]
-            flat = A.reshape(-1)
-            out = (-(A @ self.v), float(flat @ flat))
+            # The Gram trace is rotation invariant: taken on the sole-frame rows.
+            Jr = self.foot_jacobian(foot)[3:]
+            flat = Jr.reshape(-1)
+            out = (self.iMf[foot].rotation @ (Jr @ -self.v), float(flat @ flat))
             self._imu_rate[foot] = out
         return out
 
@@ -223,6 +227,7 @@ class InsEstimator(Estimator):
         # Output Jacobian: (base pose, IMU local twist) from (dp, dtheta, dba, dv, dbg).
         self._G = np.zeros((12, NCORE))
         self._G[0:3, IP:IP + 3] = _I3
+        self._nu = np.zeros(6)
         self.reset()
 
     # ------------------------------------------------------------------ state handling
@@ -234,11 +239,15 @@ class InsEstimator(Estimator):
         self.initialised = False
         self.t: float | None = None
         self.R = np.eye(3)
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
-        self.bg = np.zeros(3)
-        self.ba = np.zeros(3)
-        self.feet: dict[str, pin.SE3] = {foot: pin.SE3.Identity() for foot in FEET}
+        # The vector parts of the state in the error-state layout (the rotation entries are
+        # unused), so that a correction is one addition; p, v, biases, foot positions are views.
+        self.x = np.zeros(NSTATE)
+        self.p = self.x[IP:IP + 3]
+        self.ba = self.x[IBA:IBA + 3]
+        self.v = self.x[IV:IV + 3]
+        self.bg = self.x[IBG:IBG + 3]
+        self.foot_p = {foot: self.x[slot:slot + 3] for foot, slot in FOOT_SLOT.items()}
+        self.foot_R = {foot: np.eye(3) for foot in FEET}
         self.active: dict[str, bool] = {foot: False for foot in FEET}
         self.P[:] = 0.0
         self._qdiag[NCORE:] = 0.0
@@ -365,10 +374,9 @@ class InsEstimator(Estimator):
         # The ground (for the optional flat-ground prior) is at the initial soles' height.
         self._ground_z = base[2] + float(np.mean(heights))
         self.R = R
-        self.p = base - R @ t_ib
-        self.v = np.zeros(3)
-        self.bg = self._init_sum_gyro / n
-        self.ba = np.zeros(3)
+        self.x[:] = 0.0
+        self.p[:] = base - R @ t_ib
+        self.bg[:] = self._init_sum_gyro / n
         self.t = t
         self._last_dt = span / max(n - 1, 1)
 
@@ -484,7 +492,8 @@ class InsEstimator(Estimator):
         M = kin.iMf[foot]
         t_if, R_if = M.translation, M.rotation
         R = self.R
-        self.feet[foot] = pin.SE3(R, self.p) * M
+        self.foot_p[foot][:] = self.p + R @ t_if
+        self.foot_R[foot] = R @ R_if
         # dpf = dp - R [t_if]x dtheta + R n_p ;  dphi = R_if^T dtheta + n_r
         Jc = np.zeros((6, NSTATE))
         Jc[0:3, IP:IP + 3] = _I3
@@ -507,20 +516,20 @@ class InsEstimator(Estimator):
     def _ground_update(self, foot: str) -> None:
         """Apply the flat-ground prior to a sole at touchdown: level, at the ground height."""
         slot = FOOT_SLOT[foot]
-        M = self.feet[foot]
+        Rf = self.foot_R[foot]
         rows, res, var = [], [], []
         if self._ground_tilt2 > 0.0:
             # Sole normal z_f = Rf e_z; d(z_f) = -Rf [e_z]x dphi; measured horizontal part 0.
             h = np.zeros((2, NSTATE))
-            h[:, slot + 3:slot + 6] = -(M.rotation @ _skew(_EZ))[:2]
+            h[:, slot + 3:slot + 6] = -(Rf @ _skew(_EZ))[:2]
             rows.append(h)
-            res.extend(-M.rotation[:2, 2])
+            res.extend(-Rf[:2, 2])
             var += [self._ground_tilt2] * 2
         if self._ground_height2 > 0.0:
             h = np.zeros((1, NSTATE))
             h[0, slot + 2] = 1.0
             rows.append(h)
-            res.append(self._ground_z - M.translation[2])
+            res.append(self._ground_z - self.foot_p[foot][2])
             var.append(self._ground_height2)
         H = np.vstack(rows)
         dx, info = kalman_update(self.P, H, np.array(res), np.diag(var), 'ground', self._gate)
@@ -552,21 +561,21 @@ class InsEstimator(Estimator):
         """
         H = self._H[stance]
         r = np.empty(H.shape[0])
-        oMi = pin.SE3(self.R, self.p)
-        Rt = self.R.T
+        R = self.R
+        Rt = R.T
         mRt = -Rt
         for k, foot in enumerate(stance):
             slot = FOOT_SLOT[foot]
-            pred = oMi.actInv(self.feet[foot])   # predicted IMU-from-sole
             meas = kin.iMf[foot]
-            y = pred.translation
+            y = Rt @ (self.foot_p[foot] - self.p)   # predicted sole position, IMU frame
+            MhT = self.foot_R[foot].T @ R           # predicted (IMU-from-sole rotation)^T
             o = 6 * k
             np.subtract(meas.translation, y, out=r[o:o + 3])
-            r[o + 3:o + 6] = pin.log3(pred.actInv(meas).rotation)
+            r[o + 3:o + 6] = pin.log3(MhT @ meas.rotation)
             H[o:o + 3, IP:IP + 3] = mRt
             H[o:o + 3, ITH:ITH + 3] = _skew(y)
             H[o:o + 3, slot:slot + 3] = Rt
-            np.negative(pred.rotation.T, out=H[o + 3:o + 6, ITH:ITH + 3])
+            np.negative(MhT, out=H[o + 3:o + 6, ITH:ITH + 3])
         return r, H
 
     def _kinematic_update(self, stance: tuple[str, ...], kin: Kinematics) -> None:
@@ -600,16 +609,11 @@ class InsEstimator(Estimator):
         self._rejected_since = None
 
     def _apply(self, dx: np.ndarray) -> None:
-        self.p += dx[IP:IP + 3]
+        self.x += dx   # vector parts; inactive feet have dx = 0 (zero covariance rows)
         self.R = self.R @ pin.exp3(dx[ITH:ITH + 3])
-        self.ba += dx[IBA:IBA + 3]
-        self.v += dx[IV:IV + 3]
-        self.bg += dx[IBG:IBG + 3]
         for foot, slot in FOOT_SLOT.items():
             if self.active[foot]:
-                M = self.feet[foot]
-                M.translation = M.translation + dx[slot:slot + 3]
-                M.rotation = M.rotation @ pin.exp3(dx[slot + 3:slot + 6])
+                self.foot_R[foot] = self.foot_R[foot] @ pin.exp3(dx[slot + 3:slot + 6])
 
     # ------------------------------------------------------------------ wrenches
 
@@ -682,43 +686,43 @@ class InsEstimator(Estimator):
         if not self.initialised or kin is None:
             return None
         R = self.R
-        iMb = kin.iMb
-        oMb = pin.SE3(R, self.p) * iMb
+        bXi, Cq, mSt = kin.twist_terms(self._sqd2)
+        pq = pin.SE3ToXYZQUAT(pin.SE3(R, self.p) * kin.iMb)   # base position, (x, y, z, w)
         # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
         Rt_v = R.T @ self.v
         omega, w_gyro, var_w = self._imu_rate(kin)
-        nu_b = iMb.actInv(pin.Motion(Rt_v, omega) - pin.Motion(kin.Ji @ kin.v)).vector
+        nu = self._nu
+        nu[:3] = Rt_v
+        nu[3:] = omega
+        nu -= kin.Ji @ kin.v
+        nu_b = bXi @ nu
         # Covariances: base pose (dp_b = dp - R [t_ib]x dtheta, rotation about odom axes
         # R dtheta) and IMU local twist (d(R^T v) = [R^T v]x dtheta + R^T dv,
         # d(omega) = -w_gyro dbg + white noise), in one product.
         G = self._G
-        G[0:3, ITH:ITH + 3] = R @ _skew(-iMb.translation)
+        np.matmul(R, mSt, out=G[0:3, ITH:ITH + 3])
         G[3:6, ITH:ITH + 3] = R
         G[6:9, ITH:ITH + 3] = _skew(Rt_v)
         G[6:9, IV:IV + 3] = R.T
         G[9, IBG] = G[10, IBG + 1] = G[11, IBG + 2] = -w_gyro
         C = G @ self.P[:NCORE, :NCORE] @ G.T
-        bXi, Cq = kin.twist_terms(self._sqd2)
         Ci = C[6:, 6:]
         Ci += Cq
         Ci[3, 3] += var_w
         Ci[4, 4] += var_w
         Ci[5, 5] += var_w
-        twist_cov = bXi @ Ci @ bXi.T
-        pose_cov = C[:6, :6].copy()
-        position = oMb.translation
-        if not math.isfinite(float(C.sum() + position.sum() + nu_b.sum())):
+        if not math.isfinite(float(C.sum() + pq.sum() + nu_b.sum())):
             self.stats.events.append((float(self.t), 'state not finite: filter reset'))
             self.stats.rejected['state'] += 1
             self.reset()
             return None
         return BaseState(
-            t=float(self.t), position=position,
-            quaternion=pin.Quaternion(oMb.rotation).coeffs().copy(),
-            linear_velocity=nu_b[:3].copy(), angular_velocity=nu_b[3:].copy(),
-            pose_covariance=pose_cov, twist_covariance=twist_cov,
+            t=float(self.t), position=pq[:3], quaternion=pq[3:],
+            linear_velocity=nu_b[:3], angular_velocity=nu_b[3:],
+            pose_covariance=C[:6, :6].copy(), twist_covariance=bXi @ Ci @ bXi.T,
             contacts=self.contacts.state, gyro_bias=self.bg.copy(), accel_bias=self.ba.copy())
 
     def foot_poses(self) -> dict[str, pin.SE3]:
         """Return the world poses of the feet currently in the state (diagnostics)."""
-        return {foot: self.feet[foot].copy() for foot in FEET if self.active[foot]}
+        return {foot: pin.SE3(self.foot_R[foot], self.foot_p[foot].copy())
+                for foot in FEET if self.active[foot]}

@@ -298,25 +298,25 @@ def test_foot_leaving_contact_is_marginalised(talos, cfg):
 
 
 def _state_copy(est):
-    return (est.R.copy(), est.p.copy(), est.v.copy(), est.bg.copy(), est.ba.copy(),
-            {f: m.copy() for f, m in est.feet.items()})
+    return est.R.copy(), est.x.copy(), {f: r.copy() for f, r in est.foot_R.items()}
 
 
 def _restore(est, state):
-    R, p, v, bg, ba, feet = state
-    est.R, est.p, est.v, est.bg, est.ba = R.copy(), p.copy(), v.copy(), bg.copy(), ba.copy()
-    est.feet = {f: m.copy() for f, m in feet.items()}
+    R, x, foot_R = state
+    est.R = R.copy()
+    est.x[:] = x
+    est.foot_R = {f: r.copy() for f, r in foot_R.items()}
 
 
 def _difference(a, b):
-    """Error state b - a (same layout as the filter: p, theta, ba, v, bg, feet)."""
-    Ra, pa, va, bga, baa, fa = a
-    Rb, pb, vb, bgb, bab, fb = b
-    parts = [pb - pa, pin.log3(Ra.T @ Rb), bab - baa, vb - va, bgb - bga]
-    for foot in ('left', 'right'):
-        parts += [fb[foot].translation - fa[foot].translation,
-                  pin.log3(fa[foot].rotation.T @ fb[foot].rotation)]
-    return np.concatenate(parts)
+    """Error state b - a (the filter's layout: vector parts subtract, rotations by log3)."""
+    Ra, xa, fa = a
+    Rb, xb, fb = b
+    d = xb - xa
+    d[ITH:ITH + 3] = pin.log3(Ra.T @ Rb)
+    for foot, slot in FOOT_SLOT.items():
+        d[slot + 3:slot + 6] = pin.log3(fa[foot].T @ fb[foot])
+    return d
 
 
 def test_jacobians_match_finite_differences(talos, cfg, standing):
