@@ -62,6 +62,9 @@ class LinearSystem:
         n_x: Size of the robot state part (2 nv); anchors follow.
         anchors: Feet whose anchors are states (in order after x).
         directions: Name -> error-state direction (n,) of a physical motion.
+        anchor_poses: Anchor (sole pose at contact onset) per stance foot.
+        sequence: For a time-varying analysis, (F_k, C_k) along a trajectory starting at
+            this state (k = 0 is this state); None for the time-invariant test.
 
     """
 
@@ -71,6 +74,8 @@ class LinearSystem:
     n_x: int
     anchors: tuple[str, ...]
     directions: dict[str, np.ndarray] = field(default_factory=dict)
+    anchor_poses: dict[str, pin.SE3] = field(default_factory=dict)
+    sequence: list[tuple[np.ndarray, dict[str, np.ndarray]]] | None = None
 
     @property
     def n(self) -> int:
@@ -105,7 +110,8 @@ class Result:
 
 def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                   wrenches: dict[str, np.ndarray], stance: tuple[str, ...], config: Config,
-                  dt: float = 1e-3, anchors: str = 'estimated') -> LinearSystem:
+                  dt: float = 1e-3, anchors: str = 'estimated',
+                  anchor_poses: dict[str, pin.SE3] | None = None) -> LinearSystem:
     """Linearise the dynamics EKF at a state.
 
     Args:
@@ -118,6 +124,7 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
         config: Config (noise levels used to whiten C).
         dt: Time step of the discrete system [s].
         anchors: 'estimated' (anchors are states) or 'known' (exact constants).
+        anchor_poses: Anchor per stance foot; None puts them at the current sole poses.
 
     Returns:
         The linear system with named directions.
@@ -156,11 +163,12 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
                    + [c['dynamics.foot_angular_velocity_noise']] * 3)
     psd = np.full(6, c['contact.kinematics_noise'])
     vel, pose = [], []
+    poses = dict(anchor_poses) if anchor_poses is not None else {
+        foot: lin.oMf[foot].copy() for foot in stance}
     for foot in stance:
         _, hq, hv = dyn.foot_velocity(lin, foot)
         vel.append(_rows(hq, hv, n, nv) / vsd[:, None])
-        # At the linearisation point the sole is at its anchor (E = identity).
-        _, hq, ha = dyn.foot_pose(lin, foot, lin.oMf[foot])
+        _, hq, ha = dyn.foot_pose(lin, foot, poses[foot])
         rows = _rows(hq, None, n, nv)
         if foot in anchor_feet:
             k = nx + 6 * anchor_feet.index(foot)
@@ -169,9 +177,49 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     if stance:
         C['foot_velocity'] = np.vstack(vel)
         C['foot_pose'] = np.vstack(pose)
-    system = LinearSystem(F, C, dt, nx, anchor_feet)
-    system.directions = _directions(robot, lin, anchor_feet, n)
+    system = LinearSystem(F, C, dt, nx, anchor_feet, anchor_poses=poses)
+    system.directions = _directions(robot, lin, anchor_feet, n, poses)
     return system
+
+
+def trajectory_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                      wrenches: dict[str, np.ndarray], stance: tuple[str, ...],
+                      config: Config, dt: float = 1e-3, steps: int = 100,
+                      anchors: str = 'estimated') -> LinearSystem:
+    """Linearise along the model's own trajectory from a state (time-varying analysis).
+
+    At a moving state the error coordinates move with the base (F maps errors at step k to
+    errors at step k + 1, in the frame of the new state), so the time-invariant test at one
+    linearisation would break symmetries by O(v dt). This follows the nominal trajectory
+    (inputs held) for ``steps`` steps and keeps every (F_k, C_k); ``unobservable_subspace``
+    then uses the stacked C_k Phi_k, Phi_k = F_(k-1) ... F_0, over the window.
+
+    Args:
+        dyn: The dynamics model.
+        q: Configuration at the start (nq,).
+        v: Generalised velocity at the start (nv,).
+        tau: Joint torques [N m] (nj,), held over the window.
+        wrenches: Foot -> wrench in the sole frame (6,), held over the window.
+        stance: Feet in contact (their anchors are the sole poses at the start).
+        config: Config (noise levels used to whiten C).
+        dt: Time step [s].
+        steps: Number of steps of the window (steps * dt seconds).
+        anchors: 'estimated' or 'known', as for ``linear_system``.
+
+    Returns:
+        The system at the first state, with ``sequence`` filled.
+
+    """
+    first = linear_system(dyn, q, v, tau, wrenches, stance, config, dt, anchors)
+    sequence = [(first.F, first.C)]
+    qk, vk = q, v
+    for _ in range(1, steps):
+        qk, vk = dyn.step(qk, vk, dyn.acceleration(qk, vk, tau, wrenches), dt)
+        sk = linear_system(dyn, qk, vk, tau, wrenches, stance, config, dt, anchors,
+                           anchor_poses=first.anchor_poses)
+        sequence.append((sk.F, sk.C))
+    first.sequence = sequence
+    return first
 
 
 def _rows(hq: np.ndarray, hv: np.ndarray | None, n: int, nv: int) -> np.ndarray:
@@ -182,8 +230,8 @@ def _rows(hq: np.ndarray, hv: np.ndarray | None, n: int, nv: int) -> np.ndarray:
     return out
 
 
-def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int
-                ) -> dict[str, np.ndarray]:
+def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
+                poses: dict[str, pin.SE3]) -> dict[str, np.ndarray]:
     """Return named physical motions as error-state directions."""
     nv = robot.nv
     oMr = pin.XYZQUATToSE3(lin.q[:7])  # world-from-root joint
@@ -195,7 +243,7 @@ def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int
         d = np.zeros(n)
         d[:6] = oMr.inverse().toActionMatrix() @ xi_world
         for k, foot in enumerate(anchor_feet):
-            a = lin.oMf[foot]
+            a = poses[foot]
             d[2 * nv + 6 * k:2 * nv + 6 * k + 6] = a.inverse().toActionMatrix() @ xi_world
         return d
 
@@ -278,9 +326,14 @@ def unobservable_subspace(system: LinearSystem, groups: tuple[str, ...], tol: fl
 
     """
     n = system.n
+    gaps: list[tuple[float, float]] = []
+    if system.sequence is not None:
+        blocks = [_stacked(system, g) for g in groups if g in system.C]
+        obs_matrix = np.vstack(blocks) if blocks else np.zeros((0, n))
+        N = _null(obs_matrix, tol, gaps)
+        return N, gaps[0] if gaps else (float('inf'), 0.0)
     rows = [system.C[g] for g in groups if g in system.C]
     C = np.vstack(rows) if rows else np.zeros((0, n))
-    gaps: list[tuple[float, float]] = []
     N = _null(C, tol, gaps)
     A = (system.F - np.eye(n)) / system.dt
     a_norm = np.linalg.norm(A, 2)
@@ -296,6 +349,23 @@ def unobservable_subspace(system: LinearSystem, groups: tuple[str, ...], tol: fl
     kept = min((g[0] for g in gaps), default=np.inf)
     dropped = max((g[1] for g in gaps), default=0.0)
     return N, (float(kept), float(dropped))
+
+
+def _stacked(system: LinearSystem, group: str) -> np.ndarray:
+    """Return the R factor of [C_0; C_1 Phi_1; ...] of one group (same row space, n columns).
+
+    Cached on the system: the subsets of the table reuse it.
+    """
+    cache = system.__dict__.setdefault('_stack_cache', {})
+    if group not in cache:
+        assert system.sequence is not None
+        phi = np.eye(system.n)
+        rows = []
+        for F, C in system.sequence:
+            rows.append(C[group] @ phi)
+            phi = F @ phi
+        cache[group] = np.linalg.qr(np.vstack(rows), mode='r')
+    return cache[group]
 
 
 def analyse(system: LinearSystem, groups: tuple[str, ...], coords: list[str],

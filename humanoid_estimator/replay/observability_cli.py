@@ -36,6 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--anchors', choices=('estimated', 'known', 'both'), default='both',
                         help='foot anchors as estimated states (the filter) or known constants')
     parser.add_argument('--dt', type=float, default=1e-3, help='step of the discrete system [s]')
+    parser.add_argument('--method', choices=('ltv', 'lti'), default='ltv',
+                        help='ltv: stacked C_k Phi_k along the model trajectory over --window '
+                             '(sound at moving states); lti: invariant-subspace test of one '
+                             'linearisation (exact at rest)')
+    parser.add_argument('--window', type=float, default=0.1,
+                        help='length of the ltv window [s]')
     parser.add_argument('--tol', type=float, default=1e-9,
                         help='relative singular-value threshold of the rank decisions')
     parser.add_argument('--json', type=Path, default=None, help='also write the table as JSON')
@@ -90,14 +96,22 @@ def run(args: argparse.Namespace) -> int:
     dyn = DynamicsModel(robot)
     q, v, tau, wrenches, stance, where = _state(args, robot, config, dyn)
     modes = ('estimated', 'known') if args.anchors == 'both' else (args.anchors,)
-    report = {'config': str(args.config), 'state': where, 'nq': robot.nq, 'nv': robot.nv,
+    report = {'config': str(args.config), 'state': where, 'method': args.method,
+              'nq': robot.nq, 'nv': robot.nv,
               'x_dim': 2 * robot.nv, 'stance': list(stance), 'tables': {}}
     print(f'{args.config}: nq = {robot.nq}, nv = {robot.nv}, x in R^{2 * robot.nv}; '
-          f'linearised at: {where}; stance: {", ".join(stance) or "none"}; dt = {args.dt} s')
+          f'linearised at: {where}; stance: {", ".join(stance) or "none"}; dt = {args.dt} s; '
+          + (f'time-varying test over {args.window} s' if args.method == 'ltv'
+             else 'time-invariant test'))
     print('groups: qj joint positions, vj joint velocities, gyro, acc accelerometer, '
           'fvel foot velocity, fpose foot pose')
     for mode in modes:
-        system = obs.linear_system(dyn, q, v, tau, wrenches, stance, config, args.dt, mode)
+        if args.method == 'ltv':
+            steps = max(2, round(args.window / args.dt))
+            system = obs.trajectory_system(dyn, q, v, tau, wrenches, stance, config, args.dt,
+                                           steps, mode)
+        else:
+            system = obs.linear_system(dyn, q, v, tau, wrenches, stance, config, args.dt, mode)
         coords = obs.coordinate_names(robot, system.anchors)
         results = obs.table(system, coords, tol=args.tol)
         n_anchor = system.n - system.n_x

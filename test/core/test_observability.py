@@ -84,3 +84,18 @@ def test_cli_prints_the_table(toro, capsys, tmp_path):
     assert out.stat().st_size > 0
     assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
                  '--state', 'from-bag']) == 2
+
+
+def test_time_varying_test_at_a_moving_state(toro):
+    """Walking-like motion: the symmetries hold along the trajectory, not in one frozen F."""
+    config, robot, dyn, (q, v, tau, w, stance) = toro
+    v = v.copy()
+    v[0], v[5] = 0.3, 0.2  # forward and turning
+    system = obs.trajectory_system(dyn, q, v, tau, w, stance, config, steps=60,
+                                   anchors='estimated')
+    res = obs.analyse(system, ALL, obs.coordinate_names(robot, system.anchors))
+    assert res.unobservable == ['world x', 'world y', 'world z', 'yaw about gravity']
+    assert res.rank == system.n - 4 and res.gap[0] > 1e6 * res.gap[1]
+    known = obs.trajectory_system(dyn, q, v, tau, w, stance, config, steps=60,
+                                  anchors='known')
+    assert obs.analyse(known, ALL, obs.coordinate_names(robot, ())).rank == 62
