@@ -22,6 +22,30 @@ Directions are named in words by projecting physical motions onto the unobservab
 moving the whole robot (and its anchors) along world x, y, z, turning it about the vertical
 through the base ("yaw about gravity") or about horizontal axes ("tilt"), changing the base's
 velocity along world axes, or moving single joints.
+
+At a moving state one frozen F breaks those symmetries by O(v dt) (the error coordinates
+follow the base), so ``trajectory_system`` also offers the time-varying test: the SVD of the
+stacked C_k Phi_k along the model's trajectory over a short window (the default of the CLI).
+
+Results (``humanoid-estimator observability --config config/toro_like.yaml``, standing on both
+feet, x in R^62; the walk bag in single support gives the same answer for Talos' R^76):
+
+- Every group at once, anchors known: rank 62 of 62. The anchor fixes the stance sole's full
+  pose in the world, and the leg kinematics carry it to the base.
+- Every group, anchors estimated (the filter): rank 70 of 74; unobservable are world x, world y,
+  world z and yaw about gravity, i.e. moving robot and anchors together. No measurement is
+  absolute: uniform gravity is invariant under translations and rotations about the vertical,
+  and every sensor measures in body frames. "Rank 62" with known anchors is the same fact seen
+  by a filter that forgets the anchor's uncertainty: it would claim to know where it is.
+- IMU and encoders without contact constraints: tilt, base velocity and position are all
+  unobservable (rank 53 of 62), besides yaw. The dynamics with measured wrenches are those of a
+  body in free fall; by the equivalence principle neither the joint motion nor the specific
+  force depends on the direction of gravity. The zero foot velocity of a stance sole breaks
+  the symmetry: with it, tilt and velocity become observable (rank 58: only x, y, z and yaw
+  remain), the foot pose adds nothing else with estimated anchors.
+- Without joint encoders the arm joints are only weakly observable through the dynamics
+  within the window: those rows show no clear singular-value gap (kept and dropped values within
+  a factor of ten of each other), and their rank is not a sharp statement.
 """
 
 from __future__ import annotations
