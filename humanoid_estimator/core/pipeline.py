@@ -32,10 +32,10 @@ from humanoid_estimator.core.measurements import (
     ImuSample,
     JointSample,
     Sample,
-    WrenchSample,
 )
 
 STREAMS = ('imu', 'joints', 'left', 'right')
+_NEVER = float('-inf')
 
 
 def stream_of(sample: Sample) -> str:
@@ -109,6 +109,7 @@ class Pipeline:
         self._seq = itertools.count()
         self._released_t = float('-inf')
         self._last_imu_t = float('-inf')
+        self._latest = float('-inf')
 
     def set_streams(self, streams: tuple[str, ...]) -> None:
         """Change the streams that hold back release (drop a stopped one, re-add it later)."""
@@ -121,25 +122,28 @@ class Pipeline:
 
     def push(self, sample: Sample) -> list[BaseState]:
         """Accept one sample; return the estimates of the IMU ticks this released."""
-        stream = stream_of(sample)
+        kind = type(sample)
+        stream = 'imu' if kind is ImuSample else 'joints' if kind is JointSample else sample.foot
         stats = self.stats
         stats.received[stream] += 1
         t = sample.t
         newest = stats.newest.get(stream)
-        if stream == 'imu' and self._last_imu_t - t > self.jump_back:
+        is_imu = kind is ImuSample
+        if is_imu and self._last_imu_t - t > self.jump_back:
             self._reset(f'clock jumped back by {self._last_imu_t - t:.3f} s '
                         f'(IMU stamp {t:.3f} s): filter reset')
             newest = None
         if newest is not None and t == newest:
             stats.duplicate[stream] += 1
             return []
-        if t < self._released_t or (stream == 'imu' and t <= self._last_imu_t):
+        if t < self._released_t or (is_imu and t <= self._last_imu_t):
             stats.late[stream] += 1
             return []
         if newest is None or t > newest:
             stats.newest[stream] = t
-        priority = 0 if stream == 'imu' else 1
-        heapq.heappush(self._heap, (t, priority, next(self._seq), sample))
+            if t > self._latest:
+                self._latest = t
+        heapq.heappush(self._heap, (t, 0 if is_imu else 1, next(self._seq), sample))
         return self._release(self._watermark())
 
     def flush(self) -> list[BaseState]:
@@ -147,32 +151,36 @@ class Pipeline:
         return self._release(float('inf'))
 
     def _watermark(self) -> float:
+        floor = self._latest - self.tolerance
+        if self._heap and self._heap[0][0] <= floor:
+            return floor
         newest = self.stats.newest
-        if not newest:
-            return float('-inf')
-        latest = max(newest.values())
-        waiting = [newest.get(s, float('-inf')) for s in self.streams]
-        return max(min(waiting), latest - self.tolerance)
+        lowest = min([newest.get(s, _NEVER) for s in self.streams])
+        return lowest if lowest > floor else floor
 
     def _release(self, watermark: float) -> list[BaseState]:
         out: list[BaseState] = []
         heap = self._heap
+        if not heap or heap[0][0] > watermark:
+            return out
         estimator = self.estimator
         processed = self.stats.processed
         tick = False
         while heap and heap[0][0] <= watermark:
             t, _, _, sample = heapq.heappop(heap)
             self._released_t = t
-            if isinstance(sample, ImuSample):
+            kind = type(sample)
+            if kind is ImuSample:
                 estimator.process_imu(sample)
                 self._last_imu_t = t
                 tick = True
-            elif isinstance(sample, JointSample):
+                processed['imu'] += 1
+            elif kind is JointSample:
                 estimator.process_joints(sample)
+                processed['joints'] += 1
             else:
-                assert isinstance(sample, WrenchSample)
                 estimator.process_wrench(sample)
-            processed[stream_of(sample)] += 1
+                processed[sample.foot] += 1
             # Every sample of this stamp that can still arrive in time is in the heap: the
             # tick is complete once the next buffered sample is later.
             if tick and (not heap or heap[0][0] > t):
@@ -193,4 +201,5 @@ class Pipeline:
         self._heap.clear()
         self._released_t = float('-inf')
         self._last_imu_t = float('-inf')
+        self._latest = float('-inf')
         self.stats.newest.clear()
