@@ -53,7 +53,9 @@ def kalman_update(P: np.ndarray, H: np.ndarray, residual: np.ndarray, R: np.ndar
     K = Kt.T
     dx = PHt @ weighted
     # Joseph form: (I - KH) P (I - KH)^T + K R K^T, with A = (I - KH) P = P - K H P.
+    # P_new = A + (K R - A H^T) K^T, then symmetrised in place.
     A = P - K @ PHt.T
-    P_new = A - (A @ H.T) @ Kt + (K @ R) @ Kt
-    P[:] = 0.5 * (P_new + P_new.T)
+    P_new = A + (K @ R - A @ H.T) @ Kt
+    np.add(P_new, P_new.T, out=P)
+    P *= 0.5
     return dx, UpdateInfo(group, residual, S, nis, True)
