@@ -296,8 +296,11 @@ class EstimatorNode(Node):
                     text += f': running without the {stream} foot'
             else:
                 text = f'{text} on {topic}'
-            log = self.get_logger()
-            (log.error if level == ERROR else log.warning)(text)
+            # rclpy refuses two severities from one call site: one call per level.
+            if level == ERROR:
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
         self.pipeline.streams = self.monitor.active()
 
     def diagnostics(self) -> DiagnosticArray:

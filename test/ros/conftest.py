@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -32,6 +33,8 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+os.environ['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
+os.environ['PYTHONUNBUFFERED'] = '1'
 
 PYTHON = sys.executable
 CONFIG = str(CONFIG_DIR / 'talos.yaml')
@@ -179,15 +182,32 @@ def read_odometry(path: Path, topic: str = '/estimator/odom') -> tuple[np.ndarra
     return np.array(stamps), np.array(rows).reshape(-1, 85)
 
 
-def read_diagnostics(path: Path) -> list[tuple[int, dict[str, tuple[int, str, dict[str, str]]]]]:
-    """Return the recorded /diagnostics as (log time [ns], {name: (level, message, values)})."""
+def read_diagnostics(path: Path) -> list[Diagnostics]:
+    """Return the recorded /diagnostics, in record order."""
+    from humanoid_estimator.core.convert import stamp_to_sec
     from humanoid_estimator.ros.messages import diagnostic_level, diagnostic_values
 
     out = []
     for m in bags.read_messages(path, ['/diagnostics']):
-        out.append((m.log_time, {s.name: (diagnostic_level(s), s.message, diagnostic_values(s))
-                                 for s in m.msg.status}))
+        out.append(Diagnostics(m.log_time, stamp_to_sec(m.msg.header.stamp), {
+            s.name: (diagnostic_level(s), s.message, diagnostic_values(s))
+            for s in m.msg.status}))
     return out
+
+
+class Diagnostics(NamedTuple):
+    """One recorded DiagnosticArray.
+
+    Attributes:
+        log_time: Receipt time at the recorder [ns, system clock].
+        stamp: header.stamp [s] (the node clock: sim time with use_sim_time).
+        status: Status name -> (level, message, key/values).
+
+    """
+
+    log_time: int
+    stamp: float
+    status: dict[str, tuple[int, str, dict[str, str]]]
 
 
 FILTER = 'humanoid_estimator: filter'
