@@ -86,7 +86,7 @@ class Kinematics:
         # Relative sole Jacobians, stacked in FEET order (rows 0:6 left, 6:12 right).
         self._J = np.empty((6 * len(FEET), Ji.shape[1]))
         self._Jm: dict[str, np.ndarray] = {}
-        self._imu_rate: dict[str, tuple[np.ndarray, float]] = {}
+        self._imu_rate: dict[tuple[str, ...], tuple[np.ndarray, float]] = {}
         self._twist: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def foot_jacobian(self, foot: str) -> np.ndarray:
@@ -131,22 +131,34 @@ class Kinematics:
                            -_skew(self.iMb.translation))
         return self._twist
 
-    def imu_rate_from_foot(self, foot: str) -> tuple[np.ndarray, float]:
-        """Return the IMU angular velocity [rad/s, IMU frame] implied by a static sole.
+    def stance_rate(self, stance: tuple[str, ...], joint_velocity_var: float,
+                    rate_var: float) -> tuple[np.ndarray, float]:
+        """Return the IMU angular velocity implied by static stance soles, and its variance.
+
+        Args:
+            stance: Feet in contact (not empty).
+            joint_velocity_var: Joint velocity noise variance [rad^2/s^2].
+            rate_var: Variance of a stance sole's own rotation rate [rad^2/s^2].
 
         Returns:
-            The rate and the trace of its Jacobian's Gram matrix w.r.t. the joint velocities
-            (variance per unit joint-velocity variance, summed over the three axes).
+            The rate [rad/s, IMU frame], averaged over the feet with inverse-variance
+            weights, and its isotropic variance per axis [rad^2/s^2].
 
         """
-        out = self._imu_rate.get(foot)
+        out = self._imu_rate.get(stance)
         if out is None:
-            # Sole fixed in the world: the IMU turns at minus the sole's rate relative to it.
-            # The Gram trace is rotation invariant: taken on the sole-frame rows.
-            Jr = self.foot_jacobian(foot)[3:]
-            flat = Jr.reshape(-1)
-            out = (self.iMf[foot].rotation @ (Jr @ -self.v), float(flat @ flat))
-            self._imu_rate[foot] = out
+            total = np.zeros(3)
+            info = 0.0
+            for foot in stance:
+                # Sole fixed in the world: the IMU turns at minus the sole's rate relative to
+                # it. The Gram trace is rotation invariant: taken on the sole-frame rows.
+                Jr = self.foot_jacobian(foot)[3:]
+                flat = Jr.reshape(-1)
+                w = 1.0 / (joint_velocity_var * float(flat @ flat) / 3.0 + rate_var)
+                total += self.iMf[foot].rotation @ (Jr @ -self.v) * w
+                info += w
+            out = (total / info, 1.0 / info)
+            self._imu_rate[stance] = out
         return out
 
 
@@ -249,6 +261,7 @@ class InsEstimator(Estimator):
         self.foot_p = {foot: self.x[slot:slot + 3] for foot, slot in FOOT_SLOT.items()}
         self.foot_R = {foot: np.eye(3) for foot in FEET}
         self.active: dict[str, bool] = {foot: False for foot in FEET}
+        self._stance: tuple[str, ...] = ()
         self.P[:] = 0.0
         self._qdiag[NCORE:] = 0.0
         self._ground_z = 0.0
@@ -509,6 +522,7 @@ class InsEstimator(Estimator):
         P[slot:slot + 6, slot:slot + 6] = rows @ Jc.T + Rn
         self._qdiag[slot:slot + 6] = self._foot_q
         self.active[foot] = True
+        self._stance = tuple(f for f in FEET if self.active[f])
         self._rejected_since = None
         if self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0:
             self._ground_update(foot)
@@ -544,6 +558,7 @@ class InsEstimator(Estimator):
         self.P[:, slot:slot + 6] = 0.0
         self._qdiag[slot:slot + 6] = 0.0
         self.active[foot] = False
+        self._stance = tuple(f for f in FEET if self.active[f])
 
     def kinematic_residual(self, stance: tuple[str, ...], kin: Kinematics
                            ) -> tuple[np.ndarray, np.ndarray]:
@@ -645,12 +660,12 @@ class InsEstimator(Estimator):
     # ------------------------------------------------------------------ output
 
     def _imu_rate(self, kin: Kinematics) -> tuple[np.ndarray, float, float]:
-        """Fuse the gyro with the angular rate implied by each static stance sole.
+        """Fuse the gyro with the angular rate implied by the static stance soles.
 
-        Isotropic variances: the gyro's white noise per sample, and per foot the joint-velocity
-        noise through the leg Jacobian plus contact.angular_rate_noise (0 turns fusion off). A
-        foot whose rate disagrees with the gyro beyond the 99.99 % chi-square bound (3 dof) is
-        left out (it is rolling or slipping).
+        Isotropic variances: the gyro's white noise per sample, and for the soles the
+        joint-velocity noise through the leg Jacobians plus contact.angular_rate_noise (0
+        turns fusion off). When the soles' rate disagrees with the gyro beyond the 99.99 %
+        chi-square bound (3 dof), a sole is rolling or slipping and the gyro is used alone.
 
         Returns:
             IMU angular velocity [rad/s, IMU frame], the weight of the gyro in it, and the
@@ -659,21 +674,14 @@ class InsEstimator(Estimator):
         """
         omega = self._gyro - self.bg
         var_g = self._sg2 / self._last_dt
-        if self._rate2 <= 0.0 or var_g <= 0.0:
+        if self._rate2 <= 0.0 or var_g <= 0.0 or not self._stance:
             return omega, 1.0, var_g
-        info = 1.0 / var_g
-        total = omega * info
-        for foot in FEET:
-            if self.active[foot]:
-                rate, gram = kin.imu_rate_from_foot(foot)
-                var_f = self._sqd2 * gram / 3.0 + self._rate2
-                d = rate - omega
-                if float(d @ d) > _RATE_GATE * (var_g + var_f):
-                    continue
-                total = total + rate / var_f
-                info += 1.0 / var_f
-        var = 1.0 / info
-        return total * var, var / var_g, var
+        rate, var_k = kin.stance_rate(self._stance, self._sqd2, self._rate2)
+        d = omega - rate
+        if float(d @ d) > _RATE_GATE * (var_g + var_k):
+            return omega, 1.0, var_g
+        w = var_k / (var_g + var_k)   # weight of the gyro
+        return rate + d * w, w, w * var_g
 
     def estimate(self) -> BaseState | None:
         """Return the base estimate (pose in odom, twist in the base frame), or None.
