@@ -1,0 +1,267 @@
+"""``humanoid-estimator bench``: how fast each estimator is, and how far above Pinocchio's floor.
+
+For each estimator, on one bag (default: the bundled walk), in one run:
+
+- replay with bag I/O, decoding, conversion, the pipeline and output: per-tick estimator time
+  (median, p90, p99, max) and the speed relative to real time (wall and CPU time);
+- a breakdown of a tick: propagation (``process_imu``), the joint update (``process_joints``),
+  the wrench/contact step (``process_wrench``) and building the estimate, plus the estimator's
+  own phase timings when it keeps them (the dynamics EKF: dynamics derivatives, measurement
+  Jacobians, linear algebra);
+- the Pinocchio kernels a tick cannot avoid, timed in the same process on the bag's own
+  configurations: forward kinematics with the joint Jacobians and frame placements (both
+  estimators) and ``computeABADerivatives`` with the foot wrenches (the dynamics EKF). The ratio
+  tick / floor does not depend much on the machine.
+
+Figures are medians over many ticks; the machine is shared, so compare ratios, not absolutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from humanoid_estimator.core.config import Config, load_config
+from humanoid_estimator.core.estimator import Estimator, make_estimator
+from humanoid_estimator.core.measurements import (
+    BaseState,
+    ImuSample,
+    JointSample,
+    WrenchSample,
+)
+from humanoid_estimator.core.robot import FEET, RobotModel
+
+PHASES = ('process_imu', 'process_joints', 'process_wrench', 'estimate')
+
+
+class PhaseTimer(Estimator):
+    """Wrap an estimator and time each call by phase; keep a few joint samples for the floor.
+
+    Args:
+        inner: The estimator to time.
+        keep_every: Keep every n-th joint sample (for timing Pinocchio on real states).
+
+    """
+
+    def __init__(self, inner: Estimator, keep_every: int = 20):
+        super().__init__(inner.robot, inner.config)
+        self.inner = inner
+        self.name = inner.name
+        self.samples: dict[str, list[int]] = {p: [] for p in PHASES}
+        self.joints: list[JointSample] = []
+        self.wrenches: dict[str, WrenchSample] = {}
+        self.floor_inputs: list[tuple[JointSample, dict[str, WrenchSample]]] = []
+        self._keep_every = keep_every
+        self._count = 0
+        self._clock = time.perf_counter_ns
+
+    @property
+    def stats(self):  # type: ignore[override]
+        """Return the inner estimator's statistics."""
+        return self.inner.stats
+
+    @stats.setter
+    def stats(self, value) -> None:  # the base class assigns it once; keep the inner one
+        pass
+
+    def process_imu(self, imu: ImuSample) -> None:
+        """Time the inner call."""
+        t0 = self._clock()
+        self.inner.process_imu(imu)
+        self.samples['process_imu'].append(self._clock() - t0)
+
+    def process_joints(self, joints: JointSample) -> None:
+        """Time the inner call; keep every n-th sample with the latest wrenches."""
+        t0 = self._clock()
+        self.inner.process_joints(joints)
+        self.samples['process_joints'].append(self._clock() - t0)
+        self._count += 1
+        if self._count % self._keep_every == 0 and joints.tau is not None:
+            self.floor_inputs.append((joints, dict(self.wrenches)))
+
+    def process_wrench(self, wrench: WrenchSample) -> None:
+        """Time the inner call."""
+        self.wrenches[wrench.foot] = wrench
+        t0 = self._clock()
+        self.inner.process_wrench(wrench)
+        self.samples['process_wrench'].append(self._clock() - t0)
+
+    def estimate(self) -> BaseState | None:
+        """Time the inner call."""
+        t0 = self._clock()
+        state = self.inner.estimate()
+        self.samples['estimate'].append(self._clock() - t0)
+        return state
+
+    def reset(self) -> None:
+        """Reset the inner estimator."""
+        self.inner.reset()
+
+    def breakdown(self) -> dict[str, dict[str, float]]:
+        """Return phase -> {'median', 'mean', 'p99'} [us] per call."""
+        return {p: _percentiles(np.asarray(v, float) * 1e-3) for p, v in self.samples.items()
+                if v}
+
+
+def _percentiles(us: np.ndarray) -> dict[str, float]:
+    return {'median': float(np.median(us)), 'mean': float(np.mean(us)),
+            'p90': float(np.percentile(us, 90)), 'p99': float(np.percentile(us, 99)),
+            'max': float(np.max(us))}
+
+
+def _time_call(fn: Any, args_list: list[tuple[Any, ...]], repeat: int) -> np.ndarray:
+    clock = time.perf_counter_ns
+    out = np.empty(len(args_list) * repeat)
+    k = 0
+    for _ in range(repeat):
+        for args in args_list:
+            t0 = clock()
+            fn(*args)
+            out[k] = clock() - t0
+            k += 1
+    return out * 1e-3
+
+
+def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str, WrenchSample]]],
+                    repeat: int = 5) -> dict[str, dict[str, float]]:
+    """Time the Pinocchio kernels a tick cannot avoid, on the given joint states [us].
+
+    Returns:
+        'kinematics' (forwardKinematics with velocities, computeJointJacobians,
+        updateFramePlacements) and 'aba_derivatives' (computeABADerivatives with the foot
+        wrenches as external forces) -> percentiles per call.
+
+    """
+    model = robot.model
+    data = model.createData()
+    oMb = pin.SE3.Identity()
+    kin_args, aba_args = [], []
+    for joints, wrenches in inputs:
+        q = robot.configuration(oMb, joints.q)
+        v = np.concatenate((np.zeros(6), joints.v))
+        kin_args.append((q, v))
+        tau = np.concatenate((np.zeros(6), joints.tau))
+        fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            fext.append(pin.Force.Zero())
+        for foot in FEET:
+            w = wrenches.get(foot)
+            if w is None:
+                continue
+            frame = model.frames[robot.feet[foot].frame_id]
+            fext[frame.parentJoint] = frame.placement.act(pin.Force(w.force, w.torque))
+        aba_args.append((q, v, tau, fext))
+
+    def kinematics(q: np.ndarray, v: np.ndarray) -> None:
+        pin.forwardKinematics(model, data, q, v)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+
+    def aba_derivatives(q, v, tau, fext) -> None:
+        pin.computeABADerivatives(model, data, q, v, tau, fext)
+
+    floor = {}
+    if kin_args:
+        floor['kinematics'] = _percentiles(_time_call(kinematics, kin_args, repeat))
+    if aba_args:
+        floor['aba_derivatives'] = _percentiles(_time_call(aba_derivatives, aba_args, repeat))
+    return floor
+
+
+def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel) -> dict[str, Any]:
+    """Replay ``bag`` with estimator ``name`` and return its timing figures."""
+    from humanoid_estimator.replay.run import run_bag
+
+    timer = PhaseTimer(make_estimator(name, robot, config.replace(estimator=name)))
+    result = run_bag(bag, config.replace(estimator=name), timer)
+    timing = result.timing.summary()
+    ticks = _percentiles(result.timing.tick_ns * 1e-3)
+    floor = pinocchio_floor(robot, timer.floor_inputs)
+    kin = floor.get('kinematics', {}).get('median', float('nan'))
+    aba = floor.get('aba_derivatives', {}).get('median', float('nan'))
+    floor_us = kin + (aba if name == 'dynamics' else 0.0)
+    inner_timings = getattr(timer.inner, 'timings', None)
+    return {
+        'estimator': name,
+        'ticks': ticks,
+        'replay': {'realtime_factor': timing['realtime_factor'],
+                   'realtime_factor_cpu': timing['realtime_factor_cpu'],
+                   'wall_s': timing['wall_s'], 'bag_duration_s': timing['bag_duration_s'],
+                   'stages_s': timing['stages_s']},
+        'breakdown': timer.breakdown(),
+        'estimator_phases': inner_timings.summary() if inner_timings is not None else None,
+        'pinocchio_floor': floor,
+        'floor_us': floor_us,
+        'tick_over_floor': ticks['median'] / floor_us if floor_us > 0 else None,
+        'accuracy': {k: (result.metrics or {}).get(k) for k in (
+            'ate_rmse_m', 'final_horizontal_drift_percent', 'tilt_rmse_deg',
+            'linear_velocity_rmse_mps')},
+    }
+
+
+def format_report(results: list[dict[str, Any]]) -> str:
+    """Return the printable table of a bench run."""
+    lines = []
+    for r in results:
+        t, rp = r['ticks'], r['replay']
+        lines.append(f"== {r['estimator']} ==")
+        lines.append(f"  per tick [us]        median {t['median']:7.1f}   p90 {t['p90']:7.1f}   "
+                     f"p99 {t['p99']:7.1f}   max {t['max']:8.1f}")
+        lines.append(f"  replay (with I/O)    {rp['realtime_factor']:.2f}x real time wall, "
+                     f"{rp['realtime_factor_cpu']:.2f}x by CPU time "
+                     f"({rp['bag_duration_s']:.1f} s of bag in {rp['wall_s']:.2f} s)")
+        stages = ', '.join(f'{k} {v:.2f}' for k, v in rp['stages_s'].items())
+        lines.append(f'  replay stages [s]    {stages}')
+        lines.append('  tick breakdown [us]  ' + ', '.join(
+            f"{p} {v['median']:.1f}" for p, v in r['breakdown'].items()) + ' (median per call)')
+        if r['estimator_phases']:
+            lines.append('  estimator phases     ' + ', '.join(
+                f"{p} {v['median']:.1f}" for p, v in r['estimator_phases'].items()) + ' us')
+        floor = ', '.join(f"{k} {v['median']:.1f}" for k, v in r['pinocchio_floor'].items())
+        lines.append(f'  Pinocchio floor [us] {floor}')
+        if r['tick_over_floor'] is not None:
+            lines.append(f"  tick / floor         {r['tick_over_floor']:.2f}x "
+                         f"(floor {r['floor_us']:.1f} us)")
+        acc = r['accuracy']
+        if acc['ate_rmse_m'] is not None:
+            lines.append(f"  accuracy             ATE {acc['ate_rmse_m'] * 1e3:.1f} mm, drift "
+                         f"{acc['final_horizontal_drift_percent']:.2f} %, tilt "
+                         f"{acc['tilt_rmse_deg']:.3f} deg, velocity "
+                         f"{acc['linear_velocity_rmse_mps'] * 1e3:.1f} mm/s")
+    return '\n'.join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the bench options."""
+    root = Path(__file__).resolve().parent.parent
+    parser.add_argument('--bag', type=Path, default=root / 'bags' / 'walk',
+                        help='bag to replay (default: the bundled walk)')
+    parser.add_argument('--config', type=Path, default=root / 'config' / 'talos.yaml',
+                        help='ROS 2 parameter file (default config/talos.yaml)')
+    parser.add_argument('--estimators', nargs='+', default=['ins', 'dynamics'],
+                        choices=['ins', 'dynamics'], help='estimators to time')
+    parser.add_argument('--out', type=Path, help='write the figures as JSON here')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; print the table and write the JSON."""
+    config = load_config(args.config)
+    robot = RobotModel(config)
+    results = [bench_estimator(args.bag, config, name, robot) for name in args.estimators]
+    print(format_report(results))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        machine = {'python': platform.python_version(), 'machine': platform.machine(),
+                   'cpus': os.cpu_count(), 'load_average': os.getloadavg()}
+        args.out.write_text(json.dumps({'bag': str(args.bag), 'machine': machine,
+                                        'results': results}, indent=2))
+        print(f'figures written to {args.out}')
+    return 0
