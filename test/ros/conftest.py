@@ -51,17 +51,18 @@ class Proc:
         cmd: Command line.
         log_dir: Directory of the log file.
         env: Extra environment variables.
+        cwd: Working directory (default: the repository root).
 
     """
 
     def __init__(self, name: str, cmd: list[str], log_dir: Path,
-                 env: dict[str, str] | None = None):
+                 env: dict[str, str] | None = None, cwd: Path | None = None):
         self.name = name
         self.log_path = log_dir / f'{name}.log'
         self._log = self.log_path.open('wb')
         self.popen = subprocess.Popen(
-            cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
-            env={**os.environ, **(env or {})}, start_new_session=True)
+            cmd, cwd=cwd or ROOT, stdin=subprocess.DEVNULL, stdout=self._log,
+            stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}, start_new_session=True)
 
     def output(self) -> str:
         """Return everything the process printed so far."""
@@ -118,9 +119,10 @@ class Procs:
         self.log_dir = log_dir
         self.started: list[Proc] = []
 
-    def start(self, name: str, cmd: list[str], env: dict[str, str] | None = None) -> Proc:
+    def start(self, name: str, cmd: list[str], env: dict[str, str] | None = None,
+              cwd: Path | None = None) -> Proc:
         """Start ``cmd`` as child ``name``."""
-        proc = Proc(name, cmd, self.log_dir, env)
+        proc = Proc(name, cmd, self.log_dir, env, cwd)
         self.started.append(proc)
         return proc
 
