@@ -242,6 +242,28 @@ def test_gated_outlier_is_rejected_and_counted(talos, cfg, standing):
     assert np.abs(pos[1990:2010]).max() < 5e-3
 
 
+def test_sustained_rejection_re_anchors_the_feet(talos, cfg, standing):
+    # A 0.05 rad knee offset lasting 0.5 s looks like a foot that slid by centimetres: the
+    # kinematic updates are gated, then the stance feet are re-anchored at their measured pose.
+    est = InsEstimator(talos, cfg)
+    knee = talos.joint_index['leg_left_4_joint']
+
+    def offset(k, joints):
+        if 1500 <= k < 2000:
+            q = joints.q.copy()
+            q[knee] += 0.05
+            return JointSample(joints.t, q, joints.v, None)
+        return joints
+
+    states = run(est, standing, offset)
+    texts = [text for _, text in est.stats.events]
+    assert any('re-anchored (slip)' in x for x in texts)
+    assert est.stats.rejected['kinematics'] >= 0.1 * RATE * cfg['contact.slip_timeout']
+    assert est.stats.last['kinematics'].accepted
+    pos, tilt, _, _ = errors(states, standing)
+    assert np.isfinite(pos).all() and np.abs(pos).max() < 0.05
+
+
 def test_non_finite_input_never_propagates(talos, cfg, standing):
     est = InsEstimator(talos, cfg)
     nan3 = np.array([np.nan, 0.0, 0.0])
