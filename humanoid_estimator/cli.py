@@ -20,6 +20,8 @@ SUBCOMMANDS = {
                       'rank analysis of the linearised dynamics EKF'),
     'play': ('humanoid_estimator.ros.player', "publish a bag's topics (like ros2 bag play)"),
     'record': ('humanoid_estimator.ros.recorder', 'record live topics to an MCAP bag'),
+    'batch': ('humanoid_estimator.replay.batch',
+              'replay many bags (or a parameter sweep) in parallel processes or on Ray'),
     'bench': ('humanoid_estimator.bench', 'per-tick time, replay speed and breakdown'),
 }
 

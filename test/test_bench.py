@@ -1,21 +1,8 @@
 """The benchmark runs end to end and its figures are coherent (no timing assertions)."""
 
-from humanoid_estimator import bags
 from humanoid_estimator.bench import bench_estimator, format_report
 
-from .conftest import BAG_DIR
-
-
-def head_of_bag(src, dst, seconds):
-    """Copy the first ``seconds`` of a bag (all topics) into ``dst``."""
-    topics = bags.bag_topics(src)
-    with bags.BagWriter(dst) as out:
-        start = None
-        for topic, msgtype, log_time, data in bags.read_messages(src, raw=topics):
-            start = log_time if start is None else start
-            if log_time - start > seconds * 1e9:
-                break
-            out.write_cdr(topic, msgtype, bytes(data), log_time)
+from .conftest import BAG_DIR, head_of_bag
 
 
 def test_bench_figures(tmp_path, talos_config, talos):
