@@ -178,11 +178,15 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.relinearise_process', False, 'Dynamics EKF: evaluate the process '
           'Jacobian at the corrected state (one more ABA-derivative call per tick); false '
           'reuses the ABA derivatives of the predicted state (same accuracy at 1 kHz)'),
-    Param('dynamics.init_position_sigma', 1.0e-3, 'Dynamics EKF: initial base position '
-          'standard deviation [m]', 0.0, 100.0),
+    Param('dynamics.anchor_position_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '
+          'foot anchor position (slip) [m/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_orientation_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '
+          'foot anchor orientation [rad/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.init_position_sigma', 3.0e-4, 'Dynamics EKF: initial base position '
+          'standard deviation [m] (init.position defines the odom frame)', 0.0, 100.0),
     Param('dynamics.init_attitude_sigma', 0.02, 'Dynamics EKF: initial base tilt (roll, '
           'pitch) standard deviation [rad]', 0.0, 3.2),
-    Param('dynamics.init_yaw_sigma', 0.002, 'Dynamics EKF: initial base yaw standard '
+    Param('dynamics.init_yaw_sigma', 5.0e-4, 'Dynamics EKF: initial base yaw standard '
           'deviation [rad] (init.yaw defines the odom frame)', 0.0, 3.2),
     Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '
           'deviation at rest [m/s, rad/s]', 0.0, 100.0),

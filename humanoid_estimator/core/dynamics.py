@@ -25,7 +25,7 @@ ABA derivatives), ``foot_velocity`` (zero spatial velocity of a stance sole) and
 
 Foot anchors: at contact onset the sole pose of the current estimate is stored as the foot's
 anchor. The anchor is uncertain (it inherits the estimate's error at onset), so it is kept as an
-estimated constant with its own 6-d error (random walk ``contact.foot_*_walk`` for slip) and its
+estimated constant with its own 6-d error (random walk ``dynamics.anchor_*_walk``: slip) and its
 cross-covariance with x; treating it as exactly known would make world x, y, z and yaw look
 observable and the covariance overconfident after every step (see core/observability.py).
 
@@ -421,8 +421,8 @@ class DynamicsEstimator(Estimator):
                                   + [c['dynamics.foot_angular_velocity_noise']] * 3)
         kin = float(c['contact.kinematics_noise'])
         self.foot_pose_var = np.full(6, kin ** 2)
-        self.anchor_walk_var = np.array([c['contact.foot_position_walk'] ** 2] * 3
-                                        + [c['contact.foot_orientation_walk'] ** 2] * 3)
+        self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 3
+                                        + [c['dynamics.anchor_orientation_walk'] ** 2] * 3)
         self.use_foot_pose = bool(c['dynamics.foot_pose'])
         self.relinearise = bool(c['dynamics.relinearise_process'])
         self.init_duration = float(c['init.duration'])

@@ -80,8 +80,9 @@ def test_standing_still_stays_put(standing_run, talos, talos_config):
     assert np.sqrt(np.mean(tail ** 2)) < 0.01
     assert last.contacts == {'left': True, 'right': True}
     # Position and yaw are not observable: their sigma must not collapse below the prior.
-    assert np.sqrt(last.pose_covariance[0, 0]) >= 0.9e-3
-    assert np.sqrt(last.pose_covariance[5, 5]) >= 0.9 * talos_config["dynamics.init_yaw_sigma"]
+    sd = np.sqrt(np.diag(last.pose_covariance))
+    assert sd[0] >= 0.9 * talos_config['dynamics.init_position_sigma']
+    assert sd[5] >= 0.9 * talos_config['dynamics.init_yaw_sigma']
 
 
 def test_updates_are_consistent(standing_run):
