@@ -35,7 +35,6 @@ import time
 from collections import Counter
 from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -92,9 +91,10 @@ def input_qos(config: Config) -> QoSProfile:
 
 
 def _finite(state: BaseState) -> bool:
-    total = (np.sum(state.position) + np.sum(state.quaternion) + np.sum(state.linear_velocity)
-             + np.sum(state.angular_velocity) + np.sum(state.pose_covariance)
-             + np.sum(state.twist_covariance))
+    """Return whether every published field of ``state`` is finite (NaN/Inf propagate)."""
+    total = (state.position.sum() + state.quaternion.sum() + state.linear_velocity.sum()
+             + state.angular_velocity.sum() + state.pose_covariance.sum()
+             + state.twist_covariance.sum())
     return math.isfinite(float(total))
 
 
