@@ -178,6 +178,13 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.relinearise_process', False, 'Dynamics EKF: evaluate the process '
           'Jacobian at the corrected state (one more ABA-derivative call per tick); false '
           'reuses the ABA derivatives of the predicted state (same accuracy at 1 kHz)'),
+    Param('dynamics.max_step', 0.002, 'Dynamics EKF: longest step of the forward dynamics '
+          'integration [s]; a longer IMU interval is split (explicit steps of the stiff light '
+          'links are unstable beyond a few ms)', 1.0e-4, 0.05),
+    Param('dynamics.max_gap', 0.02, 'Dynamics EKF: an IMU interval longer than this is '
+          'bridged at constant velocity (torques and wrenches are stale) [s]', 1.0e-3, 10.0),
+    Param('dynamics.gap_accel_noise', 2.0, 'Dynamics EKF: generalised-acceleration noise '
+          'while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
     Param('dynamics.anchor_position_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '
           'foot anchor position (slip) [m/sqrt(s)]', 0.0, 1.0),
     Param('dynamics.anchor_orientation_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '

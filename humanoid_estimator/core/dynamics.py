@@ -405,7 +405,9 @@ class DynamicsEstimator(Estimator):
         self.n = self.nx + 6 * len(FEET)
         c = config
         self.gate = float(c['filter.nis_gate'])
-        self.max_dt = float(c['time.max_dt'])
+        self.max_dt = min(float(c['time.max_dt']), float(c['dynamics.max_step']))
+        self.max_gap = float(c['dynamics.max_gap'])
+        self.gap_noise = float(c['dynamics.gap_accel_noise'])
         self.model_noise = float(c['filter.dynamics_model_noise'])
         self.torque_sigma = float(c['joints.torque_noise'])
         self.force_sigma = float(c['feet.force_noise'])
@@ -477,11 +479,26 @@ class DynamicsEstimator(Estimator):
         self._update(phases)
         dt_total = imu.t - self.t
         if dt_total > 0.0:
-            self._dt_imu = dt_total
             steps = max(1, math.ceil(dt_total / self.max_dt - 1e-9))
-            for _ in range(steps):
-                self._propagate(dt_total / steps, phases)
+            if dt_total > self.max_gap:
+                # Torques and wrenches are stale: without them the dynamics of a standing
+                # robot is an unstable pendulum, so the gap is bridged at constant velocity.
+                self.stats.events.append((imu.t, f'IMU interval of {dt_total:.3f} s bridged '
+                                          'at constant velocity'))
+                for _ in range(steps):
+                    self._bridge(dt_total / steps)
+                self._lin = None
+                self._q_in = None
+            else:
+                self._dt_imu = dt_total
+                for _ in range(steps):
+                    self._propagate(dt_total / steps, phases)
             self.t = imu.t
+            if not (np.all(np.isfinite(self.v)) and np.all(np.isfinite(np.diag(self.P)))):
+                self.stats.events.append((imu.t, 'non-finite state after propagation: filter '
+                                          'reset'))
+                self.reset()
+                return
         self._pending_imu = imu
         phases['total'] += self.clock() - t0
         self.timings.add(phases)
@@ -640,6 +657,30 @@ class DynamicsEstimator(Estimator):
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
+
+    def _bridge(self, dt: float) -> None:
+        """Propagate one step at constant velocity with the gap's acceleration noise."""
+        model, nv, nx, P = self.robot.model, self.nv, self.nx, self.P
+        u = self.v * dt
+        B = pin.dIntegrate(model, self.q, u, pin.ArgumentPosition.ARG1) * dt
+        F = np.eye(nx)
+        F[:nv, :nv] = pin.dIntegrate(model, self.q, u, pin.ArgumentPosition.ARG0)
+        F[:nv, nv:] = B
+        self.q = pin.integrate(model, self.q, u)
+        qv = self.gap_noise ** 2 * dt
+        FP = F @ P[:nx]
+        Pxx = FP[:, :nx] @ F.T
+        Pxx[:nv, :nv] += qv * (B @ B.T)
+        Pxx[:nv, nv:] += qv * B
+        Pxx[nv:, :nv] += qv * B.T
+        Pxx[nv:, nv:][np.diag_indices(nv)] += qv
+        P[:nx, :nx] = 0.5 * (Pxx + Pxx.T)
+        P[:nx, nx:] = FP[:, nx:]
+        P[nx:, :nx] = FP[:, nx:].T
+        for i, foot in enumerate(FEET):
+            if self.anchors[foot] is not None:
+                k = nx + 6 * i
+                P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
@@ -829,7 +870,8 @@ class DynamicsEstimator(Estimator):
         nv = self.nv
         q = pin.integrate(self.robot.model, self.q, dx[:nv])
         v = self.v + dx[nv:2 * nv]
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))
+                and np.all(np.isfinite(np.diag(self.P)))):
             self.stats.events.append((self.t, 'non-finite state after update: filter reset'))
             self.reset()
             return

@@ -157,3 +157,17 @@ def test_relinearised_process_jacobian_agrees(talos, config):
         states.append(state)
     np.testing.assert_allclose(states[0].position, states[1].position, atol=1e-5)
     np.testing.assert_allclose(states[0].linear_velocity, states[1].linear_velocity, atol=1e-4)
+
+
+def test_sensor_gap_is_bridged(talos, config):
+    """0.2 s without samples: bridged at constant velocity, no fall, no NaN."""
+    est = DynamicsEstimator(talos, config)
+    sim = Standing(talos, config, seed=5)
+    for k in range(400):
+        before = sim.feed(est, k)
+    for k in range(600, 800):
+        after = sim.feed(est, k)
+    assert any('bridged' in text for _, text in est.stats.events)
+    np.testing.assert_allclose(after.position, before.position, atol=1e-3)
+    assert np.linalg.norm(after.linear_velocity) < 0.01
+    assert sum(est.stats.rejected.values()) == 0
