@@ -333,10 +333,10 @@ class InsEstimator(Estimator):
         # Error-state transition (right perturbation of R, evaluated at the prior R).
         F = self._F
         F[0, IV] = F[1, IV + 1] = F[2, IV + 2] = dt
-        F[IP:IP + 3, ITH:ITH + 6] = RS * -hdt2
-        F[IV:IV + 3, ITH:ITH + 6] = RS * -dt
+        np.multiply(RS, -hdt2, out=F[IP:IP + 3, ITH:ITH + 6])
+        np.multiply(RS, -dt, out=F[IV:IV + 3, ITH:ITH + 6])
         F[ITH:ITH + 3, ITH:ITH + 3] = dR.T
-        F[ITH:ITH + 3, IBG:IBG + 3] = pin.Jexp3(wdt) * -dt
+        np.multiply(pin.Jexp3(wdt), -dt, out=F[ITH:ITH + 3, IBG:IBG + 3])
         self.R = R @ dR
         P = self.P
         P[:NCORE] = F @ P[:NCORE]
