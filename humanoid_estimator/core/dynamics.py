@@ -801,7 +801,7 @@ class DynamicsEstimator(Estimator):
         ms = sel.size
         Hd = np.vstack([g.H for g in dense_groups]) if dense_groups else np.zeros((0, n))
         m = ms + Hd.shape[0]
-        PHt = np.empty((n, m))
+        PHt = np.empty((n, m), order='F')  # BLAS layout: trsm takes it without a copy
         PHt[:, :ms] = P[:, sel]
         PHt[:, ms:] = P @ Hd.T
         S = np.empty((m, m))
@@ -844,12 +844,12 @@ class DynamicsEstimator(Estimator):
         if status != 0:
             self.stats.rejected['batch'] += 1
             return None
-        W = dtrsm(1.0, L, PHt, side=1, lower=1, trans_a=1)
-        K = dtrsm(1.0, L, W, side=1, lower=1, trans_a=0)
-        dx = K @ r
+        W = dtrsm(1.0, L, PHt, side=1, lower=1, trans_a=1, overwrite_b=1)
         # Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as A = (I - K H) P
         # = P - W W^T, then A - (A H^T - K R) K^T: H's selection rows cost nothing.
         A = P - W @ W.T
+        K = dtrsm(1.0, L, W, side=1, lower=1, trans_a=0, overwrite_b=1)
+        dx = K @ r
         left = np.empty_like(K)
         left[:, :ms] = A[:, sel]
         left[:, ms:] = A @ Hd.T
