@@ -287,6 +287,7 @@ class EstimatorNode(Node):
     # --- supervision --------------------------------------------------------------------------
 
     def _check_streams(self) -> None:
+        """Re-judge stream silence; log every state change; set the streams awaited."""
         for level, stream, text in self.monitor.update(time.monotonic()):
             topic = self.topics[stream]
             if self.monitor.states[stream].status == 'missing':
@@ -305,8 +306,8 @@ class EstimatorNode(Node):
 
     def diagnostics(self) -> DiagnosticArray:
         """Return the diagnostics of the period since the last call, and start a new period."""
+        self._check_streams()
         now = time.monotonic()
-        self.monitor.update(now)
         stats = self.pipeline.stats
         late, duplicate = sum(stats.late.values()), sum(stats.duplicate.values())
         rejected = sum(stats.rejected.values())
