@@ -126,17 +126,17 @@ SCHEMA: tuple[Param, ...] = (
     Param('feet.max_force', 1.0e4, 'Largest plausible foot force [N]; a larger wrench is '
           'rejected as absurd', 1.0, 1.0e6),
     # --- contact ---
-    Param('contact.on_threshold', 0.25, 'Normal force to enter contact, as a fraction of the '
+    Param('contact.on_threshold', 0.02, 'Normal force to enter contact, as a fraction of the '
           'robot weight [-]', 0.0, 2.0),
-    Param('contact.off_threshold', 0.10, 'Normal force to leave contact, as a fraction of the '
+    Param('contact.off_threshold', 0.01, 'Normal force to leave contact, as a fraction of the '
           'robot weight [-] (below on_threshold: hysteresis)', 0.0, 2.0),
-    Param('contact.min_dwell', 0.01, 'Time a threshold crossing must persist before the '
+    Param('contact.min_dwell', 0.005, 'Time a threshold crossing must persist before the '
           'contact state changes [s]', 0.0, 1.0),
-    Param('contact.foot_position_walk', 1.0e-3, 'Random walk of a stance foot position (slip) '
+    Param('contact.foot_position_walk', 5.0e-5, 'Random walk of a stance foot position (slip) '
           '[m/sqrt(s)]', 0.0, 1.0),
-    Param('contact.foot_orientation_walk', 1.0e-3, 'Random walk of a stance foot orientation '
+    Param('contact.foot_orientation_walk', 1.0e-4, 'Random walk of a stance foot orientation '
           '[rad/sqrt(s)]', 0.0, 1.0),
-    Param('contact.kinematics_noise', 2.0e-3, 'Extra noise of the foot pose from leg kinematics '
+    Param('contact.kinematics_noise', 5.0e-4, 'Extra noise of the foot pose from leg kinematics '
           '(model error, sole compliance) [m]; rotational part in rad', 0.0, 1.0),
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
@@ -213,6 +213,31 @@ SCHEMA: tuple[Param, ...] = (
           'bridged in steps of this size [s]', 1.0e-4, 1.0),
     Param('time.jump_back_reset', 0.5, 'An IMU stamp this far behind the filter time is a '
           'clock jump: the filter resets with a warning [s]', 0.0, 3600.0),
+    # --- robustness: future stamps, stuck sensors, filter health (core/health.py) ---
+    Param('time.max_future', 2.0, 'A stamp this far ahead of the newest stamp of every stream '
+          'is rejected and counted (a corrupt stamp); a run of consistent IMU stamps that far '
+          'ahead is a clock jump forward: the filter resets with a warning [s]', 0.01, 3600.0),
+    Param('time.stuck_timeout', 0.5, 'A foot wrench whose six values stay exactly constant for '
+          'longer is reported stuck, and its samples are rejected (counted) until they change '
+          'again (real force/torque sensors are never noise-free) [s]; 0 turns it off',
+          0.0, 60.0),
+    Param('health.nis_window', 0.5, 'Window over which the gated fraction of the measurement '
+          'updates is watched [s]', 0.01, 60.0),
+    Param('health.max_gated_fraction', 0.9, 'The filter is divergent when at least this '
+          'fraction of its updates in health.nis_window exceeded the chi-square gate [-]',
+          0.05, 1.0),
+    Param('health.max_position_std', 100.0, 'Covariance blow-up: base position standard '
+          'deviation beyond which the filter is divergent [m]', 1.0e-3, 1.0e6),
+    Param('health.max_tilt_std', 1.5, 'Covariance blow-up: roll or pitch standard deviation '
+          'beyond which the filter is divergent [rad]', 1.0e-3, 3.2),
+    Param('health.max_velocity_std', 10.0, 'Covariance blow-up: base linear velocity standard '
+          'deviation beyond which the filter is divergent [m/s]', 1.0e-3, 1.0e6),
+    Param('health.rest_gyro', 0.05, 'At rest (re-initialisation after a divergence): largest '
+          'IMU angular rate [rad/s]', 1.0e-4, 10.0),
+    Param('health.rest_accel', 0.5, 'At rest: largest deviation of the specific force norm '
+          'from gravity [m/s^2]', 1.0e-3, 10.0),
+    Param('health.rest_joint_velocity', 0.1, 'At rest: largest joint velocity [rad/s]',
+          1.0e-4, 10.0),
 )
 
 # Parameters every ROS 2 node has; a parameter file may set them, the core ignores them.

@@ -15,6 +15,15 @@ Rules (documented in the README's input catalogue):
   stream is dropped as a duplicate.
 - An IMU stamp more than ``time.jump_back_reset`` behind the filter time is a clock jump (a bag
   looping): the estimator and the buffer are reset and a warning event is recorded.
+- A stamp more than ``time.max_future`` ahead of the newest stamp of every stream is rejected
+  and counted as future (a corrupt stamp must not hold back or freeze the filter); three
+  consecutive IMU stamps that far ahead, increasing and within ``time.max_future`` of each
+  other, are a clock jump forward: reset with a warning, as for a jump back.
+- A foot wrench whose values have not changed at all for ``time.stuck_timeout`` is reported
+  stuck (a warning) and its samples are rejected and counted ('stuck constant') until they
+  change; the contact state of that foot holds its last value meanwhile.
+- Every estimate is checked by :class:`humanoid_estimator.core.health.HealthMonitor`; a
+  divergent one is not emitted, the estimator is reset and re-initialises at the next rest.
 """
 
 from __future__ import annotations
@@ -27,11 +36,13 @@ from dataclasses import dataclass, field
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.health import HealthMonitor, HealthStats
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
     JointSample,
     Sample,
+    WrenchSample,
 )
 
 STREAMS = ('imu', 'joints', 'left', 'right')
@@ -57,9 +68,11 @@ class PipelineStats:
         late: Samples dropped for arriving after their stamp was released, per stream.
         duplicate: Samples dropped for repeating their stream's previous stamp, per stream.
         rejected: Messages that could not be converted, per stream and reason.
-        resets: Filter resets after a backwards clock jump.
+        future: Samples dropped for a stamp beyond time.max_future ahead, per stream.
+        resets: Filter resets after a clock jump (backwards, or confirmed forwards).
         outputs: Estimates emitted.
         newest: Newest stamp seen per stream [s].
+        health: Divergences and re-initialisations (core.health).
 
     """
 
@@ -68,9 +81,11 @@ class PipelineStats:
     late: Counter[str] = field(default_factory=Counter)
     duplicate: Counter[str] = field(default_factory=Counter)
     rejected: Counter[tuple[str, str]] = field(default_factory=Counter)
+    future: Counter[str] = field(default_factory=Counter)
     resets: int = 0
     outputs: int = 0
     newest: dict[str, float] = field(default_factory=dict)
+    health: HealthStats = field(default_factory=HealthStats)
 
     def as_dict(self) -> dict[str, object]:
         """Return the counters as plain JSON-serialisable data."""
@@ -78,7 +93,8 @@ class PipelineStats:
             'received': dict(self.received), 'processed': dict(self.processed),
             'late': dict(self.late), 'duplicate': dict(self.duplicate),
             'rejected': {f'{s}: {r}': n for (s, r), n in self.rejected.items()},
-            'resets': self.resets, 'outputs': self.outputs,
+            'future': dict(self.future), 'resets': self.resets, 'outputs': self.outputs,
+            'health': self.health.as_dict(),
         }
 
 
@@ -90,7 +106,8 @@ class Pipeline:
 
     Args:
         estimator: The estimator to feed.
-        config: Config (time.tolerance, time.jump_back_reset).
+        config: Config (time.tolerance, time.jump_back_reset, time.max_future,
+            time.stuck_timeout, health.*).
         streams: Streams expected (a missing foot topic leaves one out); only these hold back
             the release of samples.
         on_event: Called with (level, message) for warnings ('warn') and notes ('info').
@@ -104,7 +121,13 @@ class Pipeline:
         self.jump_back = float(config['time.jump_back_reset'])
         self.streams = tuple(streams)
         self.on_event = on_event or (lambda level, msg: None)
-        self.stats = PipelineStats()
+        self.max_future = float(config['time.max_future'])
+        self.stuck_timeout = float(config['time.stuck_timeout'])
+        self.health = HealthMonitor(config, float(config['gravity']))
+        self.stats = PipelineStats(health=self.health.stats)
+        self._future: list[float] = []
+        self._stuck: dict[str, list] = {}     # foot -> [values, since [s], reported]
+        self._fed = False                     # samples fed since a divergence reset
         self._heap: list[tuple[float, int, int, Sample]] = []
         self._seq = itertools.count()
         self._released_t = float('-inf')
@@ -133,6 +156,18 @@ class Pipeline:
             self._reset(f'clock jumped back by {self._last_imu_t - t:.3f} s '
                         f'(IMU stamp {t:.3f} s): filter reset')
             newest = None
+        if t - self._latest > self.max_future and self._latest != _NEVER:
+            if not (is_imu and self._jumped_forward(t)):
+                stats.future[stream] += 1
+                return []
+            self._reset(f'clock jumped forward by {t - self._latest:.3f} s '
+                        f'(IMU stamp {t:.3f} s): filter reset')
+            newest = None
+        elif is_imu and self._future:
+            self._future.clear()
+        if kind is WrenchSample and self.stuck_timeout > 0.0 and self._is_stuck(sample):
+            stats.rejected[(stream, 'stuck constant')] += 1
+            return []
         if newest is not None and t == newest:
             stats.duplicate[stream] += 1
             return []
@@ -145,6 +180,35 @@ class Pipeline:
                 self._latest = t
         heapq.heappush(self._heap, (t, 0 if is_imu else 1, next(self._seq), sample))
         return self._release(self._watermark())
+
+    def _jumped_forward(self, t: float) -> bool:
+        """Count a future IMU stamp; return True once three consistent ones confirm a jump."""
+        run = self._future
+        if run and not (run[-1] < t < run[0] + self.max_future):
+            run.clear()
+        run.append(t)
+        if len(run) < 3:
+            return False
+        run.clear()
+        return True
+
+    def _is_stuck(self, w: WrenchSample) -> bool:
+        values = w.force.tobytes() + w.torque.tobytes()
+        entry = self._stuck.get(w.foot)
+        if entry is None or entry[0] != values:
+            if entry is not None and entry[2]:
+                self.on_event('info', f'{w.foot} foot wrench changes again at t={w.t:.3f} s: '
+                                      'accepted')
+            self._stuck[w.foot] = [values, w.t, False]
+            return False
+        if w.t - entry[1] <= self.stuck_timeout:
+            return False
+        if not entry[2]:
+            entry[2] = True
+            self.on_event('warn', f'{w.foot} foot wrench stuck: values constant for more than '
+                                  f'{self.stuck_timeout:g} s (t={w.t:.3f} s); its samples are '
+                                  'rejected until they change')
+        return True
 
     def flush(self) -> list[BaseState]:
         """Release everything still buffered (end of a bag)."""
@@ -165,19 +229,22 @@ class Pipeline:
             return out
         estimator = self.estimator
         processed = self.stats.processed
+        health = self.health.stats
         tick = False
         while heap and heap[0][0] <= watermark:
             t, _, _, sample = heapq.heappop(heap)
             self._released_t = t
             kind = type(sample)
             if kind is ImuSample:
-                estimator.process_imu(sample)
+                if not health.waiting or self._at_rest(sample):
+                    estimator.process_imu(sample)
+                    processed['imu'] += 1
                 self._last_imu_t = t
                 tick = True
-                processed['imu'] += 1
             elif kind is JointSample:
-                estimator.process_joints(sample)
-                processed['joints'] += 1
+                if not health.waiting or self._at_rest(sample):
+                    estimator.process_joints(sample)
+                    processed['joints'] += 1
             else:
                 estimator.process_wrench(sample)
                 processed[sample.foot] += 1
@@ -188,16 +255,45 @@ class Pipeline:
                 tick = False
         return out
 
+    def _at_rest(self, sample: ImuSample | JointSample) -> bool:
+        """After a divergence: return True to feed a sample (at rest); reset when rest ends."""
+        if self.health.rest.see(sample):
+            self._fed = True
+            return True
+        if self._fed:
+            self.estimator.reset()
+            self._fed = False
+        self.health.stats.withheld += 1
+        return False
+
     def _emit(self, out: list[BaseState]) -> None:
-        state = self.estimator.estimate()
-        if state is not None:
-            out.append(state)
-            self.stats.outputs += 1
+        estimator = self.estimator
+        state = estimator.estimate()
+        health = self.health
+        if health.stats.waiting:
+            if state is None:
+                return
+            self.on_event('info', health.recovered(self._last_imu_t))
+        else:
+            reason = health.check(state, getattr(estimator, 'stats', None), self._last_imu_t)
+            if reason is not None:
+                self.on_event('warn', health.diverged(self._last_imu_t, reason))
+                estimator.reset()
+                self._fed = False
+                return
+            if state is None:
+                return
+        out.append(state)
+        self.stats.outputs += 1
 
     def _reset(self, message: str) -> None:
         self.on_event('warn', message)
         self.stats.resets += 1
         self.estimator.reset()
+        self.health.restart()
+        self.health.stats.waiting = False
+        self._future.clear()
+        self._stuck.clear()
         self._heap.clear()
         self._released_t = float('-inf')
         self._last_imu_t = float('-inf')

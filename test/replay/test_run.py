@@ -333,10 +333,14 @@ def test_non_finite_estimates_are_neither_written_nor_scored(tmp_path, standing_
     out = tmp_path / 'out'
     est = Flaky(talos, talos_config)
     result = run_bag(standing_bag, talos_config, est, out_bag=out)
-    bad = result.non_finite_estimates
-    assert bad == 75 and len(result.estimates) == 750 - bad
+    # The pipeline's health check catches each one first (a divergence: reset, re-initialised
+    # at rest); the output sink's own check is the last line of defence behind it.
+    health = result.pipeline.health
+    assert health.divergences == est.n // 10 and health.reinitialisations >= health.divergences - 1
+    assert result.non_finite_estimates == 0
+    assert len(result.estimates) == result.pipeline.outputs
     assert np.isfinite(result.estimates.position).all()
-    assert any('NaN/Inf' in msg for _, msg in result.warnings)
+    assert any('filter diverged (non-finite' in msg for _, msg in result.warnings)
     n = 0
     for m in bags.read_messages(out, [talos_config['output.topic']]):
         assert math.isfinite(m.msg.pose.pose.position.y)

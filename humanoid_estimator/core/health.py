@@ -1,0 +1,218 @@
+"""Filter health: divergence detection, and re-initialisation at the next rest.
+
+The pipeline checks every estimate it is about to emit. The filter is divergent when
+
+- the estimate holds NaN or Inf (state or covariance),
+- its pose or twist covariance is not symmetric positive semi-definite (loss of definiteness),
+- a standard deviation exceeds its limit (covariance blow-up: ``health.max_position_std``,
+  ``health.max_tilt_std``, ``health.max_velocity_std``),
+- at least ``health.max_gated_fraction`` of the measurement updates of the last
+  ``health.nis_window`` seconds had an NIS above the chi-square gate (the filter no longer
+  agrees with its sensors), or
+- the estimator reset itself (an estimate disappears without a pipeline reset).
+
+A divergent estimate is not emitted. The estimator is reset and withheld the IMU and joint
+samples until the robot is at rest (IMU rate, specific force and joint velocities within the
+``health.rest_*`` limits); it is then fed again and initialises as at start-up (it is reset
+again whenever the rest ends before it has initialised). Every divergence and
+re-initialisation is a logged event and a counter. The odom frame restarts at ``init.position``
+and ``init.yaw`` after a re-initialisation, as after a clock jump.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.estimator import EstimatorStats
+from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample
+
+# Full checks (covariance definiteness, NIS window) every this many ticks; non-finite every tick.
+CHECK_EVERY = 10
+_SYM_TOL = 1e-6     # relative asymmetry of a covariance that counts as not symmetric
+_PSD_TOL = 1e-9     # relative negative eigenvalue that counts as loss of definiteness
+_MIN_UPDATES = 10   # updates in the NIS window needed to judge the gated fraction
+
+
+@dataclass
+class HealthStats:
+    """What the health monitor saw.
+
+    Attributes:
+        divergences: Divergences detected.
+        reinitialisations: Re-initialisations completed after a divergence.
+        withheld: IMU and joint samples withheld from the estimator while waiting for rest.
+        waiting: True while the estimator waits for rest after a divergence.
+        events: Divergences and re-initialisations as (t [s], text).
+
+    """
+
+    divergences: int = 0
+    reinitialisations: int = 0
+    withheld: int = 0
+    waiting: bool = False
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, object]:
+        """Return the counters and events as plain JSON-serialisable data."""
+        return {'divergences': self.divergences, 'reinitialisations': self.reinitialisations,
+                'withheld': self.withheld, 'waiting': self.waiting,
+                'events': [[t, text] for t, text in self.events[:50]]}
+
+
+def covariance_problem(name: str, C: np.ndarray) -> str | None:
+    """Return why ``C`` is not a valid covariance (non-finite, asymmetric, indefinite), or None.
+
+    Args:
+        name: Label used in the message ('pose', 'twist').
+        C: Square covariance matrix.
+
+    """
+    if not np.isfinite(C).all():
+        return f'{name} covariance holds NaN or Inf'
+    scale = max(1.0, float(np.abs(np.diag(C)).max()))
+    if float(np.abs(C - C.T).max()) > _SYM_TOL * scale:
+        return f'{name} covariance is not symmetric'
+    low = float(np.linalg.eigvalsh(C)[0])
+    if low < -_PSD_TOL * scale:
+        return f'{name} covariance lost positive definiteness (eigenvalue {low:.3g})'
+    return None
+
+
+class RestDetector:
+    """Tell whether the robot is at rest from the latest IMU and joint samples.
+
+    Args:
+        config: Config (health.rest_gyro, health.rest_accel, health.rest_joint_velocity).
+        gravity: Magnitude of gravity [m/s^2].
+
+    """
+
+    def __init__(self, config: Config, gravity: float):
+        self.gyro = float(config['health.rest_gyro'])
+        self.accel = float(config['health.rest_accel'])
+        self.joint_velocity = float(config['health.rest_joint_velocity'])
+        self.gravity = gravity
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the latest samples (not at rest until both streams say so)."""
+        self.imu_rest = False
+        self.joints_rest = False
+
+    def see(self, sample: ImuSample | JointSample) -> bool:
+        """Take one IMU or joint sample; return True when the robot is at rest."""
+        if type(sample) is ImuSample:
+            g, a = sample.gyro, sample.accel
+            self.imu_rest = (float(np.abs(g).max()) < self.gyro
+                             and abs(math.sqrt(float(a @ a)) - self.gravity) < self.accel)
+        else:
+            v = sample.v
+            self.joints_rest = bool(v.size == 0 or float(np.abs(v).max()) < self.joint_velocity)
+        return self.imu_rest and self.joints_rest
+
+
+class HealthMonitor:
+    """Judge each estimate; decide when a divergent filter may re-initialise.
+
+    Args:
+        config: Config (health.* keys).
+        gravity: Magnitude of gravity [m/s^2] (rest detection).
+
+    """
+
+    def __init__(self, config: Config, gravity: float):
+        self.window = float(config['health.nis_window'])
+        self.max_gated = float(config['health.max_gated_fraction'])
+        self.max_pos2 = float(config['health.max_position_std']) ** 2
+        self.max_tilt2 = float(config['health.max_tilt_std']) ** 2
+        self.max_vel2 = float(config['health.max_velocity_std']) ** 2
+        self.rest = RestDetector(config, gravity)
+        self.stats = HealthStats()
+        self._tick = 0
+        self._history: deque[tuple[float, int, int]] = deque()
+        self.restart()
+
+    def restart(self) -> None:
+        """Forget the update history (after any reset of the estimator)."""
+        self._history.clear()
+        self._tick = 0
+        self.running = False     # an estimate was emitted since the last reset
+
+    def check(self, state: BaseState | None, stats: EstimatorStats | None,
+              t: float) -> str | None:
+        """Return why the filter is divergent at this tick, or None when it is healthy.
+
+        Args:
+            state: The estimate of this tick (None before initialisation).
+            stats: The estimator's counters (gated and accepted updates), or None.
+            t: Filter time [s].
+
+        """
+        if state is None:
+            return 'the estimator reset itself' if self.running else None
+        self.running = True
+        p, v = state.position, state.linear_velocity
+        Cp, Ct = state.pose_covariance, state.twist_covariance
+        if not math.isfinite(float(p @ p + v @ v + state.quaternion @ state.quaternion
+                                   + state.angular_velocity @ state.angular_velocity
+                                   + Cp.trace() + Ct.trace())):
+            return 'non-finite state or covariance'
+        self._tick += 1
+        if self._tick % CHECK_EVERY:
+            return None
+        for name, C in (('pose', Cp), ('twist', Ct)):
+            problem = covariance_problem(name, C)
+            if problem:
+                return problem
+        if max(Cp[0, 0], Cp[1, 1], Cp[2, 2]) > self.max_pos2:
+            return (f'position covariance blow-up (std '
+                    f'{math.sqrt(max(Cp[0, 0], Cp[1, 1], Cp[2, 2])):.3g} m)')
+        if max(Cp[3, 3], Cp[4, 4]) > self.max_tilt2:
+            return f'tilt covariance blow-up (std {math.sqrt(max(Cp[3, 3], Cp[4, 4])):.3g} rad)'
+        if max(Ct[0, 0], Ct[1, 1], Ct[2, 2]) > self.max_vel2:
+            return (f'velocity covariance blow-up (std '
+                    f'{math.sqrt(max(Ct[0, 0], Ct[1, 1], Ct[2, 2])):.3g} m/s)')
+        return self._nis(stats, t) if stats is not None else None
+
+    def _nis(self, stats: EstimatorStats, t: float) -> str | None:
+        accepted = sum(n for g, n in stats.accepted.items() if not g.endswith('_input'))
+        gated = sum(n for g, n in stats.rejected.items() if not g.endswith('_input'))
+        history = self._history
+        history.append((t, accepted, gated))
+        while len(history) > 1 and history[1][0] <= t - self.window:
+            history.popleft()
+        t0, a0, g0 = history[0]
+        if t - t0 < self.window:
+            return None
+        da, dg = accepted - a0, gated - g0
+        if da + dg >= _MIN_UPDATES and dg >= self.max_gated * (da + dg):
+            return (f'NIS above its gate in {dg} of {da + dg} updates over the last '
+                    f'{t - t0:.2f} s')
+        return None
+
+    def diverged(self, t: float, reason: str) -> str:
+        """Record a divergence; return the warning to log."""
+        st = self.stats
+        st.divergences += 1
+        st.waiting = True
+        text = f'filter diverged ({reason}): reset, re-initialising at the next rest'
+        st.events.append((t, text))
+        self.rest.reset()
+        self.restart()
+        return text
+
+    def recovered(self, t: float) -> str:
+        """Record the re-initialisation after a divergence; return the note to log."""
+        st = self.stats
+        st.reinitialisations += 1
+        st.waiting = False
+        text = f're-initialised at rest at t={t:.3f} s after a divergence'
+        st.events.append((t, text))
+        self.restart()
+        self.running = True
+        return text
