@@ -76,23 +76,33 @@ humanoid_estimator:
       # Joint torque noise [N m] (range [0.0, 1000.0]; default 0.5)
       torque_noise: 0.5
     contact:
-      # Normal force to enter contact, as a fraction of the robot weight [-] (range [0.0, 2.0]; default 0.25)
-      on_threshold: 0.25
-      # Normal force to leave contact, as a fraction of the robot weight [-] (below on_threshold: hysteresis) (range [0.0, 2.0]; default 0.1)
-      off_threshold: 0.1
-      # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.01)
-      min_dwell: 0.01
-      # Random walk of a stance foot position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 0.001)
-      foot_position_walk: 0.001
-      # Random walk of a stance foot orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.001)
-      foot_orientation_walk: 0.001
-      # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.002)
-      kinematics_noise: 0.002
+      # Normal force to enter contact, as a fraction of the robot weight [-] (range [0.0, 2.0]; default 0.02)
+      on_threshold: 0.02
+      # Normal force to leave contact, as a fraction of the robot weight [-] (below on_threshold: hysteresis) (range [0.0, 2.0]; default 0.01)
+      off_threshold: 0.01
+      # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.005)
+      min_dwell: 0.005
+      # Random walk of a stance foot position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 5.0e-05)
+      foot_position_walk: 5.0e-05
+      # Random walk of a stance foot orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0001)
+      foot_orientation_walk: 0.0001
+      # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
+      kinematics_noise: 0.0005
+      # Extra noise of the sole orientation from leg kinematics (model error, sole compliance) [rad] (range [0.0, 1.0]; default 0.0005)
+      kinematics_rotation_noise: 0.0005
+      # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)
+      slip_timeout: 0.1
+      # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
+      angular_rate_noise: 0.01
+      # Flat-ground prior: tilt of a sole at touchdown [rad] (gated: a sole on a slope is not forced level); 0 turns it off (range [0.0, 1.0]; default 0.003)
+      ground_tilt_std: 0.003
+      # Flat-ground prior: height of a sole at touchdown above the initial soles [m]; 0 turns it off (range [0.0, 10.0]; default 0.0)
+      ground_height_std: 0.0
     filter:
       # Chi-square probability of the innovation gate; an update whose NIS exceeds the quantile is rejected and counted (range [0.5, 1.0]; default 0.9999)
       nis_gate: 0.9999
-      # Dynamics EKF: generalised-acceleration model noise [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 1.0)
-      dynamics_model_noise: 1.0
+      # Dynamics EKF: generalised-acceleration model noise [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 0.02)
+      dynamics_model_noise: 0.02
     init:
       # Initial base position in the odom frame [m]; z < 0 means "from leg kinematics, feet on the ground at z = 0" (default [0.0, 0.0, 0.0])
       position: [0.0, 0.0, 0.0]
@@ -100,6 +110,47 @@ humanoid_estimator:
       yaw: 0.0
       # Time at rest averaged to initialise tilt and biases [s] (range [0.0, 10.0]; default 0.2)
       duration: 0.2
+      # Initial base position standard deviation [m] (the odom frame is defined by the initial pose) (range [0.0, 10.0]; default 0.0001)
+      position_std: 0.0001
+      # Initial base velocity standard deviation (at rest) [m/s] (range [0.0, 10.0]; default 0.01)
+      velocity_std: 0.01
+      # Initial base yaw standard deviation [rad] (range [0.0, 3.141592653589793]; default 0.001)
+      yaw_std: 0.001
+    dynamics:
+      # Dynamics EKF: error of the IMU acceleration predicted by the dynamics model (mass, friction, compliance), added to the accelerometer noise [m/s^2] (range [0.0, 100.0]; default 0.5)
+      accel_model_noise: 0.5
+      # Dynamics EKF: linear velocity noise of a stance sole (the zero-velocity constraint) [m/s] (range [1e-06, 10.0]; default 0.003)
+      foot_velocity_noise: 0.003
+      # Dynamics EKF: angular velocity noise of a stance sole [rad/s] (range [1e-06, 10.0]; default 0.006)
+      foot_angular_velocity_noise: 0.006
+      # Dynamics EKF: use the foot pose constraint (a stance sole stays at the pose where its contact began; the anchor is estimated) (default true)
+      foot_pose: true
+      # Dynamics EKF: evaluate the process Jacobian at the corrected state (one more ABA-derivative call per tick); false reuses the ABA derivatives of the predicted state (same accuracy at 1 kHz) (default false)
+      relinearise_process: false
+      # Dynamics EKF: longest step of the forward dynamics integration [s]; a longer IMU interval is split (explicit steps of the stiff light links are unstable beyond a few ms) (range [0.0001, 0.05]; default 0.002)
+      max_step: 0.002
+      # Dynamics EKF: an IMU interval longer than this is bridged at constant velocity (torques and wrenches are stale) [s] (range [0.001, 10.0]; default 0.02)
+      max_gap: 0.02
+      # Dynamics EKF: generalised-acceleration noise while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 2.0)
+      gap_accel_noise: 2.0
+      # Dynamics EKF: random walk of a stance foot anchor position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
+      anchor_position_walk: 0.0003
+      # Dynamics EKF: random walk of a stance foot anchor orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
+      anchor_orientation_walk: 0.0003
+      # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame) (range [0.0, 100.0]; default 0.0003)
+      init_position_sigma: 0.0003
+      # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (range [0.0, 3.2]; default 0.02)
+      init_attitude_sigma: 0.02
+      # Dynamics EKF: initial base yaw standard deviation [rad] (init.yaw defines the odom frame) (range [0.0, 3.2]; default 0.0005)
+      init_yaw_sigma: 0.0005
+      # Dynamics EKF: initial base twist standard deviation at rest [m/s, rad/s] (range [0.0, 100.0]; default 0.05)
+      init_velocity_sigma: 0.05
+    node:
+      # rclpy executor of the node: events (rclpy.experimental.EventsExecutor, several times cheaper per callback) or single_threaded (rclpy.executors.SingleThreadedExecutor) (one of events, single_threaded; read-only; default events)
+      executor: events
+    diagnostics:
+      # Period of the diagnostic_msgs/DiagnosticArray published on /diagnostics [s] (range [0.05, 60.0]; read-only; default 1.0)
+      period: 1.0
     time:
       # Samples are buffered and ordered by stamp within this window; a later sample older than it is dropped and counted [s] (range [0.0, 1.0]; default 0.005)
       tolerance: 0.005
@@ -109,4 +160,24 @@ humanoid_estimator:
       max_dt: 0.05
       # An IMU stamp this far behind the filter time is a clock jump: the filter resets with a warning [s] (range [0.0, 3600.0]; default 0.5)
       jump_back_reset: 0.5
-
+      # A stamp this far ahead of the newest stamp of every stream is rejected and counted (a corrupt stamp); a run of consistent IMU stamps that far ahead is a clock jump forward: the filter resets with a warning [s] (range [0.01, 3600.0]; default 2.0)
+      max_future: 2.0
+      # A foot wrench whose six values stay exactly constant for longer is reported stuck, and its samples are rejected (counted) until they change again (real force/torque sensors are never noise-free) [s]; 0 turns it off (range [0.0, 60.0]; default 0.5)
+      stuck_timeout: 0.5
+    health:
+      # Window over which the gated fraction of the measurement updates is watched [s] (range [0.01, 60.0]; default 0.5)
+      nis_window: 0.5
+      # The filter is divergent when at least this fraction of its updates in health.nis_window exceeded the chi-square gate [-] (range [0.05, 1.0]; default 0.9)
+      max_gated_fraction: 0.9
+      # Covariance blow-up: base position standard deviation beyond which the filter is divergent [m] (range [0.001, 1000000.0]; default 100.0)
+      max_position_std: 100.0
+      # Covariance blow-up: roll or pitch standard deviation beyond which the filter is divergent [rad] (range [0.001, 3.2]; default 1.5)
+      max_tilt_std: 1.5
+      # Covariance blow-up: base linear velocity standard deviation beyond which the filter is divergent [m/s] (range [0.001, 1000000.0]; default 10.0)
+      max_velocity_std: 10.0
+      # At rest (re-initialisation after a divergence): largest IMU angular rate [rad/s] (range [0.0001, 10.0]; default 0.05)
+      rest_gyro: 0.05
+      # At rest: largest deviation of the specific force norm from gravity [m/s^2] (range [0.001, 10.0]; default 0.5)
+      rest_accel: 0.5
+      # At rest: largest joint velocity [rad/s] (range [0.0001, 10.0]; default 0.1)
+      rest_joint_velocity: 0.1
