@@ -22,6 +22,8 @@ SUBCOMMANDS = {
     'record': ('humanoid_estimator.ros.recorder', 'record live topics to an MCAP bag'),
     'batch': ('humanoid_estimator.replay.batch',
               'replay many bags (or a parameter sweep) in parallel processes or on Ray'),
+    'config': ('humanoid_estimator.config_cli',
+               'print a commented config template, or check a config against its URDF'),
     'bench': ('humanoid_estimator.bench', 'per-tick time, replay speed and breakdown'),
 }
 
