@@ -202,6 +202,10 @@ SCHEMA: tuple[Param, ...] = (
           '(rclpy.experimental.EventsExecutor, several times cheaper per callback) or '
           'single_threaded (rclpy.executors.SingleThreadedExecutor)',
           choices=('events', 'single_threaded'), read_only=True),
+    Param('qos.history', 'keep_last', 'Input subscription history: keep_last (the newest '
+          'qos.depth messages; sensor-data QoS) or keep_all (with reliable: nothing is dropped, '
+          'a publisher that outpaces the node is held back, e.g. a bag player in a test)',
+          choices=('keep_last', 'keep_all'), read_only=True),
     Param('diagnostics.period', 1.0, 'Period of the diagnostic_msgs/DiagnosticArray published '
           'on /diagnostics [s]', 0.05, 60.0, read_only=True),
     # --- time handling ---

@@ -12,9 +12,9 @@ Cases:
 - ``echo``: a trivial node in its own process that takes the same four raw subscriptions and
   publishes a pre-encoded Odometry on each tick's last message: the rclpy + DDS cost alone,
   with the EventsExecutor and with the SingleThreadedExecutor.
-- the estimator node at 1 kHz (and ``dynamics`` also at 500 Hz), with the EventsExecutor; its
-  own diagnostics give the estimator time per tick (``tick_time_mean_ms``), which separates
-  estimator time from rclpy overhead.
+- the estimator node at 1 kHz (and ``dynamics`` also at 500 Hz), with the EventsExecutor (and
+  ``ins`` also with the SingleThreadedExecutor); its own diagnostics give the estimator time
+  per tick (``tick_time_mean_ms``), which separates estimator time from rclpy overhead.
 
 Prints one table (median and p99 latency, ticks without Odometry, estimator time) and, with
 ``--json``, writes the figures to a file. Not a test: timings depend on the machine's load.
@@ -226,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
         rates = (1000.0, 500.0) if est == 'dynamics' else (1000.0,)
         for rate in rates:
             cases.append((f'{est} node (events)', node + ['-p', f'estimator:={est}'], rate))
+        if est == 'ins' and not args.no_echo:
+            cases.append(('ins node (single_threaded)', node + [
+                '-p', 'estimator:=ins', '-p', 'node.executor:=single_threaded'], 1000.0))
     results = []
     print(f'{"case":28s} {"rate":>6s} {"ticks":>6s} {"missing":>7s} {"median":>8s} '
           f'{"p99":>8s} {"max":>8s} {"estimator":>9s}  [ms]', flush=True)

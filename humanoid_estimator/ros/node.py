@@ -3,7 +3,7 @@
 ``ros2 run humanoid_estimator estimator_node --ros-args --params-file config/talos.yaml``
 
 Subscriptions (topics from the parameters; sensor-data QoS, i.e. best effort with a small depth,
-unless ``qos.reliability`` / ``qos.depth`` say otherwise):
+unless ``qos.reliability`` / ``qos.depth`` / ``qos.history`` say otherwise):
 ``imu.topic`` (sensor_msgs/Imu), ``joint_states.topic`` (sensor_msgs/JointState),
 ``feet.{left,right}.wrench_topic`` (geometry_msgs/WrenchStamped).
 
@@ -86,7 +86,9 @@ def input_qos(config: Config) -> QoSProfile:
     """Return the QoS of the sensor subscriptions (sensor-data QoS by default)."""
     reliability = (ReliabilityPolicy.BEST_EFFORT if config['qos.reliability'] == 'best_effort'
                    else ReliabilityPolicy.RELIABLE)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(config['qos.depth']),
+    history = (HistoryPolicy.KEEP_ALL if config['qos.history'] == 'keep_all'
+               else HistoryPolicy.KEEP_LAST)
+    return QoSProfile(history=history, depth=int(config['qos.depth']),
                       reliability=reliability, durability=DurabilityPolicy.VOLATILE)
 
 
@@ -164,7 +166,8 @@ class EstimatorNode(Node):
         self.get_logger().info(
             f'ready: estimator {self.estimator.name}, inputs {self.topics["imu"]}, '
             f'{self.topics["joints"]}, {self.topics["left"]}, {self.topics["right"]} '
-            f'({config["qos.reliability"]}, depth {config["qos.depth"]}), output '
+            f'({config["qos.reliability"]}, {config["qos.history"]}, depth '
+            f'{config["qos.depth"]}), output '
             f'{config["output.topic"]}')
 
     def _configure(self, config: Config, estimator: Estimator | None = None,

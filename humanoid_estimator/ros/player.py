@@ -6,7 +6,8 @@ is published as its recorded CDR bytes (exact: no field copy), at its log time s
 nodes started with ``use_sim_time:=true`` follow the bag. ``--loop`` replays the bag again from
 its start, as a looping ``ros2 bag play`` does: stamps (and the clock) jump back.
 
-Publishers are reliable with depth 100 by default (they match best-effort subscribers too).
+Publishers are reliable with depth 100 by default (they match best-effort subscribers too);
+``--qos-history keep_all`` keeps every message until each reliable subscriber has it.
 SIGINT or SIGTERM stops the playback cleanly.
 """
 
@@ -44,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--qos-reliability', choices=('reliable', 'best_effort'),
                         default='reliable', help='publisher reliability (default reliable)')
     parser.add_argument('--qos-depth', type=int, default=100, help='publisher queue depth')
+    parser.add_argument('--qos-history', choices=('keep_last', 'keep_all'), default='keep_last',
+                        help='publisher history; keep_all with reliable subscribers that keep '
+                        'all too holds the playback back instead of losing messages when a '
+                        'subscriber lags (default keep_last)')
 
 
 Records = list[tuple[int, str, bytes]]
@@ -103,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         raise BagError(f'bag {args.bag} holds no message on the selected topics')
 
     import rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from rosgraph_msgs.msg import Clock
 
@@ -115,7 +120,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         reliability = (ReliabilityPolicy.RELIABLE if args.qos_reliability == 'reliable'
                        else ReliabilityPolicy.BEST_EFFORT)
-        qos = QoSProfile(depth=args.qos_depth, reliability=reliability)
+        history = (HistoryPolicy.KEEP_ALL if args.qos_history == 'keep_all'
+                   else HistoryPolicy.KEEP_LAST)
+        qos = QoSProfile(depth=args.qos_depth, reliability=reliability, history=history)
         pubs = {t: node.create_publisher(message_class(mt), t, qos) for t, mt in topics.items()}
         plan = [(log, pubs[topic], data) for log, topic, data in records]
         clock_pub = node.create_publisher(Clock, '/clock', 10) if args.clock else None
@@ -172,9 +179,23 @@ def _play(plan: list[tuple[int, Any, bytes]], args: argparse.Namespace, clock_pu
                 clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(log, 1_000_000_000)
                 clock_pub.publish(clock_msg)
                 next_clock = log + clock_step
-            pub.publish(data)
+            _publish(pub, data, stop)
             played += 1
         loops += 1
         # The next loop starts one median message interval after this one ended.
         start += span + (span / max(len(plan) - 1, 1))
     return played, worst, loops
+
+
+def _publish(pub: Any, data: bytes, stop: StopFlag) -> None:
+    """Publish ``data``; a keep-all writer whose history is full times out: retry until sent."""
+    from rclpy._rclpy_pybind11 import RCLError
+
+    while True:
+        try:
+            pub.publish(data)
+            return
+        except RCLError:
+            if stop.requested:
+                return
+            time.sleep(0.001)

@@ -80,7 +80,7 @@ class Proc:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             text = self.output()
-            if re.search(pattern, text):
+            if re.search(pattern, text, re.DOTALL):
                 return text
             if self.popen.poll() is not None:
                 break

@@ -4,9 +4,13 @@ The node runs in its own process with config/talos.yaml; the player publishes th
 topics at real speed; the recorder writes the node's Odometry to MCAP. The recorded estimate is
 scored with the replay metrics against the bag's ground truth, with the bounds of the offline
 replay test (test/replay/test_sample_bags.py; contact agreement is not in Odometry, so it is not
-scored here). Inputs are reliable with a deep queue (``qos.reliability:=reliable``,
-``qos.depth:=1000``): on a machine shared with other jobs a momentarily descheduled node then
-catches up instead of losing samples, which is what the >= 99 % output check asserts.
+scored here). Inputs are reliable and keep-all on both ends (``qos.reliability:=reliable``,
+``qos.history:=keep_all``, ``play --qos-history keep_all``): on a machine shared with other jobs
+a descheduled node then holds the player back instead of losing samples, so the >= 99 % output
+check tests the node, not the machine's load (real-time capacity is the latency benchmark's).
+For the same reason ``time.tolerance:=1.0``: a node that fell behind receives DDS repairs of
+samples its full queue refused out of order across topics, which the default 5 ms window would
+drop as late; with all four streams flowing the window never delays an estimate.
 """
 
 from __future__ import annotations
@@ -59,16 +63,19 @@ def estimates(t, values):
 
 
 def test_walk_bag_live_matches_ground_truth(procs, tmp_path):
-    node = procs.node('-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=1000')
+    node = procs.node('-p', 'qos.reliability:=reliable', '-p', 'qos.history:=keep_all',
+                      '-p', 'time.tolerance:=1.0')
     node.wait_for('ready', 60)
     out = tmp_path / 'live'
     rec = procs.recorder(out, ['/estimator/odom', '/diagnostics'])
     rec.wait_for('recording /estimator/odom', 30)
     time.sleep(0.5)
-    player = procs.play(WALK, '--topics', *SENSOR_TOPICS, '--qos-depth', '1000')
+    player = procs.play(WALK, '--topics', *SENSOR_TOPICS, '--qos-history', 'keep_all')
     assert player.wait(180) == 0, player.output()
     assert 'played 55204 messages' in player.output()
-    time.sleep(2.0)   # the node drains its queue
+    # Once the node has worked through its queue, the IMU falls silent for it: it says so.
+    node.wait_for('imu input stopped', 120)
+    time.sleep(0.5)
     assert rec.stop() == 0 and node.stop() == 0
     assert 'Traceback' not in node.output()
 

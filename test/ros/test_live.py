@@ -20,10 +20,10 @@ from .conftest import FILTER, SENSOR_TOPICS, read_diagnostics, read_odometry
 
 RATE = 500.0         # [Hz] of the fixture bags
 NODE_ARGS = ('-p', 'diagnostics.period:=0.25', '-p', 'qos.reliability:=reliable',
-             '-p', 'qos.depth:=1000')
+             '-p', 'qos.history:=keep_all')
 
 
-def run_live(procs, out, bag, topics, node_args=(), play_args=()):
+def run_live(procs, out, bag, topics, node_args=(), play_args=(), wait_twice=()):
     """Play ``bag`` into a node; return (node log, odometry, diagnostics, end of play [ns])."""
     node = procs.node(*NODE_ARGS, *node_args)
     node.wait_for('ready', 60)
@@ -31,10 +31,13 @@ def run_live(procs, out, bag, topics, node_args=(), play_args=()):
     rec.wait_for('recording /estimator/odom', 30)
     rec.wait_for('recording /diagnostics', 30)
     time.sleep(0.5)
-    player = procs.play(bag, '--topics', *topics, '--qos-depth', '1000', *play_args)
+    player = procs.play(bag, '--topics', *topics, '--qos-history', 'keep_all', *play_args)
     assert player.wait(120) == 0, player.output()
     end_ns = time.time_ns()
-    time.sleep(1.0)
+    # Once the node has worked through its queue, the IMU falls silent for it: it says so.
+    node.wait_for('imu input stopped.*imu input stopped' if 'imu' in wait_twice else
+                  'imu input stopped', 120)
+    time.sleep(0.5)
     assert rec.stop() == 0
     assert node.stop() == 0
     log = node.output()
@@ -69,7 +72,8 @@ def test_stopped_sensor_is_an_error_until_it_returns(procs, tmp_path, talos, str
     topic = {'right': '/right_foot/wrench', 'imu': '/imu'}[stream]
     bag = write_standing_bag(tmp_path / 'stand', talos, duration=4.5, rate=RATE,
                              silence={topic: (1.0, 2.5)})
-    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS)
+    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS,
+                                          wait_twice=(stream,))
     assert f'{stream} input stopped' in log and f'{stream} input resumed' in log
     levels = filter_levels(diags, end - 600_000_000)
     error_at = [i for i, (_, lv, msg, _) in enumerate(levels)
@@ -102,3 +106,21 @@ def test_clock_jump_back_resets_with_a_warning(procs, tmp_path, talos):
     # use_sim_time: the diagnostics are stamped with the bag's clock, not the system's.
     playing = [d.stamp for d in diags if d.stamp > 0 and d.log_time <= end]
     assert playing and all(T0 - 0.1 <= s <= T0 + 2.1 for s in playing)
+
+
+def test_unconvertible_messages_are_counted_and_warned(procs, tmp_path, talos):
+    def spoil(topic, k, msg):
+        if topic == '/imu' and k % 100 == 50:        # NaN gyro: 15 of 1500 IMU messages
+            msg.angular_velocity.x = float('nan')
+        return msg
+
+    bag = write_standing_bag(tmp_path / 'stand', talos, duration=3.0, rate=RATE, hook=spoil)
+    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS)
+    assert '/imu: message rejected: Imu holds NaN or Inf' in log
+    assert log.count('message rejected') < 15                   # the warning is throttled
+    final = diags[-1].status
+    assert final[FILTER][2]['rejected'] == '15'
+    assert final['humanoid_estimator: input imu'][2]['rejected'] == '15'
+    levels = filter_levels(diags, end - 600_000_000)
+    assert any(lv == WARN and 'rejected' in msg for _, lv, msg, _ in levels)
+    assert np.all(np.isfinite(odom)) and t.size >= 0.95 * (3.0 - 0.2) * RATE
