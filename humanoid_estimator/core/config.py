@@ -203,8 +203,8 @@ SCHEMA: tuple[Param, ...] = (
           'single_threaded (rclpy.executors.SingleThreadedExecutor)',
           choices=('events', 'single_threaded'), read_only=True),
     Param('qos.history', 'keep_last', 'Input subscription history: keep_last (the newest '
-          'qos.depth messages; sensor-data QoS) or keep_all (with reliable: nothing is dropped, '
-          'a publisher that outpaces the node is held back, e.g. a bag player in a test)',
+          'qos.depth messages; sensor-data QoS) or keep_all (with reliable: the queue drops '
+          'nothing, a node that falls behind works through a backlog; for lossless tests)',
           choices=('keep_last', 'keep_all'), read_only=True),
     Param('diagnostics.period', 1.0, 'Period of the diagnostic_msgs/DiagnosticArray published '
           'on /diagnostics [s]', 0.05, 60.0, read_only=True),
