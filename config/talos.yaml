@@ -1,5 +1,6 @@
 # Talos (PAL Robotics), talos_reduced.urdf from example-robot-data: 90.3 kg, 32 joints.
 # IMU on torso_2_link (imu_link, mounted upside down); soles left_sole_link / right_sole_link.
+# The schema defaults are the Talos values: regenerate with `humanoid-estimator config regenerate`.
 humanoid_estimator:
   ros__parameters:
     # Robot URDF: a path (relative to the config file) or package://PKG/... resolved against installed packages (read-only; default package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf)
@@ -68,6 +69,8 @@ humanoid_estimator:
       reliability: best_effort
       # Input subscription queue depth [messages] (range [1, 1000]; read-only; default 10)
       depth: 10
+      # Input subscription history: keep_last (the newest qos.depth messages; sensor-data QoS) or keep_all (with reliable: the queue drops nothing, a node that falls behind works through a backlog; for lossless tests) (one of keep_last, keep_all; read-only; default keep_last)
+      history: keep_last
     joints:
       # Encoder position noise [rad] (range [0.0, 1.0]; default 5.0e-05)
       position_noise: 5.0e-05

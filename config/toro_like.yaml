@@ -72,6 +72,8 @@ humanoid_estimator:
       reliability: best_effort
       # Input subscription queue depth [messages] (range [1, 1000]; read-only; default 10)
       depth: 10
+      # Input subscription history: keep_last (the newest qos.depth messages; sensor-data QoS) or keep_all (with reliable: the queue drops nothing, a node that falls behind works through a backlog; for lossless tests) (one of keep_last, keep_all; read-only; default keep_last)
+      history: keep_last
     joints:
       # Encoder position noise [rad] (range [0.0, 1.0]; default 5.0e-05)
       position_noise: 5.0e-05
@@ -90,8 +92,8 @@ humanoid_estimator:
       foot_position_walk: 5.0e-05
       # Random walk of a stance foot orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0001)
       foot_orientation_walk: 0.0001
-      # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.002)
-      kinematics_noise: 0.002
+      # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
+      kinematics_noise: 0.0005
       # Extra noise of the sole orientation from leg kinematics (model error, sole compliance) [rad] (range [0.0, 1.0]; default 0.0005)
       kinematics_rotation_noise: 0.0005
       # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)
@@ -175,8 +177,8 @@ humanoid_estimator:
       max_gated_fraction: 0.9
       # Covariance blow-up: base position standard deviation beyond which the filter is divergent [m] (range [0.001, 1000000.0]; default 100.0)
       max_position_std: 100.0
-      # Covariance blow-up: roll or pitch standard deviation beyond which the filter is divergent [rad] (range [0.001, 3.2]; default 0.5)
-      max_tilt_std: 0.5
+      # Covariance blow-up: roll or pitch standard deviation beyond which the filter is divergent [rad] (range [0.001, 3.2]; default 1.5)
+      max_tilt_std: 1.5
       # Covariance blow-up: base linear velocity standard deviation beyond which the filter is divergent [m/s] (range [0.001, 1000000.0]; default 10.0)
       max_velocity_std: 10.0
       # At rest (re-initialisation after a divergence): largest IMU angular rate [rad/s] (range [0.0001, 10.0]; default 0.05)

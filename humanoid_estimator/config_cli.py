@@ -11,8 +11,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from humanoid_estimator.core.config import load_config, render_yaml
+from humanoid_estimator.core.config import TALOS_HEADER, load_config, render_yaml
 from humanoid_estimator.core.robot import RobotModel
+
+
+def shipped_configs() -> dict[str, str]:
+    """Return file name -> text of the parameter files shipped in config/."""
+    from humanoid_estimator.core.observability import toro_like_yaml
+    return {'talos.yaml': render_yaml(header=TALOS_HEADER), 'toro_like.yaml': toro_like_yaml()}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     template.add_argument('--urdf', help='URDF path or package:// URL to put in the template')
     check = sub.add_parser('check', help='validate a parameter file against its URDF')
     check.add_argument('config', type=Path, help='ROS 2 parameter file')
+    regen = sub.add_parser('regenerate', help='rewrite the shipped config/talos.yaml and '
+                                              'config/toro_like.yaml from the schema')
+    regen.add_argument('--dir', type=Path, default=Path(__file__).resolve().parent.parent /
+                       'config', help='config directory (default: the repository\'s)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,6 +40,11 @@ def run(args: argparse.Namespace) -> int:
         values = {'urdf': args.urdf} if args.urdf else {}
         print(render_yaml(values, header='humanoid_estimator parameters (every key: meaning, '
                                          'unit, range, default)'), end='')
+        return 0
+    if args.action == 'regenerate':
+        for name, text in shipped_configs().items():
+            (args.dir / name).write_text(text)
+            print(f'wrote {args.dir / name}')
         return 0
     config = load_config(args.config)
     robot = RobotModel(config)

@@ -1,4 +1,5 @@
 from humanoid_estimator.cli import main
+from humanoid_estimator.config_cli import shipped_configs
 from humanoid_estimator.core.config import load_config
 
 from .conftest import CONFIG_DIR
@@ -32,3 +33,9 @@ def test_unknown_subcommand_fails(capsys):
     except SystemExit as exc:
         assert exc.code == 2
     assert 'invalid choice' in capsys.readouterr().err
+
+
+def test_shipped_configs_are_current():
+    # A schema default changed without `humanoid-estimator config regenerate` fails here.
+    for name, text in shipped_configs().items():
+        assert (CONFIG_DIR / name).read_text() == text, f'config/{name} is stale'

@@ -62,6 +62,10 @@ class Param:
 
 
 TALOS_URDF = 'package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf'
+TALOS_HEADER = ('Talos (PAL Robotics), talos_reduced.urdf from example-robot-data: 90.3 kg, '
+                '32 joints.\nIMU on torso_2_link (imu_link, mounted upside down); soles '
+                'left_sole_link / right_sole_link.\nThe schema defaults are the Talos values: '
+                'regenerate with `humanoid-estimator config regenerate`.')
 
 SCHEMA: tuple[Param, ...] = (
     # --- robot model and frames (read-only) ---
