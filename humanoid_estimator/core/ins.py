@@ -101,8 +101,8 @@ class Kinematics:
             o = 6 * FEET.index(foot)
             J = self._J[o:o + 6]
             # Sole twist relative to the IMU, in the sole frame, per joint velocity.
-            np.subtract(self.Jf[foot], M.inverse().toActionMatrix() @ self.Ji, out=J)
-            np.matmul(M.rotation, J[:3], out=J[:3])
+            np.subtract(self.Jf[foot], M.inverse().toActionMatrix().dot(self.Ji), out=J)
+            J[:3] = M.rotation.dot(J[:3])
             self._Jm[foot] = J
         return J
 
@@ -127,7 +127,7 @@ class Kinematics:
         """
         if self._twist is None:
             self._twist = (self.iMb.inverse().toActionMatrix(),
-                           joint_velocity_var * (self.Ji @ self.Ji.T),
+                           joint_velocity_var * self.Ji.dot(self.Ji.T),
                            -_skew(self.iMb.translation))
         return self._twist
 
@@ -154,8 +154,8 @@ class Kinematics:
                 # it. The Gram trace is rotation invariant: taken on the sole-frame rows.
                 Jr = self.foot_jacobian(foot)[3:]
                 flat = Jr.reshape(-1)
-                w = 1.0 / (joint_velocity_var * float(flat @ flat) / 3.0 + rate_var)
-                total += self.iMf[foot].rotation @ (Jr @ -self.v) * w
+                w = 1.0 / (joint_velocity_var * float(flat.dot(flat)) / 3.0 + rate_var)
+                total += self.iMf[foot].rotation.dot(Jr.dot(-self.v)) * w
                 info += w
             out = (total / info, 1.0 / info)
             self._imu_rate[stance] = out
@@ -299,7 +299,7 @@ class InsEstimator(Estimator):
             gyro = np.asarray(gyro, dtype=float)
             accel = np.asarray(accel, dtype=float)
         if (not math.isfinite(t) or gyro.shape != (3,) or accel.shape != (3,)
-                or not math.isfinite(float(gyro @ gyro + accel @ accel))):
+                or not math.isfinite(float(gyro.dot(gyro) + accel.dot(accel)))):
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
         if self.t is not None and t <= self.t:
@@ -321,7 +321,7 @@ class InsEstimator(Estimator):
         R = self.R
         a = accel - self.ba
         wdt = (gyro - self.bg) * dt
-        acc = R @ a
+        acc = R.dot(a)
         acc += self._gravity
         hdt2 = 0.5 * dt * dt
         self.p += (self.v + acc * (0.5 * dt)) * dt
@@ -329,7 +329,7 @@ class InsEstimator(Estimator):
         dR = pin.exp3(wdt)
         Sa = self._Sa
         Sa[:, :3] = _skew(a)
-        RS = R @ Sa   # [R [a]x | R]: sensitivity of the acceleration to (dtheta, dba), negated
+        RS = R.dot(Sa)   # [R [a]x | R]: sensitivity of the acceleration to (dtheta, dba), negated
         # Error-state transition (right perturbation of R, evaluated at the prior R).
         F = self._F
         F[0, IV] = F[1, IV + 1] = F[2, IV + 2] = dt
@@ -337,10 +337,10 @@ class InsEstimator(Estimator):
         np.multiply(RS, -dt, out=F[IV:IV + 3, ITH:ITH + 6])
         F[ITH:ITH + 3, ITH:ITH + 3] = dR.T
         np.multiply(pin.Jexp3(wdt), -dt, out=F[ITH:ITH + 3, IBG:IBG + 3])
-        self.R = R @ dR
+        self.R = R.dot(dR)
         P = self.P
-        P[:NCORE] = F @ P[:NCORE]
-        P[:, :NCORE] = P[:, :NCORE] @ F.T
+        P[:NCORE] = F.dot(P[:NCORE])
+        P[:, :NCORE] = P[:, :NCORE].dot(F.T)
         # White gyro and accel noise, bias and foot random walks (diagonal densities).
         self._Pdiag += self._qdiag * dt
 
@@ -471,7 +471,7 @@ class InsEstimator(Estimator):
         q = np.asarray(joints.q, dtype=float)
         v = np.asarray(joints.v, dtype=float)
         if (q.shape != (self._nj,) or v.shape != (self._nj,) or not math.isfinite(t)
-                or not math.isfinite(float(q @ q + v @ v))):
+                or not math.isfinite(float(q.dot(q) + v.dot(v)))):
             self._reject_input('joints_input', t,
                                f'expected {self._nj} finite positions and velocities')
             return
@@ -494,7 +494,7 @@ class InsEstimator(Estimator):
     def _foot_noise(self, stance: tuple[str, ...], kin: Kinematics) -> np.ndarray:
         """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
         J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.stacked_foot_jacobian()
-        Rn = J @ J.T
+        Rn = J.dot(J.T)
         Rn *= self._sq2
         Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
         return Rn
@@ -582,11 +582,11 @@ class InsEstimator(Estimator):
         for k, foot in enumerate(stance):
             slot = FOOT_SLOT[foot]
             meas = kin.iMf[foot]
-            y = Rt @ (self.foot_p[foot] - self.p)   # predicted sole position, IMU frame
-            MhT = self.foot_R[foot].T @ R           # predicted (IMU-from-sole rotation)^T
+            y = Rt.dot(self.foot_p[foot] - self.p)   # predicted sole position, IMU frame
+            MhT = self.foot_R[foot].T.dot(R)          # predicted (IMU-from-sole rotation)^T
             o = 6 * k
             np.subtract(meas.translation, y, out=r[o:o + 3])
-            r[o + 3:o + 6] = pin.log3(MhT @ meas.rotation)
+            r[o + 3:o + 6] = pin.log3(MhT.dot(meas.rotation))
             H[o:o + 3, IP:IP + 3] = mRt
             H[o:o + 3, ITH:ITH + 3] = _skew(y)
             H[o:o + 3, slot:slot + 3] = Rt
@@ -625,10 +625,10 @@ class InsEstimator(Estimator):
 
     def _apply(self, dx: np.ndarray) -> None:
         self.x += dx   # vector parts; inactive feet have dx = 0 (zero covariance rows)
-        self.R = self.R @ pin.exp3(dx[ITH:ITH + 3])
+        self.R = self.R.dot(pin.exp3(dx[ITH:ITH + 3]))
         for foot, slot in FOOT_SLOT.items():
             if self.active[foot]:
-                self.foot_R[foot] = self.foot_R[foot] @ pin.exp3(dx[slot + 3:slot + 6])
+                self.foot_R[foot] = self.foot_R[foot].dot(pin.exp3(dx[slot + 3:slot + 6]))
 
     # ------------------------------------------------------------------ wrenches
 
@@ -644,7 +644,7 @@ class InsEstimator(Estimator):
         force = np.asarray(wrench.force, dtype=float)
         t = float(wrench.t)
         if (wrench.foot not in FOOT_SLOT or force.shape != (3,) or not math.isfinite(t)
-                or not math.isfinite(float(force @ force))):
+                or not math.isfinite(float(force.dot(force)))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
         if not self.contacts.update(wrench):
@@ -678,7 +678,7 @@ class InsEstimator(Estimator):
             return omega, 1.0, var_g
         rate, var_k = kin.stance_rate(self._stance, self._sqd2, self._rate2)
         d = omega - rate
-        if float(d @ d) > _RATE_GATE * (var_g + var_k):
+        if float(d.dot(d)) > _RATE_GATE * (var_g + var_k):
             return omega, 1.0, var_g
         w = var_k / (var_g + var_k)   # weight of the gyro
         return rate + d * w, w, w * var_g
@@ -697,13 +697,13 @@ class InsEstimator(Estimator):
         bXi, Cq, mSt = kin.twist_terms(self._sqd2)
         pq = pin.SE3ToXYZQUAT(pin.SE3(R, self.p) * kin.iMb)   # base position, (x, y, z, w)
         # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
-        Rt_v = R.T @ self.v
+        Rt_v = R.T.dot(self.v)
         omega, w_gyro, var_w = self._imu_rate(kin)
         nu = self._nu
         nu[:3] = Rt_v
         nu[3:] = omega
-        nu -= kin.Ji @ kin.v
-        nu_b = bXi @ nu
+        nu -= kin.Ji.dot(kin.v)
+        nu_b = bXi.dot(nu)
         # Covariances: base pose (dp_b = dp - R [t_ib]x dtheta, rotation about odom axes
         # R dtheta) and IMU local twist (d(R^T v) = [R^T v]x dtheta + R^T dv,
         # d(omega) = -w_gyro dbg + white noise), in one product.
@@ -713,7 +713,7 @@ class InsEstimator(Estimator):
         G[6:9, ITH:ITH + 3] = _skew(Rt_v)
         G[6:9, IV:IV + 3] = R.T
         G[9, IBG] = G[10, IBG + 1] = G[11, IBG + 2] = -w_gyro
-        C = G @ self.P[:NCORE, :NCORE] @ G.T
+        C = G.dot(self.P[:NCORE, :NCORE]).dot(G.T)
         Ci = C[6:, 6:]
         Ci += Cq
         Ci[3, 3] += var_w
@@ -727,7 +727,7 @@ class InsEstimator(Estimator):
         return BaseState(
             t=float(self.t), position=pq[:3], quaternion=pq[3:],
             linear_velocity=nu_b[:3], angular_velocity=nu_b[3:],
-            pose_covariance=C[:6, :6].copy(), twist_covariance=bXi @ Ci @ bXi.T,
+            pose_covariance=C[:6, :6].copy(), twist_covariance=bXi.dot(Ci).dot(bXi.T),
             contacts=self.contacts.state, gyro_bias=self.bg.copy(), accel_bias=self.ba.copy())
 
     def foot_poses(self) -> dict[str, pin.SE3]:
