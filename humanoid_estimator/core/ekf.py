@@ -37,25 +37,26 @@ def kalman_update(P: np.ndarray, H: np.ndarray, residual: np.ndarray, R: np.ndar
     """
     # LAPACK's Cholesky routines are called directly: scipy.linalg's wrappers cost more than
     # the factorisation itself at these sizes (the filters run this at the IMU rate).
-    PHt = P @ H.T
-    S = H @ PHt
+    # ndarray.dot: the matmul operator costs several times more per call at these sizes.
+    PHt = P.dot(H.T)
+    S = H.dot(PHt)
     S += R
     S = 0.5 * (S + S.T)
     factor, status = dpotrf(S, lower=1)
     if status != 0:
         return None, UpdateInfo(group, residual, S, float('inf'), False)
     weighted, _ = dpotrs(factor, residual, lower=1)
-    nis = float(residual @ weighted)
+    nis = float(residual.dot(weighted))
     if not np.isfinite(nis) or (
             gate_probability is not None and nis > chi2_gate(gate_probability, residual.size)):
         return None, UpdateInfo(group, residual, S, nis, False)
     Kt, _ = dpotrs(factor, PHt.T, lower=1)   # K^T = S^-1 H P
     K = Kt.T
-    dx = PHt @ weighted
+    dx = PHt.dot(weighted)
     # Joseph form: (I - KH) P (I - KH)^T + K R K^T, with A = (I - KH) P = P - K H P.
     # P_new = A + (K R - A H^T) K^T, then symmetrised in place.
-    A = P - K @ PHt.T
-    P_new = A + (K @ R - A @ H.T) @ Kt
+    A = P - K.dot(PHt.T)
+    P_new = A + (K.dot(R) - A.dot(H.T)).dot(Kt)
     np.add(P_new, P_new.T, out=P)
     P *= 0.5
     return dx, UpdateInfo(group, residual, S, nis, True)
