@@ -124,3 +124,14 @@ def test_unconvertible_messages_are_counted_and_warned(procs, tmp_path, talos):
     levels = filter_levels(diags, end - 600_000_000)
     assert any(lv == WARN and 'rejected' in msg for _, lv, msg, _ in levels)
     assert np.all(np.isfinite(odom)) and t.size >= 0.95 * (3.0 - 0.2) * RATE
+
+
+def test_dynamics_estimator_selected_by_parameter(procs, tmp_path, talos):
+    bag = write_standing_bag(tmp_path / 'stand', talos, duration=1.5, rate=RATE)
+    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS,
+                                          node_args=('-p', 'estimator:=dynamics'))
+    assert 'ready: estimator dynamics' in log
+    assert diags[-1].status[FILTER][2]['estimator'] == 'dynamics'
+    assert t.size >= 0.9 * (1.5 - 0.2) * RATE and np.all(np.isfinite(odom))
+    # Standing still: the estimate stays where it started (to within a centimetre).
+    assert np.max(np.linalg.norm(odom[:, 0:3] - odom[0, 0:3], axis=1)) < 0.01
