@@ -36,6 +36,7 @@ Ground truth (scoring only) is collected in the same pass: ``ground_truth.topic`
 
 from __future__ import annotations
 
+import gc
 import math
 import shutil
 import sys
@@ -718,6 +719,9 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     count = 0
     setup_s = clock() - wall0
     loop0 = clock()
+    # Everything alive now (model, config, bag index, modules) lasts the whole replay: keep it
+    # out of the cyclic collector's scans, which otherwise cost ~30 % of a tick on average.
+    gc.freeze()
     try:
         for topic, msgtype, log_time, data in bags.read_messages(bag, roles, raw=roles):
             count += 1
@@ -767,6 +771,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
             finally:
                 shutil.rmtree(output.writer.path, ignore_errors=True)
         raise
+    finally:
+        gc.unfreeze()
     bar.clear()
     if output is not None:
         c0 = clock()
