@@ -11,6 +11,7 @@ then SIGKILL after a grace period), so no process outlives its test.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import re
 import signal
@@ -36,11 +37,20 @@ os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
 os.environ['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
 os.environ['PYTHONUNBUFFERED'] = '1'
 
+PR_SET_PDEATHSIG = 1
 PYTHON = sys.executable
 CONFIG = str(CONFIG_DIR / 'talos.yaml')
 SENSOR_TOPICS = ['/imu', '/joint_states', '/left_foot/wrench', '/right_foot/wrench']
 NODE_CMD = [PYTHON, '-m', 'humanoid_estimator.ros.node']
 CLI_CMD = [PYTHON, '-m', 'humanoid_estimator.cli']
+
+
+def _die_with_parent() -> None:
+    """Have the kernel SIGTERM the child if the test process dies (killed pytest, timeout)."""
+    try:
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
 
 
 class Proc:
@@ -62,7 +72,8 @@ class Proc:
         self._log = self.log_path.open('wb')
         self.popen = subprocess.Popen(
             cmd, cwd=cwd or ROOT, stdin=subprocess.DEVNULL, stdout=self._log,
-            stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}, start_new_session=True)
+            stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}, start_new_session=True,
+            preexec_fn=_die_with_parent)
 
     def output(self) -> str:
         """Return everything the process printed so far."""
