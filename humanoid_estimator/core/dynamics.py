@@ -140,12 +140,37 @@ class DynamicsModel:
             foot: self.model.frames[f.frame_id].placement.toDualActionMatrix().copy()
             for foot, f in robot.feet.items()}
         self._zero_forces = [pin.Force.Zero() for _ in range(self.model.njoints)]
+        # Work buffers of the per-tick kernels (Pinocchio copies its inputs).
+        self._tau = np.zeros(self.nv)
+        self._fext = pin.StdVec_Force()
+        self._fext.extend(self._zero_forces)
+        self._foot_joints = {foot: f.joint_id for foot, f in robot.feet.items()}
 
     def generalised_torque(self, tau_joints: np.ndarray) -> np.ndarray:
         """Return tau (nv,) from joint torques (nj,): zero on the six base coordinates."""
         tau = np.zeros(self.nv)
         tau[6:] = tau_joints
         return tau
+
+    def _inputs(self, tau_joints: np.ndarray, wrenches: dict[str, np.ndarray]
+                ) -> tuple[np.ndarray, pin.StdVec_Force]:
+        """Return tau (nv,) and fext in reused work buffers (the kernels copy their inputs).
+
+        Same values as generalised_torque and external_forces, without allocating.
+        """
+        tau = self._tau
+        tau[6:] = tau_joints
+        fext = self._fext
+        feet = self._foot_joints
+        if len(set(feet.values())) != len(feet):
+            for jid, force in enumerate(self.external_forces(wrenches)):
+                fext[jid] = force
+            return tau, fext
+        for foot, jid in feet.items():
+            w = wrenches.get(foot)
+            fext[jid] = (pin.Force(self._sole_to_joint[foot] @ w) if w is not None
+                         else self._zero_forces[jid])
+        return tau, fext
 
     def external_forces(self, wrenches: dict[str, np.ndarray]) -> list[pin.Force]:
         """Return Pinocchio's fext (one force per joint, in the joint frame).
@@ -164,8 +189,8 @@ class DynamicsModel:
     def acceleration(self, q: np.ndarray, v: np.ndarray, tau_joints: np.ndarray,
                      wrenches: dict[str, np.ndarray]) -> np.ndarray:
         """Return the forward-dynamics acceleration a = ABA(q, v, tau, fext) (nv,)."""
-        return pin.aba(self.model, self.data, q, v, self.generalised_torque(tau_joints),
-                       self.external_forces(wrenches)).copy()
+        tau, fext = self._inputs(tau_joints, wrenches)
+        return pin.aba(self.model, self.data, q, v, tau, fext).copy()
 
     def linearise(self, q: np.ndarray, v: np.ndarray, tau_joints: np.ndarray,
                   wrenches: dict[str, np.ndarray]) -> Linearisation:
@@ -182,8 +207,7 @@ class DynamicsModel:
 
         """
         model, data = self.model, self.data
-        pin.computeABADerivatives(model, data, q, v, self.generalised_torque(tau_joints),
-                                  self.external_forces(wrenches))
+        pin.computeABADerivatives(model, data, q, v, *self._inputs(tau_joints, wrenches))
         a = data.ddq.copy()
         a_dq = data.ddq_dq.copy()
         a_dv = data.ddq_dv.copy()
@@ -434,6 +458,19 @@ class DynamicsEstimator(Estimator):
         self._jq_var = np.full(nj, self.jq_sigma ** 2)
         self._jv_var = np.full(nj, self.jv_sigma ** 2)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
+        # Structure of the transition: a free-flyer root and one-coordinate joints make
+        # dIntegrate the identity on the joints, so F is propagated by blocks.
+        joints = robot.model.joints
+        self._structured = (joints[1].shortname() == 'JointModelFreeFlyer'
+                            and joints[1].idx_v == 0
+                            and all(j.nq == 1 and j.nv == 1 for j in joints[2:]))
+        nx, n = 2 * nv, self.n
+        self._Fv = np.zeros((nv, nx))          # v rows of F: [a_dq dt, I + a_dv dt]
+        self._Fv_diag = np.arange(nv) * nx + nv + np.arange(nv)
+        self._FP = np.zeros((nx, n))           # F P[:nx]
+        self._Pxx = np.zeros((nx, nx))         # F Pxx F^T + noise, before symmetrisation
+        self._BQ = np.zeros((nv, nv))
+        self._BQB = np.zeros((nv, nv))
         self._bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
         self.timings = TickTimings()
         # Clock of the per-phase timings: wall time; time.thread_time gives CPU time (useful
@@ -626,21 +663,37 @@ class DynamicsEstimator(Estimator):
             lin = dyn.linearise(q, v, self.tau, self.wrenches)
             q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
                                         self.foot_torque_sigma)
+            a = lin.a
         else:
             # ABA derivatives of the predicted state (from this tick's update), the mean and
             # dIntegrate at the corrected one: the difference is of the order of one correction.
             a = dyn.acceleration(q, v, self.tau, self.wrenches)
-            lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
             q_in = self._q_in
         t1 = self.clock()
-        F, L = dyn.transition(lin, dt)
-        nv, nx, P = self.nv, self.nx, self.P
         # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
         Qv = (dt * dt) * q_in
-        Qv[np.diag_indices(nv)] += self.model_noise ** 2 * dt
+        Qv[np.diag_indices(self.nv)] += self.model_noise ** 2 * dt
+        if self._structured:
+            self._propagate_blocks(q, v, a, lin.a_dq, lin.a_dv, Qv, dt)
+        else:
+            lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
+            self._propagate_dense(lin, Qv, dt)
+        self.q, self.v = dyn.step(q, v, a, dt)
+        nx, P = self.nx, self.P
+        for i, foot in enumerate(FEET):
+            if self.anchors[foot] is not None:
+                k = nx + 6 * i
+                P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+        self._lin = None
+        phases['dynamics_derivatives'] += t1 - t0
+        phases['linear_algebra'] += self.clock() - t1
+
+    def _propagate_dense(self, lin: Linearisation, Qv: np.ndarray, dt: float) -> None:
+        """Propagate P through the dense transition F (any joint types)."""
+        F, L = self.dyn.transition(lin, dt)
+        nv, nx, P = self.nv, self.nx, self.P
         B = L[:nv]
         BQ = B @ Qv
-        self.q, self.v = dyn.step(q, v, lin.a, dt)
         FP = F @ P[:nx]
         Pxx = FP[:, :nx] @ F.T
         Pxx[:nv, :nv] += BQ @ B.T
@@ -650,13 +703,66 @@ class DynamicsEstimator(Estimator):
         P[:nx, :nx] = 0.5 * (Pxx + Pxx.T)
         P[:nx, nx:] = FP[:, nx:]
         P[nx:, :nx] = FP[:, nx:].T
-        for i, foot in enumerate(FEET):
-            if self.anchors[foot] is not None:
-                k = nx + 6 * i
-                P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
-        self._lin = None
-        phases['dynamics_derivatives'] += t1 - t0
-        phases['linear_algebra'] += self.clock() - t1
+
+    def _propagate_blocks(self, q: np.ndarray, v: np.ndarray, a: np.ndarray,
+                          a_dq: np.ndarray, a_dv: np.ndarray, Qv: np.ndarray, dt: float
+                          ) -> None:
+        """Propagate P by blocks: P+ = F P F^T + L Qv L^T, F and L as in ``transition``.
+
+        With a free-flyer root and one-coordinate joints, dIntegrate is block diagonal with
+        identity joint blocks: D = diag(D0, I) (d q+ / d q) and B = diag(B0, dt I)
+        (d q+ / d v+), so F = [[D, 0], [0, 0]] + [B; I] Fv with Fv = [a_dq dt, I + a_dv dt]
+        the v rows. Only Fv P and (F P) Fv^T are full products (nv rows instead of 2 nv); the
+        q rows and columns follow from them with 6x6 blocks and scalings.
+
+        Args:
+            q: Configuration at the start of the step (nq,).
+            v: Velocity at the start of the step (nv,).
+            a: Acceleration at (q, v) (nv,).
+            a_dq: d a / d q (nv, nv).
+            a_dv: d a / d v (nv, nv).
+            Qv: Covariance of the v+ noise (nv, nv).
+            dt: Step [s].
+
+        """
+        model, nv, nx, P = self.robot.model, self.nv, self.nx, self.P
+        u = (v + a * dt) * dt
+        D0 = pin.dIntegrate(model, q, u, pin.ArgumentPosition.ARG0)[:6, :6]
+        B0 = pin.dIntegrate(model, q, u, pin.ArgumentPosition.ARG1)[:6, :6] * dt
+        Fv, FP, Pxx = self._Fv, self._FP, self._Pxx
+        np.multiply(a_dq, dt, out=Fv[:, :nv])
+        np.multiply(a_dv, dt, out=Fv[:, nv:])
+        Fv.reshape(-1)[self._Fv_diag] += 1.0
+        # F P[:nx]: v rows Fv P, q rows D P_q + B (Fv P).
+        G = FP[nv:]
+        np.matmul(Fv, P[:nx], out=G)
+        np.matmul(D0, P[:6], out=FP[:6])
+        FP[:6] += B0 @ G[:6]
+        np.multiply(G[6:], dt, out=FP[6:nv])
+        FP[6:nv] += P[6:nv]
+        # (F P) F^T: v columns (F P) Fv^T, q columns (F P)_q D^T + (F P Fv^T) B^T.
+        Y = FP[:, :nx]
+        Pv = Pxx[:, nv:]
+        np.matmul(Y, Fv.T, out=Pv)
+        np.matmul(Y[:, :6], D0.T, out=Pxx[:, :6])
+        Pxx[:, :6] += Pv[:, :6] @ B0.T
+        np.multiply(Pv[:, 6:], dt, out=Pxx[:, 6:nv])
+        Pxx[:, 6:nv] += Y[:, 6:nv]
+        # Noise L Qv L^T with L = [B; I].
+        BQ, BQB = self._BQ, self._BQB
+        np.matmul(B0, Qv[:6], out=BQ[:6])
+        np.multiply(Qv[6:], dt, out=BQ[6:])
+        np.matmul(BQ[:, :6], B0.T, out=BQB[:, :6])
+        np.multiply(BQ[:, 6:], dt, out=BQB[:, 6:])
+        Pxx[:nv, :nv] += BQB
+        Pxx[:nv, nv:] += BQ
+        Pxx[nv:, :nv] += BQ.T
+        Pxx[nv:, nv:] += Qv
+        Pn = P[:nx, :nx]
+        np.add(Pxx, Pxx.T, out=Pn)
+        Pn *= 0.5
+        P[:nx, nx:] = FP[:, nx:]
+        P[nx:, :nx] = FP[:, nx:].T
 
     def _bridge(self, dt: float) -> None:
         """Propagate one step at constant velocity with the gap's acceleration noise."""
