@@ -45,9 +45,15 @@ def run_live(procs, out, bag, topics, node_args=(), play_args=(), wait_twice=())
     return log, read_odometry(out), read_diagnostics(out), end_ns
 
 
-def filter_levels(diags, until_ns):
-    """Return [(stamp, level, message, values)] of the filter status up to ``until_ns``."""
-    return [(d.stamp, *d.status[FILTER]) for d in diags if d.log_time <= until_ns]
+def filter_levels(diags):
+    """Return [(stamp, level, message, values)] of the filter while the IMU still arrived.
+
+    The end of the bag stops every stream (an error, by design): the diagnostics from the last
+    one with the IMU flowing on (when the streams time out, a few ms apart) are left out.
+    """
+    flowing = [i for i, d in enumerate(diags)
+               if d.status['humanoid_estimator: input imu'][2]['status'] == 'ok']
+    return [(d.stamp, *d.status[FILTER]) for d in diags[:flowing[-1]]] if flowing else []
 
 
 def test_missing_foot_topic_warns_and_runs_on(procs, tmp_path, talos):
@@ -59,7 +65,7 @@ def test_missing_foot_topic_warns_and_runs_on(procs, tmp_path, talos):
     # Odometry for every tick after the 0.2 s initialisation, and the pose holds (standing).
     assert t.size >= 0.97 * (3.0 - 0.2) * RATE
     assert np.max(np.linalg.norm(odom[:, 0:3] - odom[0, 0:3], axis=1)) < 0.01
-    levels = filter_levels(diags, end - 600_000_000)   # before the streams time out
+    levels = filter_levels(diags)   # before the streams time out
     assert any(lv == WARN and 'left missing' in msg for _, lv, msg, _ in levels)
     assert all(lv != ERROR for _, lv, _, _ in levels), levels
     final = levels[-1][3]
@@ -75,7 +81,7 @@ def test_stopped_sensor_is_an_error_until_it_returns(procs, tmp_path, talos, str
     log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS,
                                           wait_twice=(stream,))
     assert f'{stream} input stopped' in log and f'{stream} input resumed' in log
-    levels = filter_levels(diags, end - 600_000_000)
+    levels = filter_levels(diags)
     error_at = [i for i, (_, lv, msg, _) in enumerate(levels)
                 if lv == ERROR and f'{stream} stopped' in msg]
     assert error_at, levels
@@ -100,7 +106,7 @@ def test_clock_jump_back_resets_with_a_warning(procs, tmp_path, talos):
     assert jumps.size == 1
     assert jumps[0] >= 0.97 * 1.8 * RATE and t.size - jumps[0] >= 0.97 * 1.8 * RATE
     assert np.all(np.isfinite(odom))
-    levels = filter_levels(diags, end)
+    levels = filter_levels(diags)
     assert any(lv == WARN and 'filter reset' in msg for _, lv, msg, _ in levels)
     assert levels[-1][3]['resets'] == '1'
     # use_sim_time: the diagnostics are stamped with the bag's clock, not the system's.
@@ -121,7 +127,7 @@ def test_unconvertible_messages_are_counted_and_warned(procs, tmp_path, talos):
     final = diags[-1].status
     assert final[FILTER][2]['rejected'] == '15'
     assert final['humanoid_estimator: input imu'][2]['rejected'] == '15'
-    levels = filter_levels(diags, end - 600_000_000)
+    levels = filter_levels(diags)
     assert any(lv == WARN and 'rejected' in msg for _, lv, msg, _ in levels)
     assert np.all(np.isfinite(odom)) and t.size >= 0.95 * (3.0 - 0.2) * RATE
 
