@@ -76,7 +76,19 @@ class JointStateConverter:
         self.ignored: set[str] = set()
         self._cache: dict[tuple[str, ...], np.ndarray] = {}
 
-    def _indices(self, names: tuple[str, ...]) -> np.ndarray:
+    def indices(self, names: tuple[str, ...]) -> np.ndarray:
+        """Return the message index of every model joint, for this list of names.
+
+        Args:
+            names: JointState names, in message order.
+
+        Returns:
+            (nj,) indices into the message arrays, in the model's joint order.
+
+        Raises:
+            JointNameError: Duplicate names, or a model joint missing.
+
+        """
         index = self._cache.get(names)
         if index is not None:
             return index
@@ -110,7 +122,7 @@ class JointStateConverter:
             raise JointNameError(
                 f'JointState arrays do not match its {n} names (position {pos.size}, '
                 f'velocity {vel.size}, effort {eff.size})')
-        index = self._indices(names)
+        index = self.indices(names)
         q, v = pos[index], vel[index]
         tau = eff[index] if eff.size else None
         _finite('JointState', q, v, *(() if tau is None else (tau,)))

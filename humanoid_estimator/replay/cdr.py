@@ -151,6 +151,32 @@ def _header(buf: bytes | memoryview) -> tuple[Header, int]:
     return Header(Time(sec, nanosec), frame), end
 
 
+def header_fields(buf: bytes | memoryview) -> tuple[int, int, bytes, int]:
+    """Return the std_msgs/Header of a payload as plain values, without message objects.
+
+    Returns:
+        (stamp sec, stamp nanosec, frame_id as bytes, offset of the field after the header).
+
+    Raises:
+        CdrError: Not a little-endian payload, or the header does not fit.
+
+    """
+    _check(buf)
+    try:
+        sec, nanosec, n = _HEADER.unpack_from(buf, 4)
+    except struct.error as err:
+        raise CdrError('payload too short for a Header') from err
+    end = 16 + n
+    if n == 0 or end > len(buf):
+        raise CdrError('bad frame_id length')
+    return sec, nanosec, bytes(buf[16:end - 1]), end
+
+
+def align8(off: int) -> int:
+    """Return ``off`` aligned for an 8-byte field (CDR alignment counts from the header)."""
+    return _align(off, 8)
+
+
 def decode_imu(buf: bytes | memoryview) -> ImuMsg:
     """Decode a sensor_msgs/Imu payload (header, angular_velocity, linear_acceleration)."""
     try:

@@ -39,6 +39,7 @@ from __future__ import annotations
 import gc
 import math
 import shutil
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -612,6 +613,99 @@ class _Converter:
                            f'joint(s): {shown}') from err
 
 
+_IMU_RATES = struct.Struct('<3d72x3d')   # angular_velocity, (its covariance), linear_acc.
+_IMU_RATES_AT = 13 * 8                      # after orientation (4) and its covariance (9)
+_WRENCH_VALUES = struct.Struct('<6d')
+
+
+class _FastInputs:
+    """Decode and convert the common, clean input messages in one step, without message objects.
+
+    Each method returns the same sample as ``cdr`` decoding followed by ``_Converter``, or None
+    whenever the message is anything but plain (unexpected frame, value not finite, saturated
+    or beyond range, new joint-name list, short or big-endian payload): the caller then takes
+    the general path, which converts it or counts and reports the rejection.
+
+    Args:
+        convert: The general converter (joint-name mapping, limits, frames).
+
+    """
+
+    def __init__(self, convert: _Converter):
+        robot = convert.robot
+        self.joints = convert.joints
+        self.imu_frames = {b'', robot.imu_frame.encode()}
+        self.sat_gyro = float(convert.sat_gyro)
+        self.sat_accel = float(convert.sat_accel)
+        self.feet = {foot: ({b'', c.sole_frame.encode()}, float(c.max_force))
+                     for foot, c in convert.wrenches.items()}
+        self.decode_joints = cdr.JointStateDecoder()
+        self._names: tuple[str, ...] | None = None
+        self._index: np.ndarray | None = None
+
+    def imu(self, data: Any, stream: str) -> ImuSample | None:
+        """Return the ImuSample of a sensor_msgs/Imu payload, or None (general path)."""
+        try:
+            sec, nanosec, frame, off = cdr.header_fields(data)
+            gx, gy, gz, ax, ay, az = _IMU_RATES.unpack_from(
+                data, cdr.align8(off) + _IMU_RATES_AT)
+        except (cdr.CdrError, struct.error):
+            return None
+        sg, sa = self.sat_gyro, self.sat_accel
+        # NaN and Inf fail these comparisons, so a True here also means finite.
+        if not (frame in self.imu_frames and abs(gx) < sg and abs(gy) < sg and abs(gz) < sg
+                and abs(ax) < sa and abs(ay) < sa and abs(az) < sa):
+            return None
+        return ImuSample(sec + nanosec * 1e-9, np.array((gx, gy, gz), dtype=float),
+                         np.array((ax, ay, az), dtype=float))
+
+    def wrench(self, data: Any, foot: str) -> WrenchSample | None:
+        """Return the WrenchSample of a geometry_msgs/WrenchStamped payload, or None."""
+        try:
+            sec, nanosec, frame, off = cdr.header_fields(data)
+            fx, fy, fz, tx, ty, tz = _WRENCH_VALUES.unpack_from(data, cdr.align8(off))
+        except (cdr.CdrError, struct.error):
+            return None
+        frames, max_force = self.feet[foot]
+        isfinite = math.isfinite
+        if not (frame in frames and isfinite(fx) and isfinite(fy) and isfinite(fz)
+                and isfinite(tx) and isfinite(ty) and isfinite(tz)):
+            return None
+        force = np.array((fx, fy, fz), dtype=float)
+        if math.sqrt(force @ force) > max_force:
+            return None
+        return WrenchSample(sec + nanosec * 1e-9, foot, force,
+                            np.array((tx, ty, tz), dtype=float))
+
+    def joint_state(self, data: Any, stream: str) -> JointSample | None:
+        """Return the JointSample of a sensor_msgs/JointState payload, or None."""
+        try:
+            msg = self.decode_joints(data)
+        except cdr.CdrError:
+            return None
+        names = msg.name
+        if names is not self._names:
+            # A new name list: map it once through the general converter (which validates it).
+            try:
+                index = self.joints.indices(tuple(names))
+            except JointNameError:
+                return None
+            self._names, self._index = names, index
+        index = self._index
+        pos, vel, eff = msg.position, msg.velocity, msg.effort
+        n = len(names)
+        if pos.size != n or vel.size != n or eff.size not in (0, n):
+            return None
+        q, v = pos[index], vel[index]
+        tau = eff[index] if eff.size else None
+        # A finite sum means every entry is finite; otherwise the general path decides.
+        total = float(q.sum() + v.sum()) + (float(tau.sum()) if tau is not None else 0.0)
+        if not math.isfinite(total):
+            return None
+        stamp = msg.header.stamp
+        return JointSample(stamp.sec + stamp.nanosec * 1e-9, q, v, tau)
+
+
 class _Sink:
     """Keep the estimates and write them to the output bag; drop (and count) non-finite ones."""
 
@@ -715,6 +809,9 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     decoders: dict[int, Callable[[Any], Any]] = {
         _IMU: cdr.decode_imu, _JOINTS: cdr.JointStateDecoder(), _WRENCH: cdr.decode_wrench,
         _TRUTH: cdr.decode_odometry, _CONTACT: cdr.decode_bool, _BIAS: cdr.decode_imu}
+    fast = _FastInputs(convert)
+    fast_paths: dict[int, Callable[[Any, str], Any]] = {
+        _IMU: fast.imu, _JOINTS: fast.joint_state, _WRENCH: fast.wrench}
     t_decode = t_convert = t_estimate = t_write = 0.0
     count = 0
     setup_s = clock() - wall0
@@ -727,6 +824,21 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
             count += 1
             role, stream = roles[topic]
             c0 = clock()
+            if role < _TRUTH:
+                sample = fast_paths[role](data, stream)
+                if sample is not None:
+                    c2 = clock()
+                    t_decode += c2 - c0
+                    gaps.see(stream, sample.t)
+                    states = pipeline.push(sample)
+                    c3 = clock()
+                    t_estimate += c3 - c2
+                    if states:
+                        sink(states)
+                        t_write += clock() - c3
+                    if count & 511 == 0 or bar.t0 is None:
+                        bar.update(count, sample.t)
+                    continue
             try:
                 msg = decoders[role](data)
             except cdr.CdrError:
