@@ -14,7 +14,17 @@ Publications:
 - ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics.period``: the filter's
   health (OK/WARN/ERROR, rules in :mod:`humanoid_estimator.ros.monitor`), rates, dropped and
   rejected counts, contact states, last NIS per measurement group and tick time, and one status
-  per input stream.
+  per input stream. Status ``humanoid_estimator: filter`` has the keys ``estimator``,
+  ``initialised``, ``outputs``, ``output_rate_hz``, ``resets``, ``late``, ``duplicate``,
+  ``rejected``, ``nonfinite_withheld``, ``streams_awaited``, ``tick_time_mean_ms`` /
+  ``tick_time_max_ms`` (estimator time per estimate in the period), ``publish_time_mean_ms``,
+  ``contact.{left,right}``, ``nis.<group>``, ``accepted.<group>``, ``gated.<group>`` and
+  ``rejected.<stream>: <reason>``; each ``humanoid_estimator: input <stream>`` status has
+  ``topic``, ``status`` (waiting/ok/missing/stopped), ``rate_hz`` (from header stamps),
+  ``since_last_s``, ``received``, ``processed``, ``late``, ``duplicate``, ``rejected`` and
+  ``publishers``.
+- Parameter changes at run time (``ros2 param set``): conversion and supervision keys apply at
+  once; any other key rebuilds the estimator, which re-initialises (at rest) with a warning.
 
 Inputs are taken as serialised CDR and read with the contract's fixed-layout decoders
 (``replay.cdr``: the same field names as rclpy messages, ~5-10x cheaper than rclpy's conversion
