@@ -182,7 +182,7 @@ def _play(plan: list[tuple[int, Any, bytes]], args: argparse.Namespace, clock_pu
             _publish(pub, data, stop)
             played += 1
         loops += 1
-        # The next loop starts one median message interval after this one ended.
+        # The next loop starts one mean message interval after this one ended.
         start += span + (span / max(len(plan) - 1, 1))
     return played, worst, loops
 
