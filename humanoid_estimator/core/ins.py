@@ -209,6 +209,12 @@ class InsEstimator(Estimator):
         self._base_id = robot.base_frame_id
         self._foot_ids = {foot: robot.feet[foot].frame_id for foot in FEET}
         self._nj = robot.nj
+        self._foot_items = tuple(self._foot_ids.items())
+        # With the free flyer at the identity, a base frame on the root joint has a constant
+        # placement: no per-sample update needed.
+        base_frame = self.model.frames[self._base_id]
+        self._oMb = (base_frame.placement if base_frame.parentJoint == 1
+                     and self.model.joints[1].nq == 7 else None)
         # Configuration with the free flyer at the identity: frame placements are then relative
         # to the root joint, and relative placements do not depend on the base pose.
         self._q = pin.neutral(self.model)
@@ -445,15 +451,17 @@ class InsEstimator(Estimator):
         model, data = self.model, self.data
         self._q[7:] = q
         pin.computeJointJacobians(model, data, self._q)
-        pin.updateFramePlacements(model, data)
-        iMo = data.oMf[self._imu_id].inverse()
-        Ji = pin.getFrameJacobian(model, data, self._imu_id, pin.LOCAL)[:, 6:]
+        # Only the frames used: updateFramePlacement returns the placement it computes.
+        update, jacobian, local = pin.updateFramePlacement, pin.getFrameJacobian, pin.LOCAL
+        iMo = update(model, data, self._imu_id).inverse()
+        Ji = jacobian(model, data, self._imu_id, local)[:, 6:]
         iMf = {}
         Jf = {}
-        for foot, fid in self._foot_ids.items():
-            iMf[foot] = iMo * data.oMf[fid]
-            Jf[foot] = pin.getFrameJacobian(model, data, fid, pin.LOCAL)[:, 6:]
-        return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf)
+        for foot, fid in self._foot_items:
+            iMf[foot] = iMo * update(model, data, fid)
+            Jf[foot] = jacobian(model, data, fid, local)[:, 6:]
+        oMb = self._oMb if self._oMb is not None else update(model, data, self._base_id)
+        return Kinematics(t, v, iMo * oMb, iMf, Ji, Jf)
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply the leg-kinematics update of every stance foot at the current filter time.
@@ -708,7 +716,7 @@ class InsEstimator(Estimator):
         # R dtheta) and IMU local twist (d(R^T v) = [R^T v]x dtheta + R^T dv,
         # d(omega) = -w_gyro dbg + white noise), in one product.
         G = self._G
-        np.matmul(R, mSt, out=G[0:3, ITH:ITH + 3])
+        G[0:3, ITH:ITH + 3] = R.dot(mSt)
         G[3:6, ITH:ITH + 3] = R
         G[6:9, ITH:ITH + 3] = _skew(Rt_v)
         G[6:9, IV:IV + 3] = R.T
