@@ -84,13 +84,23 @@ def covariance_problem(name: str, C: np.ndarray) -> str | None:
 
 
 class RestDetector:
-    """Tell whether the robot is at rest from the latest IMU and joint samples.
+    """Tell whether the robot is at rest from low-passed IMU and joint samples.
+
+    Sensor noise of a single sample is far above the rest limits (a gyro sample of a robot at
+    rest may read 0.2 rad/s): the detector compares exponential moving averages (time constant
+    ``TAU``) of the gyro, the specific force and the joint velocities with the limits, once
+    they have settled (``SETTLE`` after the first sample of each stream); the robot is at rest
+    once both have been within the limits for ``HOLD`` (a robot coming to a stop still sways).
 
     Args:
         config: Config (health.rest_gyro, health.rest_accel, health.rest_joint_velocity).
         gravity: Magnitude of gravity [m/s^2].
 
     """
+
+    TAU = 0.05      # [s]
+    SETTLE = 0.15   # [s]
+    HOLD = 0.3      # [s]
 
     def __init__(self, config: Config, gravity: float):
         self.gyro = float(config['health.rest_gyro'])
@@ -100,20 +110,51 @@ class RestDetector:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the latest samples (not at rest until both streams say so)."""
+        """Forget the averages (not at rest until both streams have settled at rest)."""
         self.imu_rest = False
         self.joints_rest = False
+        self._imu: list[np.ndarray] | None = None     # [mean gyro, mean accel]
+        self._joints: np.ndarray | None = None
+        self._t = {'imu': (0.0, 0.0), 'joints': (0.0, 0.0)}     # (first, last) stamps
+        self._since: float | None = None                          # both within limits since
+
+    def _alpha(self, stream: str, t: float, first: bool) -> tuple[float, bool]:
+        if first:
+            self._t[stream] = (t, t)
+            return 1.0, False
+        t0, last = self._t[stream]
+        self._t[stream] = (t0, t)
+        return min(1.0, max(t - last, 0.0) / self.TAU), t - t0 >= self.SETTLE
 
     def see(self, sample: ImuSample | JointSample) -> bool:
         """Take one IMU or joint sample; return True when the robot is at rest."""
         if type(sample) is ImuSample:
-            g, a = sample.gyro, sample.accel
-            self.imu_rest = (float(np.abs(g).max()) < self.gyro
-                             and abs(math.sqrt(float(a @ a)) - self.gravity) < self.accel)
+            a, settled = self._alpha('imu', sample.t, self._imu is None)
+            if self._imu is None:
+                self._imu = [np.array(sample.gyro, dtype=float),
+                             np.array(sample.accel, dtype=float)]
+            else:
+                g, f = self._imu
+                g += a * (sample.gyro - g)
+                f += a * (sample.accel - f)
+            g, f = self._imu
+            self.imu_rest = (settled and float(np.abs(g).max()) < self.gyro
+                             and abs(math.sqrt(float(f @ f)) - self.gravity) < self.accel)
         else:
-            v = sample.v
-            self.joints_rest = bool(v.size == 0 or float(np.abs(v).max()) < self.joint_velocity)
-        return self.imu_rest and self.joints_rest
+            v = np.asarray(sample.v, dtype=float)
+            a, settled = self._alpha('joints', sample.t, self._joints is None)
+            if self._joints is None or self._joints.shape != v.shape:
+                self._joints = v.copy()
+            else:
+                self._joints += a * (v - self._joints)
+            self.joints_rest = settled and bool(
+                v.size == 0 or float(np.abs(self._joints).max()) < self.joint_velocity)
+        if not (self.imu_rest and self.joints_rest):
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = sample.t
+        return sample.t - self._since >= self.HOLD
 
 
 class HealthMonitor:

@@ -1,0 +1,167 @@
+"""Filter health: forced divergences are detected, logged, and recovered from at the next rest.
+
+The divergences are injected into a running estimator (a corrupted state or covariance) while
+the robot walks; the health monitor in the Pipeline must detect them, withhold the estimator
+until the robot is at rest, and the re-initialised filter must track the truth again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.health import HealthMonitor, RestDetector, covariance_problem
+from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample
+
+from ..conftest import BAG_DIR
+from .conftest import Run, Stream, assert_finite, tilt_error_deg
+
+
+@pytest.fixture(scope='module')
+def walk(talos_config, talos):
+    return Stream(BAG_DIR / 'walk', talos_config, talos)
+
+
+def feed_with_fault(run, samples, t_fault, fault):
+    """Feed ``samples``, calling fault(estimator) once at the first sample after t_fault."""
+    done = False
+    for s in samples:
+        if not done and s.t > t_fault:
+            fault(run.estimator)
+            done = True
+        run.states += run.pipe.push(s)
+    run.states += run.pipe.flush()
+    return run
+
+
+def test_ins_corrupted_velocity_mid_walk_is_detected_and_recovered_at_the_final_rest(
+        walk, talos, talos_config):
+    t0 = walk.samples[0].t
+    t_fault = t0 + 8.0                       # mid-walk; the walk stops at ~12.9 s
+
+    def corrupt(est):
+        est.v += np.array([1.0, 0.5, 0.0])   # a velocity 1.1 m/s off
+
+    r = feed_with_fault(Run('ins', talos, talos_config), walk.samples, t_fault, corrupt)
+    health = r.pipe.stats.health
+    assert health.divergences == 1 and health.reinitialisations == 1
+    (t_div, why), (t_back, back) = health.events
+    assert 'NIS above its gate' in why and 're-initialised at rest' in back
+    assert t_fault < t_div < t_fault + 1.0                        # detected within a second
+    assert any('filter diverged (NIS above its gate' in w for w in r.warnings())
+    assert t_back > t0 + 12.9                                    # not while walking
+    assert not [s for s in r.states if t_div <= s.t < t_back]    # nothing emitted meanwhile
+    assert_finite(r.states)
+    after = [s for s in r.states if s.t >= t_back]
+    assert len(after) >= 300
+    # Recovered: level, standing still, at the right height (odom restarts at init.position).
+    for s in after:
+        assert tilt_error_deg(walk, s) < 0.3
+        assert np.linalg.norm(s.linear_velocity) < 0.03
+    truth_z = [walk.truth_at(s.t).translation[2] for s in after]
+    first = [s for s in r.states if s.t < t_fault][0]
+    z0 = first.position[2] - walk.truth_at(first.t).translation[2]
+    assert abs(after[-1].position[2] - z0 - truth_z[-1]) < 0.01
+    # The replay report and the pipeline counters carry it.
+    assert r.pipe.stats.as_dict()['health']['divergences'] == 1
+
+
+@pytest.mark.parametrize('name', ['ins', 'dynamics'])
+def test_non_finite_covariance_while_walking_waits_for_rest(name, walk_head, talos,
+                                                            talos_config):
+    t0 = walk_head.samples[0].t
+
+    def corrupt(est):
+        est.P[0, 0] = np.nan
+
+    r = feed_with_fault(Run(name, talos, talos_config), walk_head.samples, t0 + 1.5, corrupt)
+    health = r.pipe.stats.health
+    assert health.divergences == 1 and health.reinitialisations == 0 and health.waiting
+    t_div, why = health.events[0]
+    assert t0 + 1.5 < t_div < t0 + 1.52
+    assert 'non-finite' in why or 'reset itself' in why
+    assert not [s for s in r.states if s.t >= t_div]    # walking: no re-initialisation
+    assert health.withheld > 1000
+    assert_finite(r.states)
+
+
+@pytest.mark.parametrize('name', ['ins', 'dynamics'])
+def test_divergence_at_rest_reinitialises_and_tracks_the_walk(name, walk_head, talos,
+                                                              talos_config):
+    t0 = walk_head.samples[0].t
+
+    def corrupt(est):
+        est.P[0, 0] = np.nan
+
+    clean = Run(name, talos, talos_config).feed(walk_head.samples)
+    r = feed_with_fault(Run(name, talos, talos_config), walk_head.samples, t0 + 0.25, corrupt)
+    health = r.pipe.stats.health
+    assert health.divergences == 1 and health.reinitialisations == 1
+    t_back = health.events[1][0]
+    assert t_back < t0 + 1.0
+    assert_finite(r.states)
+    end, ref = r.states[-1], clean.states[-1]
+    assert end.t == ref.t
+    # The re-initialised filter tracks the walk as well as the one started normally.
+    moved = end.position - r.states[0].position
+    truth_moved = (walk_head.truth_at(end.t).translation
+                   - walk_head.truth_at(r.states[0].t).translation)
+    ref_moved = ref.position - clean.states[0].position
+    assert np.linalg.norm(moved - truth_moved) < 0.03
+    assert np.linalg.norm(moved - ref_moved) < 0.02
+    assert tilt_error_deg(walk_head, end) < tilt_error_deg(walk_head, ref) + 0.3
+
+
+def _state(P=None, T=None, v=(0.0, 0.0, 0.0)):
+    z = np.zeros(3)
+    return BaseState(0.0, z, np.array([0.0, 0.0, 0.0, 1.0]), np.array(v, float), z,
+                     np.eye(6) * 1e-4 if P is None else P, np.eye(6) * 1e-4 if T is None else T)
+
+
+@pytest.mark.parametrize('P,words', [
+    (np.diag([1, 1, 1, 1, 1, -1.0]) * 1e-4, 'lost positive definiteness'),
+    (np.eye(6) * 1e-4 + np.triu(np.ones((6, 6)), 1) * 1e-3, 'not symmetric'),
+    (np.diag([1e6, 1, 1, 1e-4, 1e-4, 1e-4]), 'position covariance blow-up'),
+    (np.diag([1e-4, 1e-4, 1e-4, 4.0, 1e-4, 1e-4]), 'tilt covariance blow-up'),
+])
+def test_covariance_checks_name_the_problem(P, words):
+    mon = HealthMonitor(Config(), 9.81)
+    reasons = [mon.check(_state(P), None, 0.001 * k) for k in range(10)]
+    assert reasons[:-1] == [None] * 9 and words in reasons[-1]
+    assert covariance_problem('pose', np.eye(6)) is None
+
+
+def test_nis_window_judges_the_gated_fraction():
+    from humanoid_estimator.core.estimator import EstimatorStats
+
+    mon = HealthMonitor(Config(), 9.81)
+    stats = EstimatorStats()
+    out = []
+    for k in range(1, 2001):
+        t = k * 1e-3
+        if t < 1.0:
+            stats.accepted['kinematics'] += 1       # healthy
+        else:
+            stats.rejected['kinematics'] += 1       # every update gated from 1 s on
+        stats.rejected['joints_input'] += 1         # input rejections do not count
+        out.append(mon.check(_state(), stats, t))
+    first = next(k for k, why in enumerate(out) if why)
+    assert 'NIS above its gate' in out[first]
+    # ~0.45 s of gated updates in the 0.5 s window reach the 0.9 fraction.
+    assert 1000 + 400 < first < 1000 + 500
+
+
+def test_rest_detector_needs_low_passed_rest_held():
+    det = RestDetector(Config(), 9.81)
+    rng = np.random.default_rng(3)
+    at_rest = []
+    for k in range(900):
+        t = k * 1e-3
+        moving = k < 200
+        gyro = rng.normal(0.0, 0.06, 3) + (0.5 if moving else 0.0)
+        det.see(ImuSample(t, gyro, np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.6, 3)))
+        at_rest.append(det.see(JointSample(t, np.zeros(4), rng.normal(0.0, 5e-3, 4), None)))
+    first = at_rest.index(True)
+    # The gyro mean decays below 0.05 rad/s ~0.12 s after the motion, then 0.3 s held.
+    assert 200 + 380 <= first < 200 + 460 and all(at_rest[first:])
