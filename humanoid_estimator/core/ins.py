@@ -587,18 +587,19 @@ class InsEstimator(Estimator):
         R = self.R
         Rt = R.T
         mRt = -Rt
+        p = self.p
         for k, foot in enumerate(stance):
             slot = FOOT_SLOT[foot]
             meas = kin.iMf[foot]
-            y = Rt.dot(self.foot_p[foot] - self.p)   # predicted sole position, IMU frame
-            MhT = self.foot_R[foot].T.dot(R)          # predicted (IMU-from-sole rotation)^T
+            y = Rt.dot(self.foot_p[foot] - p)    # predicted sole position, IMU frame
+            MhT = self.foot_R[foot].T.dot(R)      # predicted (IMU-from-sole rotation)^T
             o = 6 * k
-            np.subtract(meas.translation, y, out=r[o:o + 3])
+            r[o:o + 3] = meas.translation - y
             r[o + 3:o + 6] = pin.log3(MhT.dot(meas.rotation))
             H[o:o + 3, IP:IP + 3] = mRt
             H[o:o + 3, ITH:ITH + 3] = _skew(y)
             H[o:o + 3, slot:slot + 3] = Rt
-            np.negative(MhT, out=H[o + 3:o + 6, ITH:ITH + 3])
+            H[o + 3:o + 6, ITH:ITH + 3] = -MhT
         return r, H
 
     def _kinematic_update(self, stance: tuple[str, ...], kin: Kinematics) -> None:
