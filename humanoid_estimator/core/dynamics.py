@@ -348,28 +348,6 @@ class DynamicsModel:
 
 
 @dataclass
-class _Group:
-    """One measurement group of a batched update.
-
-    Attributes:
-        name: Group name (GROUPS).
-        residual: Measured minus predicted (m,).
-        var: Diagonal of the noise covariance R (m,).
-        H: Jacobian rows (m, n_active), or None for a selection.
-        sel: Error-state indices measured directly (H = rows of I), or None.
-        R_full: Full noise covariance (m, m) when R is not diagonal, else None.
-
-    """
-
-    name: str
-    residual: np.ndarray
-    var: np.ndarray
-    H: np.ndarray | None = None
-    sel: np.ndarray | None = None
-    R_full: np.ndarray | None = None
-
-
-@dataclass
 class TickTimings:
     """Wall-clock time per phase of recent ticks [s] (bounded history).
 
@@ -794,59 +772,62 @@ class DynamicsEstimator(Estimator):
             return
         self._pending_imu = self._pending_joints = None
         t0 = self.clock()
-        lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches)
+        dyn = self.dyn
+        lin = dyn.linearise(self.q, self.v, self.tau, self.wrenches)
         self._q_in = None
         t1 = self.clock()
         self._update_anchors(lin)
         active = [f for f in FEET if self.anchors[f] is not None]
         idx = self._active_index(active)
-        n_act = idx.size
         nv, nx = self.nv, self.nx
-        dyn = self.dyn
-        groups: list[_Group] = []
+        stance = [f for f in FEET if self.contacts.in_contact(f)]
+        pose_feet = active if stance and self.use_foot_pose else []
+        # Encoders measure error-state coordinates directly (H = rows of I): kept as slices.
+        sel: list[tuple[str, np.ndarray, np.ndarray, slice]] = []
         if joints is not None:
-            groups.append(_Group('joint_position', joints.q - self.q[7:], self._jq_var,
-                                 sel=self._jq_sel))
-            groups.append(_Group('joint_velocity', joints.v - self.v[6:], self._jv_var,
-                                 sel=self._jv_sel))
+            sel.append(('joint_position', joints.q - self.q[7:], self._jq_var, slice(6, nv)))
+            sel.append(('joint_velocity', joints.v - self.v[6:], self._jv_var,
+                        slice(nv + 6, nx)))
+        # The other groups are dense rows, written straight into one stacked H.
+        dense: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]] = []
+        md = (6 if imu is not None else 0) + 6 * (len(stance) + len(pose_feet))
+        Hd = np.zeros((md, idx.size))
+        r = 0
         if imu is not None:
             rate = 1.0 / self._dt_imu
-            H = np.zeros((6, n_act))
-            h, H[:3, :nv], H[:3, nv:nx] = dyn.gyro(lin)
-            groups.append(_Group('gyro', imu.gyro - h, np.full(
-                3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), H=H[:3]))
-            f, H[3:, :nv], H[3:, nv:nx] = dyn.accel(lin)
+            h, Hd[:3, :nv], Hd[:3, nv:nx] = dyn.gyro(lin)
+            dense.append(('gyro', imu.gyro - h, np.full(
+                3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), None))
+            f, Hd[3:6, :nv], Hd[3:6, nv:nx] = dyn.accel(lin)
             Ji = lin.imu_jac[:3]
-            var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2)
             # Input noise reaches the predicted specific force through M^-1 (full 3x3).
             self._q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
                                               self.foot_torque_sigma)
             Ra = Ji @ self._q_in @ Ji.T
-            Ra[np.diag_indices(3)] += var
-            groups.append(_Group('accel', imu.accel - f, np.diag(Ra).copy(), H=H[3:],
-                                 R_full=Ra))
-        stance = [f for f in FEET if self.contacts.in_contact(f)]
+            Ra[np.diag_indices(3)] += self.accel_density ** 2 * rate + self.accel_model ** 2
+            dense.append(('accel', imu.accel - f, np.diag(Ra).copy(), Ra))
+            r = 6
         if stance:
-            H = np.zeros((6 * len(stance), n_act))
             res = np.empty(6 * len(stance))
             for k, foot in enumerate(stance):
-                h, H[6 * k:6 * k + 6, :nv], H[6 * k:6 * k + 6, nv:nx] = dyn.foot_velocity(
-                    lin, foot)
+                rows = slice(r + 6 * k, r + 6 * k + 6)
+                Hd[rows, :nv] = lin.foot_v_dq[foot]
+                Hd[rows, nv:nx] = lin.foot_jac[foot]
+                res[6 * k:6 * k + 6] = -lin.foot_v[foot]
+            dense.append(('foot_velocity', res, np.tile(self.foot_v_sd ** 2, len(stance)),
+                          None))
+            r += 6 * len(stance)
+        if pose_feet:
+            res = np.empty(6 * len(pose_feet))
+            for k, foot in enumerate(pose_feet):
+                rows = slice(r + 6 * k, r + 6 * k + 6)
+                h, Hd[rows, :nv], Hd[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
+                    lin, foot, self.anchors[foot])
                 res[6 * k:6 * k + 6] = -h
-            groups.append(_Group('foot_velocity', res, np.tile(self.foot_v_sd ** 2,
-                                                               len(stance)), H=H))
-            if self.use_foot_pose and active:
-                H = np.zeros((6 * len(active), n_act))
-                res = np.empty(6 * len(active))
-                for k, foot in enumerate(active):
-                    rows = slice(6 * k, 6 * k + 6)
-                    h, H[rows, :nv], H[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
-                        lin, foot, self.anchors[foot])
-                    res[rows] = -h
-                groups.append(_Group('foot_pose', res, np.tile(self.foot_pose_var,
-                                                               len(active)), H=H))
+            dense.append(('foot_pose', res, np.tile(self.foot_pose_var, len(pose_feet)),
+                          None))
         t2 = self.clock()
-        dx = self._fuse(groups, idx)
+        dx = self._fuse(sel, dense, Hd, idx)
         t3 = self.clock()
         if dx is not None:
             self._apply(dx, active)
@@ -884,65 +865,88 @@ class DynamicsEstimator(Estimator):
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
 
-    def _fuse(self, groups: list[_Group], idx: np.ndarray) -> np.ndarray | None:
+    def _fuse(self, sel: list[tuple[str, np.ndarray, np.ndarray, slice]],
+              dense: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
+              Hd: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
         """Gate each group on its marginal NIS, then apply one Joseph-form update.
 
-        Rows that measure one error-state coordinate directly (the encoders) are handled as
-        selections, so P H^T and K H cost nothing for them.
+        Rows that measure one error-state coordinate directly (the encoders) are selections:
+        their columns of P H^T, rows of S and columns of A H^T are slices of P and A, with no
+        products; the other groups' rows are stacked in ``Hd``.
+
+        Args:
+            sel: (name, residual, R diagonal, measured slice of the error state) per group.
+            dense: (name, residual, R diagonal, full R or None) per group, rows in ``Hd``.
+            Hd: Stacked Jacobian rows of the dense groups (md, n_active).
+            idx: Active error-state indices (x, then the active anchors).
 
         Returns:
             The correction of the active error state, or None when nothing was accepted.
 
         """
-        if not groups:
-            return None
-        full = idx.size == self.n
-        P = self.P if full else self.P[np.ix_(idx, idx)]
         n = idx.size
-        sel_groups = [g for g in groups if g.sel is not None]
-        dense_groups = [g for g in groups if g.sel is None]
-        ordered = sel_groups + dense_groups
-        sel = (np.concatenate([g.sel for g in sel_groups]) if sel_groups
-               else np.zeros(0, dtype=int))
-        ms = sel.size
-        Hd = np.vstack([g.H for g in dense_groups]) if dense_groups else np.zeros((0, n))
-        m = ms + Hd.shape[0]
-        PHt = np.empty((n, m), order='F')  # BLAS layout: trsm takes it without a copy
-        PHt[:, :ms] = P[:, sel]
-        PHt[:, ms:] = P @ Hd.T
-        S = np.empty((m, m))
-        S[:ms] = PHt[sel]
-        S[ms:] = Hd @ PHt
-        var = np.concatenate([g.var for g in ordered])
-        S[np.diag_indices(m)] += var
-        offsets = np.cumsum([0] + [g.residual.size for g in ordered])
-        for g, o in zip(ordered, offsets[:-1], strict=True):
-            if g.R_full is not None:
-                k = g.residual.size
-                S[o:o + k, o:o + k] += g.R_full - np.diag(g.var)
-        # S is symmetric up to rounding; LAPACK's Cholesky reads its lower triangle only.
-        keep = np.ones(m, dtype=bool)
-        for g, o, e in zip(ordered, offsets[:-1], offsets[1:], strict=True):
-            Sg = S[o:e, o:e]
-            Lg, status = dpotrf(Sg, lower=1)
-            nis = (float(g.residual @ dpotrs(Lg, g.residual, lower=1)[0]) if status == 0
-                   else math.inf)
-            ok = math.isfinite(nis) and nis <= chi2_gate(self.gate, g.residual.size)
-            self.stats.record(UpdateInfo(g.name, g.residual, Sg, nis, ok))
-            keep[o:e] = ok
-        if not keep.any():
+        full = n == self.n
+        P = self.P if full else self.P[np.ix_(idx, idx)]
+        ms = sum(g[2].size for g in sel)
+        md = Hd.shape[0]
+        m = ms + md
+        if m == 0:
             return None
-        r = np.concatenate([g.residual for g in ordered])
-        Rx = [(o, g) for g, o in zip(ordered, offsets[:-1], strict=True)
-              if g.R_full is not None]
-        if not keep.all():
-            kept_sel = keep[:ms]
-            kept_dense = keep[ms:]
-            sel, Hd = sel[kept_sel], Hd[kept_dense]
-            ms = sel.size
-            Rx = [(o, g) for o, g in Rx if keep[o]]
+        PHt = np.empty((n, m), order='F')  # BLAS layout: trsm takes it without a copy
+        S = np.empty((m, m))
+        sel_parts = []
+        o = 0
+        for g in sel:
+            k = g[2].size
+            sel_parts.append((o, o + k, g[3]))
+            PHt[:, o:o + k] = P[:, g[3]]
+            o += k
+        for o, e, cols in sel_parts:
+            S[o:e] = PHt[cols]
+        if md:
+            np.matmul(P, Hd.T, out=PHt[:, ms:])
+            np.matmul(Hd, PHt, out=S[ms:])
+        groups = sel + dense
+        var = np.concatenate([g[2] for g in groups])
+        S.reshape(-1)[::m + 1] += var
+        bounds = []
+        o = 0
+        for g in groups:
+            e = o + g[1].size
+            bounds.append((o, e))
+            o = e
+        Rx = []
+        for g, (o, e) in zip(dense, bounds[len(sel):], strict=True):
+            if g[3] is not None:
+                S[o:e, o:e] += g[3] - np.diag(g[2])
+                Rx.append((o, e, g[3] - np.diag(g[2])))
+        # S is symmetric up to rounding; LAPACK's Cholesky reads its lower triangle only.
+        keep = None
+        gate, stats = self.gate, self.stats
+        for g, (o, e) in zip(groups, bounds, strict=True):
+            Sg = S[o:e, o:e]
+            res = g[1]
+            Lg, status = dpotrf(Sg, lower=1)
+            nis = float(res @ dpotrs(Lg, res, lower=1)[0]) if status == 0 else math.inf
+            ok = math.isfinite(nis) and nis <= chi2_gate(gate, e - o)
+            stats.record(UpdateInfo(g[0], res, Sg, nis, ok))
+            if not ok:
+                if keep is None:
+                    keep = np.ones(m, dtype=bool)
+                keep[o:e] = False
+        r = np.concatenate([g[1] for g in groups])
+        if keep is not None:
+            if not keep.any():
+                return None
+            # Some groups gated out: drop their rows (selections become index arrays).
+            sel_idx = np.concatenate([np.arange(n)[cols] for _, _, cols in sel_parts]
+                                     + [np.zeros(0, dtype=int)])
+            ms_kept = int(keep[:ms].sum())
+            sel_parts = [(0, ms_kept, sel_idx[keep[:ms]])] if ms_kept else []
+            Hd = Hd[keep[ms:]]
             new_pos = np.cumsum(keep) - 1
-            Rx = [(int(new_pos[o]), g) for o, g in Rx]
+            Rx = [(int(new_pos[o]), int(new_pos[o]) + e - o, Rg) for o, e, Rg in Rx if keep[o]]
+            ms = ms_kept
             PHt, S, r, var = PHt[:, keep], S[np.ix_(keep, keep)], r[keep], var[keep]
         # S = L L^T by LAPACK; W = P H^T L^-T and K = W L^-1 by triangular solves (BLAS trsm
         # from the right: far cheaper than potrs with n right-hand sides at this size).
@@ -957,18 +961,19 @@ class DynamicsEstimator(Estimator):
         K = dtrsm(1.0, L, W, side=1, lower=1, trans_a=0, overwrite_b=1)
         dx = K @ r
         left = np.empty_like(K)
-        left[:, :ms] = A[:, sel]
-        left[:, ms:] = A @ Hd.T
+        for o, e, cols in sel_parts:
+            left[:, o:e] = A[:, cols]
+        if Hd.shape[0]:
+            np.matmul(A, Hd.T, out=left[:, ms:])
         left -= K * var
-        for o, g in Rx:
-            k = g.residual.size
-            left[:, o:o + k] -= K[:, o:o + k] @ (g.R_full - np.diag(g.var))
+        for o, e, Rg in Rx:
+            left[:, o:e] -= K[:, o:e] @ Rg
         P_new = A - left @ K.T
-        P_new = 0.5 * (P_new + P_new.T)
         if full:
-            self.P[:] = P_new
+            np.add(P_new, P_new.T, out=self.P)
+            self.P *= 0.5
         else:
-            self.P[np.ix_(idx, idx)] = P_new
+            self.P[np.ix_(idx, idx)] = 0.5 * (P_new + P_new.T)
         return dx
 
     def _apply(self, dx: np.ndarray, active: list[str]) -> None:

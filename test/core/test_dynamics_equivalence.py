@@ -7,9 +7,11 @@ diagnostics and the final covariance (anchors included).
 """
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
-from humanoid_estimator.core.dynamics import DynamicsEstimator
+from humanoid_estimator.core.dynamics import DynamicsEstimator, standing_configuration
+from humanoid_estimator.core.measurements import ImuSample, JointSample, WrenchSample
 from humanoid_estimator.replay.run import run_bag
 
 from ..conftest import BAG_DIR, head_of_bag
@@ -70,3 +72,43 @@ def test_state_counters_and_diagnostics_match(replays):
         np.testing.assert_allclose(mine.innovation, info.innovation, rtol=0.0, atol=TOL)
         np.testing.assert_allclose(mine.covariance, info.covariance, rtol=0.0, atol=TOL)
         assert mine.nis == pytest.approx(info.nis, rel=1e-7, abs=1e-9)
+
+
+def _feed(est, robot, ticks, seed):
+    """Run a standing robot with gated outliers and a lifted foot; return the estimates."""
+    rng = np.random.default_rng(seed)
+    dyn = est.dyn
+    q = standing_configuration(robot)
+    tau, wrenches = dyn.static_torques(q)
+    pin.framesForwardKinematics(robot.model, dyn.data, q)
+    R_oi = dyn.data.oMf[robot.imu_frame_id].rotation
+    f_i = -R_oi.T @ dyn.gravity
+    out = []
+    for k in range(ticks):
+        t = k * 1e-3
+        gyro = rng.normal(0.0, 1e-3, 3) + (3.0 if k in (700, 701) else 0.0)
+        jq = q[7:] + rng.normal(0, 1e-5, robot.nj) + (0.3 if k in (750, 900) else 0.0)
+        est.process_imu(ImuSample(t, gyro, f_i + rng.normal(0, 1e-2, 3)))
+        est.process_joints(JointSample(t, jq, rng.normal(0, 1e-3, robot.nj), tau))
+        for foot in ('left', 'right'):
+            lifted = foot == 'right' and 800 <= k < 950
+            w = (0.0 if lifted else 1.0) * wrenches[foot] + rng.normal(0.0, 1.0, 6)
+            est.process_wrench(WrenchSample(t, foot, w[:3], w[3:]))
+        s = est.estimate()
+        if s is not None:
+            out.append(np.concatenate([s.position, s.quaternion, s.linear_velocity,
+                                       s.angular_velocity, s.pose_covariance.ravel(),
+                                       s.twist_covariance.ravel()]))
+    return np.array(out)
+
+
+def test_gated_groups_and_single_support_match(talos_config, talos):
+    fast = DynamicsEstimator(talos, talos_config)
+    ref = ReferenceDynamicsEstimator(talos, talos_config)
+    a, b = _feed(fast, talos, 1100, 3), _feed(ref, talos, 1100, 3)
+    assert fast.stats.rejected == ref.stats.rejected
+    assert {'gyro', 'joint_position'} <= set(fast.stats.rejected)   # gated outliers
+    assert any('lift-off' in text for _, text in fast.stats.events)
+    assert a.shape == b.shape and len(a) > 500
+    np.testing.assert_allclose(a, b, rtol=0.0, atol=TOL)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=0.0, atol=TOL)
