@@ -206,13 +206,12 @@ def decode_odometry(buf: bytes | memoryview) -> tuple[float, tuple[float, ...]]:
 
     """
     try:
-        header, off = _header(buf)
+        sec, nanosec, _, off = header_fields(buf)
         _, off = _string(buf, off)          # child_frame_id
         values = _ODOM.unpack_from(buf, _align(off, 8))
     except struct.error as err:
         raise CdrError(f'Odometry payload too short: {err}') from err
-    stamp = header.stamp
-    return stamp.sec + stamp.nanosec * 1e-9, values
+    return sec + nanosec * 1e-9, values
 
 
 def decode_bool(buf: bytes | memoryview) -> bool:

@@ -637,7 +637,8 @@ class _FastInputs:
         self.imu_frames = {b'', robot.imu_frame.encode()}
         self.sat_gyro = float(convert.sat_gyro)
         self.sat_accel = float(convert.sat_accel)
-        self.feet = {foot: ({b'', c.sole_frame.encode()}, float(c.max_force))
+        self.feet = {foot: ({b'', c.sole_frame.encode()},
+                            float(c.max_force) ** 2 * (1.0 - 1e-9))
                      for foot, c in convert.wrenches.items()}
         self.decode_joints = cdr.JointStateDecoder()
         self._names: tuple[str, ...] | None = None
@@ -666,15 +667,13 @@ class _FastInputs:
             fx, fy, fz, tx, ty, tz = _WRENCH_VALUES.unpack_from(data, cdr.align8(off))
         except (cdr.CdrError, struct.error):
             return None
-        frames, max_force = self.feet[foot]
-        isfinite = math.isfinite
-        if not (frame in frames and isfinite(fx) and isfinite(fy) and isfinite(fz)
-                and isfinite(tx) and isfinite(ty) and isfinite(tz)):
+        frames, max_force2 = self.feet[foot]
+        # A finite sum means finite values (an overflowing sum only sends it the long way);
+        # a force near max_force is left to the general check.
+        if not (frame in frames and math.isfinite(fx + fy + fz + tx + ty + tz)
+                and fx * fx + fy * fy + fz * fz < max_force2):
             return None
-        force = np.array((fx, fy, fz), dtype=float)
-        if math.sqrt(force @ force) > max_force:
-            return None
-        return WrenchSample(sec + nanosec * 1e-9, foot, force,
+        return WrenchSample(sec + nanosec * 1e-9, foot, np.array((fx, fy, fz), dtype=float),
                             np.array((tx, ty, tz), dtype=float))
 
     def joint_state(self, data: Any, stream: str) -> JointSample | None:
