@@ -322,12 +322,14 @@ def test_non_finite_estimates_are_neither_written_nor_scored(tmp_path, standing_
                                                              talos_config):
     class Flaky(RecordingEstimator):
         n = 0
+        bad = 0
 
         def estimate(self):
             state = super().estimate()
             self.n += 1
             if state is not None and self.n % 10 == 0:
                 state.position[1] = math.nan
+                self.bad += 1
             return state
 
     out = tmp_path / 'out'
@@ -336,7 +338,8 @@ def test_non_finite_estimates_are_neither_written_nor_scored(tmp_path, standing_
     # The pipeline's health check catches each one first (a divergence: reset, re-initialised
     # at rest); the output sink's own check is the last line of defence behind it.
     health = result.pipeline.health
-    assert health.divergences == est.n // 10 and health.reinitialisations >= health.divergences - 1
+    assert health.divergences == est.bad >= 3
+    assert health.reinitialisations >= health.divergences - 1
     assert result.non_finite_estimates == 0
     assert len(result.estimates) == result.pipeline.outputs
     assert np.isfinite(result.estimates.position).all()
