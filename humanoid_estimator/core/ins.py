@@ -232,7 +232,9 @@ class InsEstimator(Estimator):
         # Preallocated work arrays (constant blocks set once).
         self.P = np.zeros((NSTATE, NSTATE))
         self._Pdiag = self.P.reshape(-1)[::NSTATE + 1]
-        self._F = np.eye(NCORE)
+        # Transition on the whole error state (feet: identity); _F is its core block (a view).
+        self._F27 = np.eye(NSTATE)
+        self._F = self._F27[:NCORE, :NCORE]
         self._Sa = np.zeros((3, 6))      # [skew(a) | I]: R @ it gives the rotation/bias rows
         self._Sa[:, 3:] = _I3
         self._H: dict[tuple[str, ...], np.ndarray] = {}
@@ -344,9 +346,10 @@ class InsEstimator(Estimator):
         F[ITH:ITH + 3, ITH:ITH + 3] = dR.T
         np.multiply(pin.Jexp3(wdt), -dt, out=F[ITH:ITH + 3, IBG:IBG + 3])
         self.R = R.dot(dR)
+        # F P F^T as two whole products: fewer calls than the core-block form.
         P = self.P
-        P[:NCORE] = F.dot(P[:NCORE])
-        P[:, :NCORE] = P[:, :NCORE].dot(F.T)
+        F27 = self._F27
+        np.dot(F27.dot(P), F27.T, out=P)
         # White gyro and accel noise, bias and foot random walks (diagonal densities).
         self._Pdiag += self._qdiag * dt
 
