@@ -19,6 +19,7 @@ from humanoid_estimator.soak import load_samples
 
 from ..conftest import BAG_DIR, head_of_bag
 from ..replay.synth import write_standing_bag
+from ..ros.conftest import procs  # noqa: F401 (the node tests' fixture: children stopped)
 
 ESTIMATORS = ('ins', 'dynamics')
 

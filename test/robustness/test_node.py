@@ -1,0 +1,46 @@
+"""Bad-input catalogue, node rows: the catalogue bag played into the node over real middleware.
+
+Reuses the harness of test/ros (child-process node in an isolated ROS domain, player and
+recorder). One run covers every message-level fault of test_replay.Catalogue: each is counted
+in /diagnostics, and no NaN or Inf is ever published.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..replay.synth import write_standing_bag
+from ..ros.conftest import FILTER, SENSOR_TOPICS
+from ..ros.test_live import RATE, run_live
+from .test_replay import Catalogue
+
+
+def test_node_counts_every_message_fault_and_publishes_only_finite_values(
+        procs, tmp_path, talos, talos_config):
+    hook = Catalogue(talos_config['imu.saturation_accel'])
+    duration = 2.5
+    bag = write_standing_bag(tmp_path / 'catalogue', talos, duration=duration, rate=RATE,
+                             hook=hook)
+    log, (t, odom), diags, _ = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS)
+    assert 'Traceback' not in log
+    assert np.isfinite(odom).all() and np.isfinite(t).all()
+    assert t.size >= 0.95 * (duration - 0.2) * RATE
+    values = diags[-1].status[FILTER][2]
+    rejected = {k[len('rejected.'):]: int(v) for k, v in values.items()
+                if k.startswith('rejected.')}
+
+    def count(stream, words):
+        return sum(n for k, n in rejected.items() if k.startswith(stream) and words in k)
+
+    assert count('imu', 'NaN or Inf') == hook.expect['imu: NaN/Inf']
+    assert count('joints', 'NaN or Inf') == hook.expect['joints: NaN/Inf']
+    assert count('left', 'NaN or Inf') == hook.expect['left: NaN/Inf']
+    assert count('imu', 'saturated') == 1
+    assert count('joints', 'do not match') == 1
+    assert count('left', 'beyond 10000 N') == duration * RATE // 100
+    stuck = count('right', 'stuck constant')
+    assert abs(stuck - (400 - talos_config['time.stuck_timeout'] * RATE)) <= 2
+    assert 'right foot wrench stuck' in log
+    assert values['duplicate'] == '1' and values['resets'] == '0'
+    # The hour-ahead IMU stamp froze nothing: the stamps run on to the end of the bag.
+    assert t.max() < t.min() + duration and np.all(np.diff(t) > 0)
