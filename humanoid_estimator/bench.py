@@ -13,6 +13,11 @@ For each estimator, on one bag (default: the bundled walk), in one run:
   estimators) and ``computeABADerivatives`` with the foot wrenches (the dynamics EKF). The ratio
   tick / floor does not depend much on the machine.
 
+The per-tick figures and the replay speed come from ``--repeat`` plain replays (no phase timer
+in the way; ticks pooled, speed of the best and the median run), and the harness alone is timed
+with a no-op estimator (:class:`NullEstimator`), so that what the estimator costs and what bag
+I/O, decoding and the pipeline cost are told apart.
+
 Figures are medians over many ticks; the machine is shared, so compare ratios, not absolutes.
 """
 
@@ -176,14 +181,87 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
     return floor
 
 
-def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel) -> dict[str, Any]:
-    """Replay ``bag`` with estimator ``name`` and return its timing figures."""
+class NullEstimator(Estimator):
+    """Do nothing and report a fixed, valid estimate each tick: times the harness alone.
+
+    Args:
+        robot: The robot model.
+        config: The config.
+
+    """
+
+    name = 'null'
+
+    def __init__(self, robot: RobotModel, config: Config):
+        super().__init__(robot, config)
+        self.t: float | None = None
+        self._cov = np.eye(6) * 1e-4
+
+    def process_imu(self, imu: ImuSample) -> None:
+        """Keep the stamp."""
+        self.t = imu.t
+
+    def process_joints(self, joints: JointSample) -> None:
+        """Ignore the sample."""
+
+    def process_wrench(self, wrench: WrenchSample) -> None:
+        """Ignore the sample."""
+
+    def estimate(self) -> BaseState | None:
+        """Return the base at rest at the origin (None before the first IMU sample)."""
+        if self.t is None:
+            return None
+        zero = np.zeros(3)
+        return BaseState(self.t, zero, np.array([0.0, 0.0, 0.0, 1.0]), zero, zero,
+                         self._cov, self._cov)
+
+    def reset(self) -> None:
+        """Forget the stamp."""
+        self.t = None
+
+
+def _replay_speed(bag: Path, config: Config, make: Any, repeat: int
+                  ) -> tuple[list[Any], dict[str, float]]:
+    """Replay ``repeat`` times with fresh estimators; return the results and the speeds."""
     from humanoid_estimator.replay.run import run_bag
 
-    timer = PhaseTimer(make_estimator(name, robot, config.replace(estimator=name)))
-    result = run_bag(bag, config.replace(estimator=name), timer)
-    timing = result.timing.summary()
-    ticks = _percentiles(result.timing.tick_ns * 1e-3)
+    results = [run_bag(bag, config, make()) for _ in range(repeat)]
+    wall = [r.timing.summary()['realtime_factor'] or 0.0 for r in results]
+    cpu = [r.timing.summary()['realtime_factor_cpu'] or 0.0 for r in results]
+    return results, {'realtime_factor_median': float(np.median(wall)),
+                     'realtime_factor_best': float(max(wall)),
+                     'realtime_factor_cpu_median': float(np.median(cpu)),
+                     'runs': repeat}
+
+
+def bench_harness(bag: Path, config: Config, robot: RobotModel, repeat: int = 1
+                  ) -> dict[str, float]:
+    """Return the replay speed of the harness alone (bag I/O, decoding, pipeline, output).
+
+    The estimator is :class:`NullEstimator`, so the figures are what the harness costs.
+    """
+    _, speed = _replay_speed(bag, config, lambda: NullEstimator(robot, config), repeat)
+    return speed
+
+
+def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
+                    repeat: int = 1) -> dict[str, Any]:
+    """Replay ``bag`` with estimator ``name`` and return its timing figures.
+
+    One replay runs with every phase timed (the breakdown, the Pinocchio floor inputs, the
+    accuracy); ``repeat`` more run plainly, as ``humanoid-estimator replay`` does, for the
+    per-tick percentiles (pooled over the runs) and the replay speed (median and best run).
+    """
+    from humanoid_estimator.replay.run import run_bag
+
+    config = config.replace(estimator=name)
+    timer = PhaseTimer(make_estimator(name, robot, config))
+    result = run_bag(bag, config, timer)
+    runs, speed = _replay_speed(bag, config, lambda: make_estimator(name, robot, config),
+                                max(repeat, 1))
+    best = max(runs, key=lambda r: r.timing.summary()['realtime_factor'] or 0.0)
+    timing = best.timing.summary()
+    ticks = _percentiles(np.concatenate([r.timing.tick_ns for r in runs]) * 1e-3)
     floor = pinocchio_floor(robot, timer.floor_inputs)
     kin = floor.get('kinematics', {}).get('median', float('nan'))
     aba = floor.get('aba_derivatives', {}).get('median', float('nan'))
@@ -195,7 +273,7 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel) -> 
         'replay': {'realtime_factor': timing['realtime_factor'],
                    'realtime_factor_cpu': timing['realtime_factor_cpu'],
                    'wall_s': timing['wall_s'], 'bag_duration_s': timing['bag_duration_s'],
-                   'stages_s': timing['stages_s']},
+                   'stages_s': timing['stages_s'], **speed},
         'breakdown': timer.breakdown(),
         'estimator_phases': inner_timings.summary() if inner_timings is not None else None,
         'pinocchio_floor': floor,
@@ -207,8 +285,8 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel) -> 
     }
 
 
-def format_report(results: list[dict[str, Any]]) -> str:
-    """Return the printable table of a bench run."""
+def format_report(results: list[dict[str, Any]], harness: dict[str, float] | None = None) -> str:
+    """Return the printable table of a bench run (and of the harness alone, when given)."""
     lines = []
     for r in results:
         t, rp = r['ticks'], r['replay']
@@ -217,7 +295,9 @@ def format_report(results: list[dict[str, Any]]) -> str:
                      f"p99 {t['p99']:7.1f}   max {t['max']:8.1f}")
         lines.append(f"  replay (with I/O)    {rp['realtime_factor']:.2f}x real time wall, "
                      f"{rp['realtime_factor_cpu']:.2f}x by CPU time "
-                     f"({rp['bag_duration_s']:.1f} s of bag in {rp['wall_s']:.2f} s)")
+                     f"({rp['bag_duration_s']:.1f} s of bag in {rp['wall_s']:.2f} s; best of "
+                     f"{rp['runs']}, median {rp['realtime_factor_median']:.2f}x wall, "
+                     f"{rp['realtime_factor_cpu_median']:.2f}x CPU)")
         stages = ', '.join(f'{k} {v:.2f}' for k, v in rp['stages_s'].items())
         lines.append(f'  replay stages [s]    {stages}')
         lines.append('  tick breakdown [us]  ' + ', '.join(
@@ -231,11 +311,19 @@ def format_report(results: list[dict[str, Any]]) -> str:
             lines.append(f"  tick / floor         {r['tick_over_floor']:.2f}x "
                          f"(floor {r['floor_us']:.1f} us)")
         acc = r['accuracy']
-        if acc['ate_rmse_m'] is not None:
-            lines.append(f"  accuracy             ATE {acc['ate_rmse_m'] * 1e3:.1f} mm, drift "
-                         f"{acc['final_horizontal_drift_percent']:.2f} %, tilt "
-                         f"{acc['tilt_rmse_deg']:.3f} deg, velocity "
-                         f"{acc['linear_velocity_rmse_mps'] * 1e3:.1f} mm/s")
+        shown = [(label, acc[key] * scale, unit) for key, label, scale, unit in (
+            ('ate_rmse_m', 'ATE', 1e3, '.1f} mm'),
+            ('final_horizontal_drift_percent', 'drift', 1.0, '.2f} %'),
+            ('tilt_rmse_deg', 'tilt', 1.0, '.3f} deg'),
+            ('linear_velocity_rmse_mps', 'velocity', 1e3, '.1f} mm/s')) if acc[key] is not None]
+        if shown:   # a short bag has no drift figure (no distance walked)
+            lines.append('  accuracy             ' + ', '.join(
+                ('{} {:' + unit).format(label, value) for label, value, unit in shown))
+    if harness is not None:
+        lines.append(f"== harness alone (no-op estimator) ==\n  replay (with I/O)    "
+                     f"{harness['realtime_factor_best']:.2f}x real time wall (best of "
+                     f"{harness['runs']}, median {harness['realtime_factor_median']:.2f}x), "
+                     f"{harness['realtime_factor_cpu_median']:.2f}x by CPU time")
     return '\n'.join(lines)
 
 
@@ -248,6 +336,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS 2 parameter file (default config/talos.yaml)')
     parser.add_argument('--estimators', nargs='+', default=['ins', 'dynamics'],
                         choices=['ins', 'dynamics'], help='estimators to time')
+    parser.add_argument('--repeat', type=int, default=3,
+                        help='plain replays per estimator for the tick and speed figures '
+                             '(the machine may be shared: the best and the median are shown)')
+    parser.add_argument('--no-harness', dest='harness', action='store_false',
+                        help='skip timing the harness alone (no-op estimator)')
     parser.add_argument('--out', type=Path, help='write the figures as JSON here')
 
 
@@ -255,13 +348,15 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the table and write the JSON."""
     config = load_config(args.config)
     robot = RobotModel(config)
-    results = [bench_estimator(args.bag, config, name, robot) for name in args.estimators]
-    print(format_report(results))
+    results = [bench_estimator(args.bag, config, name, robot, args.repeat)
+               for name in args.estimators]
+    harness = bench_harness(args.bag, config, robot, args.repeat) if args.harness else None
+    print(format_report(results, harness))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         machine = {'python': platform.python_version(), 'machine': platform.machine(),
                    'cpus': os.cpu_count(), 'load_average': os.getloadavg()}
         args.out.write_text(json.dumps({'bag': str(args.bag), 'machine': machine,
-                                        'results': results}, indent=2))
+                                        'results': results, 'harness': harness}, indent=2))
         print(f'figures written to {args.out}')
     return 0

@@ -1,0 +1,23 @@
+"""The harness-alone benchmark and repeated replays give coherent figures (no timing bounds)."""
+
+from humanoid_estimator.bench import NullEstimator, bench_estimator, bench_harness, format_report
+from humanoid_estimator.replay.run import run_bag
+
+from .conftest import BAG_DIR, head_of_bag
+
+
+def test_harness_alone_and_repeats(tmp_path, talos_config, talos):
+    bag = tmp_path / 'head'
+    head_of_bag(BAG_DIR / 'walk', bag, 1.0)
+    # The no-op estimator emits one valid estimate per IMU tick: the harness runs in full.
+    result = run_bag(bag, talos_config, NullEstimator(talos, talos_config))
+    assert len(result.estimates) == result.pipeline.processed['imu']
+    assert result.pipeline.health.divergences == 0
+    harness = bench_harness(bag, talos_config, talos, repeat=2)
+    assert harness['runs'] == 2
+    assert 0 < harness['realtime_factor_median'] <= harness['realtime_factor_best']
+    est = bench_estimator(bag, talos_config, 'ins', talos, repeat=2)
+    assert est['replay']['runs'] == 2
+    assert est['replay']['realtime_factor'] == est['replay']['realtime_factor_best']
+    text = format_report([est], harness)
+    assert 'harness alone' in text and 'best of 2' in text
