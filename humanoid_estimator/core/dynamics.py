@@ -356,7 +356,7 @@ class TickTimings:
 
     """
 
-    maxlen: int = 200_000
+    maxlen: int = 20_000     # 20 s at 1 kHz: ~2.6 MB of history at most, whatever the run length
     samples: dict[str, deque[float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -436,6 +436,9 @@ class DynamicsEstimator(Estimator):
         self._jq_var = np.full(nj, self.jq_sigma ** 2)
         self._jv_var = np.full(nj, self.jv_sigma ** 2)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self._sel_cache: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
+        self._foot_v_var = [np.tile(self.foot_v_sd ** 2, k) for k in range(len(FEET) + 1)]
+        self._foot_pose_vars = [np.tile(self.foot_pose_var, k) for k in range(len(FEET) + 1)]
         # Structure of the transition: a free-flyer root and one-coordinate joints make
         # dIntegrate the identity on the joints, so F is propagated by blocks.
         joints = robot.model.joints
@@ -482,7 +485,7 @@ class DynamicsEstimator(Estimator):
 
     def process_imu(self, imu: ImuSample) -> None:
         """Fuse the previous tick's measurements, then propagate the dynamics to ``imu.t``."""
-        if not (np.all(np.isfinite(imu.gyro)) and np.all(np.isfinite(imu.accel))
+        if not (np.isfinite(imu.gyro).all() and np.isfinite(imu.accel).all()
                 and math.isfinite(imu.t)):
             self.stats.rejected['imu_input'] += 1
             return
@@ -509,7 +512,7 @@ class DynamicsEstimator(Estimator):
                 for _ in range(steps):
                     self._propagate(dt_total / steps, phases)
             self.t = imu.t
-            if not (np.all(np.isfinite(self.v)) and np.all(np.isfinite(np.diag(self.P)))):
+            if not (np.isfinite(self.v).all() and np.isfinite(self.P.diagonal()).all()):
                 self.stats.events.append((imu.t, 'non-finite state after propagation: filter '
                                           'reset'))
                 self.reset()
@@ -523,11 +526,11 @@ class DynamicsEstimator(Estimator):
         """Take encoder readings: torques become the dynamics input, q and v measurements."""
         nj = self.robot.nj
         if (joints.q.shape != (nj,) or joints.v.shape != (nj,)
-                or not np.all(np.isfinite(joints.q)) or not np.all(np.isfinite(joints.v))):
+                or not np.isfinite(joints.q).all() or not np.isfinite(joints.v).all()):
             self.stats.rejected['joints_input'] += 1
             return
-        if joints.tau is not None and joints.tau.shape == (nj,) and np.all(
-                np.isfinite(joints.tau)):
+        if (joints.tau is not None and joints.tau.shape == (nj,)
+                and np.isfinite(joints.tau).all()):
             self.tau = np.asarray(joints.tau, float).copy()
         elif not self._warned_tau:
             self._warned_tau = True
@@ -540,7 +543,7 @@ class DynamicsEstimator(Estimator):
     def process_wrench(self, wrench: WrenchSample) -> None:
         """Take a foot wrench: dynamics input and contact detection."""
         w = np.concatenate([np.asarray(wrench.force, float), np.asarray(wrench.torque, float)])
-        if (wrench.foot not in self.wrenches or w.shape != (6,) or not np.all(np.isfinite(w))
+        if (wrench.foot not in self.wrenches or w.shape != (6,) or not np.isfinite(w).all()
                 or np.linalg.norm(w[:3]) > self.max_force):
             self.stats.rejected['wrench_input'] += 1
             return
@@ -650,7 +653,7 @@ class DynamicsEstimator(Estimator):
         t1 = self.clock()
         # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
         Qv = (dt * dt) * q_in
-        Qv[np.diag_indices(self.nv)] += self.model_noise ** 2 * dt
+        Qv.reshape(-1)[::self.nv + 1] += self.model_noise ** 2 * dt
         if self._structured:
             self._propagate_blocks(q, v, a, lin.a_dq, lin.a_dv, Qv, dt)
         else:
@@ -658,10 +661,11 @@ class DynamicsEstimator(Estimator):
             self._propagate_dense(lin, Qv, dt)
         self.q, self.v = dyn.step(q, v, a, dt)
         nx, P = self.nx, self.P
+        n = self.n
         for i, foot in enumerate(FEET):
             if self.anchors[foot] is not None:
                 k = nx + 6 * i
-                P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+                P.reshape(-1)[k * (n + 1):(k + 6) * (n + 1):n + 1] += self.anchor_walk_var * dt
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
@@ -804,8 +808,8 @@ class DynamicsEstimator(Estimator):
             self._q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
                                               self.foot_torque_sigma)
             Ra = Ji @ self._q_in @ Ji.T
-            Ra[np.diag_indices(3)] += self.accel_density ** 2 * rate + self.accel_model ** 2
-            dense.append(('accel', imu.accel - f, np.diag(Ra).copy(), Ra))
+            Ra.reshape(-1)[::4] += self.accel_density ** 2 * rate + self.accel_model ** 2
+            dense.append(('accel', imu.accel - f, Ra.diagonal().copy(), Ra))
             r = 6
         if stance:
             res = np.empty(6 * len(stance))
@@ -814,7 +818,7 @@ class DynamicsEstimator(Estimator):
                 Hd[rows, :nv] = lin.foot_v_dq[foot]
                 Hd[rows, nv:nx] = lin.foot_jac[foot]
                 res[6 * k:6 * k + 6] = -lin.foot_v[foot]
-            dense.append(('foot_velocity', res, np.tile(self.foot_v_sd ** 2, len(stance)),
+            dense.append(('foot_velocity', res, self._foot_v_var[len(stance)],
                           None))
             r += 6 * len(stance)
         if pose_feet:
@@ -824,7 +828,7 @@ class DynamicsEstimator(Estimator):
                 h, Hd[rows, :nv], Hd[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
                     lin, foot, self.anchors[foot])
                 res[6 * k:6 * k + 6] = -h
-            dense.append(('foot_pose', res, np.tile(self.foot_pose_var, len(pose_feet)),
+            dense.append(('foot_pose', res, self._foot_pose_vars[len(pose_feet)],
                           None))
         t2 = self.clock()
         dx = self._fuse(sel, dense, Hd, idx)
@@ -868,11 +872,15 @@ class DynamicsEstimator(Estimator):
     def _fuse(self, sel: list[tuple[str, np.ndarray, np.ndarray, slice]],
               dense: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
               Hd: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
-        """Gate each group on its marginal NIS, then apply one Joseph-form update.
+        """Gate each group on its marginal NIS, then apply the accepted ones in Joseph form.
 
-        Rows that measure one error-state coordinate directly (the encoders) are selections:
-        their columns of P H^T, rows of S and columns of A H^T are slices of P and A, with no
-        products; the other groups' rows are stacked in ``Hd``.
+        Every group is gated on its marginal innovation covariance under the prior. The
+        accepted groups are then fused as one linear update, in two exact stages: first the
+        dense rows ``Hd`` (IMU, feet), then the encoder rows, which measure error-state
+        coordinates directly (H = rows of I) and so need only slices of P, with the residual
+        of the first stage's correction. Sequential linear updates with independent noise give
+        the batched update; each stage is a Joseph-form update with Cholesky solves, on 30 and
+        64 rows instead of 94, which is cheaper in the factorisation and the triangular solves.
 
         Args:
             sel: (name, residual, R diagonal, measured slice of the error state) per group.
@@ -887,102 +895,135 @@ class DynamicsEstimator(Estimator):
         n = idx.size
         full = n == self.n
         P = self.P if full else self.P[np.ix_(idx, idx)]
-        ms = sum(g[2].size for g in sel)
         md = Hd.shape[0]
-        m = ms + md
-        if m == 0:
-            return None
-        PHt = np.empty((n, m), order='F')  # BLAS layout: trsm takes it without a copy
-        S = np.empty((m, m))
-        sel_parts = []
-        o = 0
-        for g in sel:
-            k = g[2].size
-            sel_parts.append((o, o + k, g[3]))
-            PHt[:, o:o + k] = P[:, g[3]]
-            o += k
-        for o, e, cols in sel_parts:
-            S[o:e] = PHt[cols]
-        if md:
-            np.matmul(P, Hd.T, out=PHt[:, ms:])
-            np.matmul(Hd, PHt, out=S[ms:])
-        groups = sel + dense
-        var = np.concatenate([g[2] for g in groups])
-        S.reshape(-1)[::m + 1] += var
-        bounds = []
-        o = 0
-        for g in groups:
-            e = o + g[1].size
-            bounds.append((o, e))
-            o = e
-        Rx = []
-        for g, (o, e) in zip(dense, bounds[len(sel):], strict=True):
-            if g[3] is not None:
-                S[o:e, o:e] += g[3] - np.diag(g[2])
-                Rx.append((o, e, g[3] - np.diag(g[2])))
-        # S is symmetric up to rounding; LAPACK's Cholesky reads its lower triangle only.
-        keep = None
         gate, stats = self.gate, self.stats
-        for g, (o, e) in zip(groups, bounds, strict=True):
-            Sg = S[o:e, o:e]
-            res = g[1]
-            Lg, status = dpotrf(Sg, lower=1)
-            nis = float(res @ dpotrs(Lg, res, lower=1)[0]) if status == 0 else math.inf
-            ok = math.isfinite(nis) and nis <= chi2_gate(gate, e - o)
-            stats.record(UpdateInfo(g[0], res, Sg, nis, ok))
-            if not ok:
-                if keep is None:
-                    keep = np.ones(m, dtype=bool)
-                keep[o:e] = False
-        r = np.concatenate([g[1] for g in groups])
-        if keep is not None:
-            if not keep.any():
+        kept_sel = []
+        for g in sel:
+            cols, var = g[3], g[2]
+            Sg = P[cols, cols].copy()
+            Sg.reshape(-1)[::var.size + 1] += var
+            if self._gate_group(g[0], g[1], Sg, gate, stats):
+                kept_sel.append(g)
+        if md:
+            PHt = np.empty((n, md), order='F')  # BLAS layout: trsm takes it without a copy
+            np.matmul(P, Hd.T, out=PHt)
+            S = Hd @ PHt
+            var = np.concatenate([g[2] for g in dense])
+            S.reshape(-1)[::md + 1] += var
+            keep = np.ones(md, dtype=bool)
+            Rx = []
+            o = 0
+            for g in dense:
+                e = o + g[1].size
+                if g[3] is not None:
+                    dR = g[3] - np.diag(g[2])
+                    S[o:e, o:e] += dR
+                    Rx.append((o, e, dR))
+                if not self._gate_group(g[0], g[1], S[o:e, o:e], gate, stats):
+                    keep[o:e] = False
+                o = e
+        if not kept_sel and not (md and keep.any()):
+            return None
+        dx = np.zeros(n)
+        if md and keep.any():
+            r = np.concatenate([g[1] for g in dense])
+            if not keep.all():
+                new_pos = np.cumsum(keep) - 1
+                Rx = [(int(new_pos[o]), int(new_pos[o]) + e - o, dR) for o, e, dR in Rx
+                      if keep[o]]
+                PHt, S, r, var, Hd = (np.asfortranarray(PHt[:, keep]), S[np.ix_(keep, keep)],
+                                      r[keep], var[keep], Hd[keep])
+            step = self._joseph(P, PHt, S, r, var, Hd=Hd, Rx=Rx)
+            if step is None:
+                self.stats.rejected['batch'] += 1
                 return None
-            # Some groups gated out: drop their rows (selections become index arrays).
-            sel_idx = np.concatenate([np.arange(n)[cols] for _, _, cols in sel_parts]
-                                     + [np.zeros(0, dtype=int)])
-            ms_kept = int(keep[:ms].sum())
-            sel_parts = [(0, ms_kept, sel_idx[keep[:ms]])] if ms_kept else []
-            Hd = Hd[keep[ms:]]
-            new_pos = np.cumsum(keep) - 1
-            Rx = [(int(new_pos[o]), int(new_pos[o]) + e - o, Rg) for o, e, Rg in Rx if keep[o]]
-            ms = ms_kept
-            PHt, S, r, var = PHt[:, keep], S[np.ix_(keep, keep)], r[keep], var[keep]
+            P, dx = step
+        if kept_sel:
+            cols = self._sel_columns(kept_sel, n)
+            r = np.concatenate([g[1] for g in kept_sel]) - dx[cols]
+            var = np.concatenate([g[2] for g in kept_sel])
+            PHt = np.asfortranarray(P[:, cols])
+            S = PHt[cols]
+            S.reshape(-1)[::var.size + 1] += var
+            step = self._joseph(P, PHt, S, r, var, cols=cols)
+            if step is None:
+                self.stats.rejected['batch'] += 1
+                return None
+            P, dx_sel = step
+            dx += dx_sel
+        if full:
+            np.add(P, P.T, out=self.P)
+            self.P *= 0.5
+        else:
+            self.P[np.ix_(idx, idx)] = 0.5 * (P + P.T)
+        return dx
+
+    @staticmethod
+    def _gate_group(name: str, residual: np.ndarray, S: np.ndarray, gate: float,
+                    stats: object) -> bool:
+        """Record a group's NIS under covariance ``S`` and return whether it passes the gate."""
+        Lg, status = dpotrf(S, lower=1)
+        nis = (float(residual @ dpotrs(Lg, residual, lower=1)[0]) if status == 0
+               else math.inf)
+        ok = math.isfinite(nis) and nis <= chi2_gate(gate, residual.size)
+        stats.record(UpdateInfo(name, residual, S, nis, ok))
+        return ok
+
+    def _sel_columns(self, groups: list[tuple[str, np.ndarray, np.ndarray, slice]], n: int
+                     ) -> np.ndarray:
+        """Return the error-state indices measured by selection groups (cached)."""
+        key = tuple((g[3].start, g[3].stop) for g in groups)
+        cols = self._sel_cache.get(key)
+        if cols is None:
+            cols = np.concatenate([np.arange(n)[g[3]] for g in groups])
+            self._sel_cache[key] = cols
+        return cols
+
+    @staticmethod
+    def _joseph(P: np.ndarray, PHt: np.ndarray, S: np.ndarray, r: np.ndarray, var: np.ndarray,
+                cols: np.ndarray | None = None, Hd: np.ndarray | None = None,
+                Rx: list[tuple[int, int, np.ndarray]] = ()
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Return the Joseph-form posterior (not symmetrised) and correction of one update.
+
+        Args:
+            P: Prior covariance (n, n).
+            PHt: P H^T (n, m), Fortran-ordered (overwritten).
+            S: Innovation covariance H P H^T + R (m, m) (lower triangle read).
+            r: Residual (m,).
+            var: Diagonal of R (m,).
+            cols: H as a selection (rows of I at these indices), or None.
+            Hd: H as dense rows (m, n) when ``cols`` is None.
+            Rx: Off-diagonal parts of R: (first row, end row, R block - its diagonal).
+
+        Returns:
+            (P_new, dx), or None when S is not positive definite.
+
+        """
         # S = L L^T by LAPACK; W = P H^T L^-T and K = W L^-1 by triangular solves (BLAS trsm
         # from the right: far cheaper than potrs with n right-hand sides at this size).
         L, status = dpotrf(S, lower=1, clean=1)
         if status != 0:
-            self.stats.rejected['batch'] += 1
             return None
         W = dtrsm(1.0, L, PHt, side=1, lower=1, trans_a=1, overwrite_b=1)
         # Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as A = (I - K H) P
-        # = P - W W^T, then A - (A H^T - K R) K^T: H's selection rows cost nothing.
+        # = P - W W^T, then A - (A H^T - K R) K^T: a selection H costs nothing.
         A = P - W @ W.T
         K = dtrsm(1.0, L, W, side=1, lower=1, trans_a=0, overwrite_b=1)
         dx = K @ r
-        left = np.empty_like(K)
-        for o, e, cols in sel_parts:
-            left[:, o:e] = A[:, cols]
-        if Hd.shape[0]:
-            np.matmul(A, Hd.T, out=left[:, ms:])
+        left = A[:, cols] if cols is not None else A @ Hd.T
         left -= K * var
-        for o, e, Rg in Rx:
-            left[:, o:e] -= K[:, o:e] @ Rg
-        P_new = A - left @ K.T
-        if full:
-            np.add(P_new, P_new.T, out=self.P)
-            self.P *= 0.5
-        else:
-            self.P[np.ix_(idx, idx)] = 0.5 * (P_new + P_new.T)
-        return dx
+        for o, e, dR in Rx:
+            left[:, o:e] -= K[:, o:e] @ dR
+        return A - left @ K.T, dx
 
     def _apply(self, dx: np.ndarray, active: list[str]) -> None:
         """Add a correction to the state and the active anchors (reset on non-finite)."""
         nv = self.nv
         q = pin.integrate(self.robot.model, self.q, dx[:nv])
         v = self.v + dx[nv:2 * nv]
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))
-                and np.all(np.isfinite(np.diag(self.P)))):
+        if not (np.isfinite(q).all() and np.isfinite(v).all()
+                and np.isfinite(self.P.diagonal()).all()):
             self.stats.events.append((self.t, 'non-finite state after update: filter reset'))
             self.reset()
             return
