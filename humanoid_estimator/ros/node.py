@@ -8,7 +8,7 @@ unless ``qos.reliability`` / ``qos.depth`` / ``qos.history`` say otherwise):
 ``feet.{left,right}.wrench_topic`` (geometry_msgs/WrenchStamped).
 
 Publications:
-- ``output.topic`` (nav_msgs/Odometry, reliable, depth 100): one per IMU tick that produced a
+- ``output.topic`` (nav_msgs/Odometry, reliable, depth 1000): one per IMU tick that produced a
   (finite) estimate; header.frame_id ``output.frame_id``, child_frame_id ``base_frame``, twist
   in the base frame, pose and twist covariances.
 - ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics.period``: the filter's
@@ -85,7 +85,7 @@ from humanoid_estimator.ros.monitor import (
 from humanoid_estimator.ros.params import EstimatorParameters
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
-OUTPUT_DEPTH = 100    # history of the Odometry publisher (0.1 s at 1 kHz)
+OUTPUT_DEPTH = 1000   # history of the Odometry publisher (1 s at 1 kHz, ~0.7 MB)
 WARN_THROTTLE = 5.0   # [s] between repeated warnings of one kind
 # Keys the node applies without rebuilding the estimator (conversion and supervision only).
 NODE_ONLY_KEYS = frozenset({'time.stream_timeout', 'imu.saturation_gyro', 'imu.saturation_accel',

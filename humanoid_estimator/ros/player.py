@@ -7,7 +7,10 @@ nodes started with ``use_sim_time:=true`` follow the bag. ``--loop`` replays the
 its start, as a looping ``ros2 bag play`` does: stamps (and the clock) jump back.
 
 Publishers are reliable with depth 100 by default (they match best-effort subscribers too);
-``--qos-history keep_all`` keeps every message until each reliable subscriber has it.
+``--qos-history keep_all`` keeps every message until each reliable subscriber has it. With
+reliable publishers the player waits at the end until every subscriber acknowledged every
+message (as ``ros2 bag play --wait-for-all-acked``), since what is unacknowledged when the
+process exits is lost.
 SIGINT or SIGTERM stops the playback cleanly.
 """
 
@@ -24,6 +27,7 @@ from humanoid_estimator import bags
 from humanoid_estimator.core.errors import BagError
 
 # rclpy is imported inside run() so that building the CLI parser needs no ROS.
+ACK_TIMEOUT = 30.0   # [s] to wait at the end for reliable subscribers to acknowledge everything
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -108,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         raise BagError(f'bag {args.bag} holds no message on the selected topics')
 
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from rosgraph_msgs.msg import Clock
@@ -130,6 +135,12 @@ def run(args: argparse.Namespace) -> int:
             _wait_for_subscribers(node, pubs, args.wait_for_subscribers, stop)
         stop.sleep(args.delay)
         played, worst, loops = _play(plan, args, clock_pub, Clock, stop)
+        if reliability == ReliabilityPolicy.RELIABLE and not stop.requested:
+            # Reliable samples still unacknowledged die with this process: wait for them.
+            for topic, pub in pubs.items():
+                if not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT)):
+                    print(f'humanoid-estimator play: {topic}: not every message was '
+                          f'acknowledged within {ACK_TIMEOUT:g} s', file=sys.stderr, flush=True)
         span = (plan[-1][0] - plan[0][0]) * 1e-9
         print(f'played {played} messages on {len(pubs)} topics ({span:.2f} s of bag, '
               f'{loops} loop(s), rate {args.rate:g}); worst lateness {1e3 * worst:.1f} ms'

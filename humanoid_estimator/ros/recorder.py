@@ -1,9 +1,9 @@
 """``humanoid-estimator record OUT_BAG --topics ...``: write live topics to an MCAP bag.
 
 What ``ros2 bag record`` does for named topics. Each topic is subscribed as soon as it appears
-in the ROS graph, with its publishers' type; the subscription is reliable when every publisher
-offers reliable delivery, else best effort. Messages are stored as received (serialised CDR
-bytes, no conversion) with the receipt time of the recorder's clock as log time
+in the ROS graph, with its publishers' type; the subscription is reliable and keep-all when
+every publisher offers reliable delivery, else best effort. Messages are stored as received
+(serialised CDR bytes, no conversion) with the receipt time of the recorder's clock as log time
 (``--use-sim-time`` takes it from ``/clock``). Stops on SIGINT/SIGTERM or after ``--duration``
 and closes the bag cleanly.
 """
@@ -58,7 +58,7 @@ class Recorder:
         """Subscribe to every pending topic that has a publisher now."""
         if not self.pending:
             return
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         from humanoid_estimator.ros.messages import message_class
 
@@ -72,8 +72,11 @@ class Recorder:
             msgtype = types[topic][0]
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                            for i in infos)
+            # Reliable topics are recorded keep-all: a recorder that lags loses nothing.
             qos = QoSProfile(depth=self.depth, reliability=ReliabilityPolicy.RELIABLE
-                             if reliable else ReliabilityPolicy.BEST_EFFORT)
+                             if reliable else ReliabilityPolicy.BEST_EFFORT,
+                             history=HistoryPolicy.KEEP_ALL if reliable
+                             else HistoryPolicy.KEEP_LAST)
             self.subscriptions.append(self.node.create_subscription(
                 message_class(msgtype), topic, self._callback(topic, msgtype), qos, raw=True))
             self.counts[topic] = 0

@@ -99,6 +99,18 @@ class Proc:
         raise AssertionError(f'{self.name}: no {pattern!r} within {timeout} s '
                              f'(exit {self.popen.poll()}):\n{self.output()[-3000:]}')
 
+    def wait_for_last(self, pattern: str, value: str, timeout: float) -> str:
+        """Wait until the last match of ``pattern``'s group 1 in the output is ``value``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            text = self.output()
+            found = re.findall(pattern, text)
+            if found and found[-1] == value:
+                return text
+            time.sleep(0.05)
+        raise AssertionError(f'{self.name}: last {pattern!r} is not {value!r} after '
+                             f'{timeout} s:\n{self.output()[-3000:]}')
+
     def wait(self, timeout: float) -> int:
         """Wait for the process to end by itself; return its exit status."""
         try:
@@ -224,3 +236,8 @@ class Diagnostics(NamedTuple):
 
 
 FILTER = 'humanoid_estimator: filter'
+
+
+def wait_until_drained(node: Proc, timeout: float = 120.0) -> None:
+    """Wait until the node has worked through its input (its last IMU event is 'stopped')."""
+    node.wait_for_last(r'imu input (stopped|resumed)', 'stopped', timeout)

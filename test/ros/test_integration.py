@@ -27,7 +27,7 @@ from humanoid_estimator.replay.groundtruth import TruthRecorder
 from humanoid_estimator.replay.metrics import Estimates, evaluate
 
 from ..conftest import BAG_DIR
-from .conftest import CONFIG, SENSOR_TOPICS, read_odometry
+from .conftest import CONFIG, SENSOR_TOPICS, read_odometry, wait_until_drained
 
 WALK = BAG_DIR / 'walk'
 
@@ -73,8 +73,7 @@ def test_walk_bag_live_matches_ground_truth(procs, tmp_path):
     player = procs.play(WALK, '--topics', *SENSOR_TOPICS, '--qos-history', 'keep_all')
     assert player.wait(180) == 0, player.output()
     assert 'played 55204 messages' in player.output()
-    # Once the node has worked through its queue, the IMU falls silent for it: it says so.
-    node.wait_for('imu input stopped', 120)
+    wait_until_drained(node)
     time.sleep(0.5)
     assert rec.stop() == 0 and node.stop() == 0
     assert 'Traceback' not in node.output()

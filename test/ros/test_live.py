@@ -16,14 +16,20 @@ import pytest
 from humanoid_estimator.ros.monitor import ERROR, OK, WARN
 
 from ..replay.synth import T0, write_standing_bag
-from .conftest import FILTER, SENSOR_TOPICS, read_diagnostics, read_odometry
+from .conftest import (
+    FILTER,
+    SENSOR_TOPICS,
+    read_diagnostics,
+    read_odometry,
+    wait_until_drained,
+)
 
 RATE = 500.0         # [Hz] of the fixture bags
 NODE_ARGS = ('-p', 'diagnostics.period:=0.25', '-p', 'qos.reliability:=reliable',
              '-p', 'qos.history:=keep_all')
 
 
-def run_live(procs, out, bag, topics, node_args=(), play_args=(), wait_twice=()):
+def run_live(procs, out, bag, topics, node_args=(), play_args=()):
     """Play ``bag`` into a node; return (node log, odometry, diagnostics, end of play [ns])."""
     node = procs.node(*NODE_ARGS, *node_args)
     node.wait_for('ready', 60)
@@ -34,9 +40,7 @@ def run_live(procs, out, bag, topics, node_args=(), play_args=(), wait_twice=())
     player = procs.play(bag, '--topics', *topics, '--qos-history', 'keep_all', *play_args)
     assert player.wait(120) == 0, player.output()
     end_ns = time.time_ns()
-    # Once the node has worked through its queue, the IMU falls silent for it: it says so.
-    node.wait_for('imu input stopped.*imu input stopped' if 'imu' in wait_twice else
-                  'imu input stopped', 120)
+    wait_until_drained(node)
     time.sleep(0.5)
     assert rec.stop() == 0
     assert node.stop() == 0
@@ -78,8 +82,7 @@ def test_stopped_sensor_is_an_error_until_it_returns(procs, tmp_path, talos, str
     topic = {'right': '/right_foot/wrench', 'imu': '/imu'}[stream]
     bag = write_standing_bag(tmp_path / 'stand', talos, duration=4.5, rate=RATE,
                              silence={topic: (1.0, 2.5)})
-    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS,
-                                          wait_twice=(stream,))
+    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS)
     assert f'{stream} input stopped' in log and f'{stream} input resumed' in log
     levels = filter_levels(diags)
     error_at = [i for i, (_, lv, msg, _) in enumerate(levels)
