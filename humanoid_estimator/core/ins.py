@@ -248,6 +248,7 @@ class InsEstimator(Estimator):
         self._G = np.zeros((12, NCORE))
         self._G[0:3, IP:IP + 3] = _I3
         self._nu = np.zeros(6)
+        self._ones = np.ones(144)
         self.reset()
 
     # ------------------------------------------------------------------ state handling
@@ -609,7 +610,7 @@ class InsEstimator(Estimator):
         r, H = self.kinematic_residual(stance, kin)
         Rn = self._foot_noise(stance, kin)
         dx, info = kalman_update(self.P, H, r, Rn, 'kinematics', self._gate)
-        if dx is not None and not math.isfinite(float(dx.sum())):
+        if dx is not None and not math.isfinite(dx.dot(self._ones[:NSTATE])):
             # Cannot happen with a positive-definite covariance; guard the state anyway.
             info.accepted = False
             dx = None
@@ -731,7 +732,9 @@ class InsEstimator(Estimator):
         Ci[3, 3] += var_w
         Ci[4, 4] += var_w
         Ci[5, 5] += var_w
-        if not math.isfinite(float(C.sum() + pq.sum() + nu_b.sum())):
+        # Sums by dot products (ndarray.sum costs twice as much): NaN or Inf anywhere shows.
+        ones = self._ones
+        if not math.isfinite(C.reshape(-1).dot(ones) + pq.dot(ones[:7]) + nu_b.dot(ones[:6])):
             self.stats.events.append((float(self.t), 'state not finite: filter reset'))
             self.stats.rejected['state'] += 1
             self.reset()
