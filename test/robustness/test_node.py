@@ -7,11 +7,15 @@ in /diagnostics, and no NaN or Inf is ever published.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
+from humanoid_estimator import bags
+
 from ..replay.synth import write_standing_bag
-from ..ros.conftest import FILTER, SENSOR_TOPICS
-from ..ros.test_live import RATE, run_live
+from ..ros.conftest import FILTER, SENSOR_TOPICS, read_diagnostics
+from ..ros.test_live import NODE_ARGS, RATE, run_live
 from .test_replay import Catalogue
 
 
@@ -44,3 +48,29 @@ def test_node_counts_every_message_fault_and_publishes_only_finite_values(
     assert values['duplicate'] == '1' and values['resets'] == '0'
     # The hour-ahead IMU stamp froze nothing: the stamps run on to the end of the bag.
     assert t.max() < t.min() + duration and np.all(np.diff(t) > 0)
+
+
+def test_node_with_joint_names_the_urdf_lacks_rejects_them_and_says_so(procs, tmp_path, talos):
+    renamed = [f'robot_{n}' for n in talos.joint_names]      # another robot's naming
+    bag = write_standing_bag(tmp_path / 'renamed', talos, duration=1.5, rate=RATE,
+                             joint_names=renamed)
+    node = procs.node(*NODE_ARGS)
+    node.wait_for('ready', 60)
+    out = tmp_path / 'out'
+    rec = procs.recorder(out, ['/estimator/odom', '/diagnostics'])
+    rec.wait_for('recording /diagnostics', 30)
+    time.sleep(0.5)
+    player = procs.play(bag, '--topics', *SENSOR_TOPICS, '--qos-history', 'keep_all')
+    assert player.wait(120) == 0, player.output()
+    time.sleep(1.0)
+    assert rec.stop() == 0 and node.stop() == 0
+    log = node.output()
+    assert 'lacks 32 model joint(s)' in log and 'Traceback' not in log
+    # No kinematics, no initialisation: nothing is published on /estimator/odom.
+    assert not [m for m in bags.read_messages(out) if m.topic == '/estimator/odom']
+    diags = read_diagnostics(out)
+    values = diags[-1].status[FILTER][2]
+    n = sum(int(v) for k, v in values.items() if k.startswith('rejected.joints')
+            and 'lacks 32 model joint' in k)
+    assert n >= 100, values          # counted (the last period may not have closed yet)
+    assert values['initialised'] == 'false'
