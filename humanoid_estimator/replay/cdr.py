@@ -126,7 +126,10 @@ def _string(buf: bytes | memoryview, off: int) -> tuple[str, int]:
     off += 4
     if n == 0 or off + n > len(buf):
         raise CdrError('bad string length')
-    return bytes(buf[off:off + n - 1]).decode(), off + n
+    try:
+        return bytes(buf[off:off + n - 1]).decode(), off + n
+    except UnicodeDecodeError as err:       # a corrupted payload
+        raise CdrError(f'string is not UTF-8: {err}') from None
 
 
 _HEADER = struct.Struct('<iII')   # stamp sec, nanosec, frame_id length (offset 4: aligned)
@@ -145,7 +148,10 @@ def _header(buf: bytes | memoryview) -> tuple[Header, int]:
     raw = bytes(buf[16:end - 1])
     frame = _FRAMES.get(raw)
     if frame is None:
-        frame = raw.decode()
+        try:
+            frame = raw.decode()
+        except UnicodeDecodeError as err:   # a corrupted payload
+            raise CdrError(f'frame_id is not UTF-8: {err}') from None
         if len(_FRAMES) < 256:
             _FRAMES[raw] = frame
     return Header(Time(sec, nanosec), frame), end

@@ -164,7 +164,7 @@ def test_urdf_whose_joints_do_not_match_the_joint_states(tmp_path, talos, talos_
     assert '\n' not in text and talos.joint_names[0] in text and '(32 in all)' in text
 
 
-@pytest.mark.parametrize('where', [0.3, 0.6, 0.9])
+@pytest.mark.parametrize('where', [0.1, 0.3, 0.5, 0.9])   # 0.1, 0.5: in JointState names
 def test_corrupted_bag_is_one_line_error_or_counted_never_a_crash(tmp_path, talos,
                                                                  talos_config, where):
     bag = write_standing_bag(tmp_path / 'b', talos, duration=1.0, rate=RATE)
