@@ -20,7 +20,7 @@ from humanoid_estimator import bags
 
 from ..conftest import ROOT
 from ..replay.synth import write_standing_bag
-from .conftest import SENSOR_TOPICS
+from .conftest import SENSOR_TOPICS, wait_until_drained
 
 PACKAGE_FILES = ('setup.py', 'setup.cfg', 'package.xml', 'resource', 'config',
                  'humanoid_estimator')
@@ -55,17 +55,20 @@ def test_colcon_built_estimator_node_runs(tmp_path, procs, talos):
     assert where.stdout.strip().startswith(str(ws / 'install')), where.stdout
 
     bag = write_standing_bag(tmp_path / 'stand', talos, duration=1.0)
+    # Reliable keep-all inputs: a busy machine delays the node instead of dropping samples.
     node = procs.start('ros2_run', ['bash', '-c', f'source install/setup.bash && exec {exe} '
-                                    f'--ros-args --params-file {config}'], cwd=ws)
+                                    f'--ros-args --params-file {config} -p '
+                                    'qos.reliability:=reliable -p qos.history:=keep_all'], cwd=ws)
     node.wait_for('ready', 60)
     out = tmp_path / 'out'
     rec = procs.recorder(out, ['/estimator/odom'])
     rec.wait_for('recording /estimator/odom', 30)
     time.sleep(0.5)
-    assert procs.play(bag, '--topics', *SENSOR_TOPICS).wait(60) == 0
+    assert procs.play(bag, '--topics', *SENSOR_TOPICS, '--qos-history', 'keep_all').wait(60) == 0
+    wait_until_drained(node)
     time.sleep(0.5)
     assert rec.stop() == 0
     assert node.stop() == 0
     assert 'Traceback' not in node.output()
     n = sum(1 for _ in bags.read_messages(out, ['/estimator/odom'], raw=['/estimator/odom']))
-    assert n >= 0.9 * 0.8 * 500   # 1 s at 500 Hz less the 0.2 s initialisation
+    assert n >= 0.99 * 0.8 * 500   # 1 s at 500 Hz less the 0.2 s initialisation
