@@ -450,8 +450,6 @@ class DynamicsEstimator(Estimator):
         self._Fv_diag = np.arange(nv) * nx + nv + np.arange(nv)
         self._FP = np.zeros((nx, n))           # F P[:nx]
         self._Pxx = np.zeros((nx, nx))         # F Pxx F^T + noise, before symmetrisation
-        self._BQ = np.zeros((nv, nv))
-        self._BQB = np.zeros((nv, nv))
         self._bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
         self.timings = TickTimings()
         # Clock of the per-phase timings: wall time; time.thread_time gives CPU time (useful
@@ -695,7 +693,7 @@ class DynamicsEstimator(Estimator):
         identity joint blocks: D = diag(D0, I) (d q+ / d q) and B = diag(B0, dt I)
         (d q+ / d v+), so F = [[D, 0], [0, 0]] + [B; I] Fv with Fv = [a_dq dt, I + a_dv dt]
         the v rows. Only Fv P and (F P) Fv^T are full products (nv rows instead of 2 nv); the
-        q rows and columns follow from them with 6x6 blocks and scalings.
+        q rows and columns, and the noise, follow from them with 6x6 blocks and scalings.
 
         Args:
             q: Configuration at the start of the step (nq,).
@@ -722,24 +720,18 @@ class DynamicsEstimator(Estimator):
         FP[:6] += B0 @ G[:6]
         np.multiply(G[6:], dt, out=FP[6:nv])
         FP[6:nv] += P[6:nv]
-        # (F P) F^T: v columns (F P) Fv^T, q columns (F P)_q D^T + (F P Fv^T) B^T.
+        # F Pxx F^T + L Qv L^T = Y E^T + M L^T with Y = (F P)_x, E = diag(D, 0),
+        # M = Y Fv^T + L Qv: v columns M, q columns Y_q D^T + M B^T.
         Y = FP[:, :nx]
-        Pv = Pxx[:, nv:]
-        np.matmul(Y, Fv.T, out=Pv)
+        M = Pxx[:, nv:]
+        np.matmul(Y, Fv.T, out=M)
+        M[:6] += B0 @ Qv[:6]
+        M[6:nv] += dt * Qv[6:]
+        M[nv:] += Qv
         np.matmul(Y[:, :6], D0.T, out=Pxx[:, :6])
-        Pxx[:, :6] += Pv[:, :6] @ B0.T
-        np.multiply(Pv[:, 6:], dt, out=Pxx[:, 6:nv])
+        Pxx[:, :6] += M[:, :6] @ B0.T
+        np.multiply(M[:, 6:], dt, out=Pxx[:, 6:nv])
         Pxx[:, 6:nv] += Y[:, 6:nv]
-        # Noise L Qv L^T with L = [B; I].
-        BQ, BQB = self._BQ, self._BQB
-        np.matmul(B0, Qv[:6], out=BQ[:6])
-        np.multiply(Qv[6:], dt, out=BQ[6:])
-        np.matmul(BQ[:, :6], B0.T, out=BQB[:, :6])
-        np.multiply(BQ[:, 6:], dt, out=BQB[:, 6:])
-        Pxx[:nv, :nv] += BQB
-        Pxx[:nv, nv:] += BQ
-        Pxx[nv:, :nv] += BQ.T
-        Pxx[nv:, nv:] += Qv
         Pn = P[:nx, :nx]
         np.add(Pxx, Pxx.T, out=Pn)
         Pn *= 0.5
