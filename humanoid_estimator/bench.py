@@ -50,6 +50,9 @@ PHASES = ('process_imu', 'process_joints', 'process_wrench', 'estimate')
 class PhaseTimer(Estimator):
     """Wrap an estimator and time each call by phase; keep a few joint samples for the floor.
 
+    Times are the thread's CPU time (``time.thread_time_ns``): on a shared machine they leave
+    out the time the process waits for a core, which wall-clock ticks include.
+
     Args:
         inner: The estimator to time.
         keep_every: Keep every n-th joint sample (for timing Pinocchio on real states).
@@ -66,7 +69,9 @@ class PhaseTimer(Estimator):
         self.floor_inputs: list[tuple[JointSample, dict[str, WrenchSample]]] = []
         self._keep_every = keep_every
         self._count = 0
-        self._clock = time.perf_counter_ns
+        self.ticks: list[int] = []          # CPU time per IMU tick, all phases [ns]
+        self.emitted: list[bool] = []
+        self._clock = time.thread_time_ns
 
     @property
     def stats(self):  # type: ignore[override]
@@ -81,13 +86,19 @@ class PhaseTimer(Estimator):
         """Time the inner call."""
         t0 = self._clock()
         self.inner.process_imu(imu)
-        self.samples['process_imu'].append(self._clock() - t0)
+        dt = self._clock() - t0
+        self.samples['process_imu'].append(dt)
+        self.ticks.append(dt)
+        self.emitted.append(False)
 
     def process_joints(self, joints: JointSample) -> None:
         """Time the inner call; keep every n-th sample with the latest wrenches."""
         t0 = self._clock()
         self.inner.process_joints(joints)
-        self.samples['process_joints'].append(self._clock() - t0)
+        dt = self._clock() - t0
+        self.samples['process_joints'].append(dt)
+        if self.ticks:
+            self.ticks[-1] += dt
         self._count += 1
         if self._count % self._keep_every == 0 and joints.tau is not None:
             self.floor_inputs.append((joints, dict(self.wrenches)))
@@ -97,18 +108,30 @@ class PhaseTimer(Estimator):
         self.wrenches[wrench.foot] = wrench
         t0 = self._clock()
         self.inner.process_wrench(wrench)
-        self.samples['process_wrench'].append(self._clock() - t0)
+        dt = self._clock() - t0
+        self.samples['process_wrench'].append(dt)
+        if self.ticks:
+            self.ticks[-1] += dt
 
     def estimate(self) -> BaseState | None:
         """Time the inner call."""
         t0 = self._clock()
         state = self.inner.estimate()
-        self.samples['estimate'].append(self._clock() - t0)
+        dt = self._clock() - t0
+        self.samples['estimate'].append(dt)
+        if self.ticks:
+            self.ticks[-1] += dt
+            self.emitted[-1] = state is not None
         return state
 
     def reset(self) -> None:
         """Reset the inner estimator."""
         self.inner.reset()
+
+    def tick_cpu(self) -> dict[str, float]:
+        """Return the percentiles of the CPU time of the ticks that gave an estimate [us]."""
+        ticks = np.asarray(self.ticks, float)[np.asarray(self.emitted, bool)]
+        return _percentiles(ticks * 1e-3) if ticks.size else {}
 
     def breakdown(self) -> dict[str, dict[str, float]]:
         """Return phase -> {'median', 'mean', 'p99'} [us] per call."""
@@ -270,6 +293,7 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     return {
         'estimator': name,
         'ticks': ticks,
+        'ticks_cpu': timer.tick_cpu(),
         'replay': {'realtime_factor': timing['realtime_factor'],
                    'realtime_factor_cpu': timing['realtime_factor_cpu'],
                    'wall_s': timing['wall_s'], 'bag_duration_s': timing['bag_duration_s'],
@@ -293,6 +317,11 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
         lines.append(f"== {r['estimator']} ==")
         lines.append(f"  per tick [us]        median {t['median']:7.1f}   p90 {t['p90']:7.1f}   "
                      f"p99 {t['p99']:7.1f}   max {t['max']:8.1f}")
+        tc = r.get('ticks_cpu')
+        if tc:
+            lines.append(f"  per tick CPU [us]    median {tc['median']:7.1f}   p90 "
+                         f"{tc['p90']:7.1f}   p99 {tc['p99']:7.1f}   max {tc['max']:8.1f}   "
+                         '(thread CPU time)')
         lines.append(f"  replay (with I/O)    {rp['realtime_factor']:.2f}x real time wall, "
                      f"{rp['realtime_factor_cpu']:.2f}x by CPU time "
                      f"({rp['bag_duration_s']:.1f} s of bag in {rp['wall_s']:.2f} s; best of "
@@ -301,7 +330,8 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
         stages = ', '.join(f'{k} {v:.2f}' for k, v in rp['stages_s'].items())
         lines.append(f'  replay stages [s]    {stages}')
         lines.append('  tick breakdown [us]  ' + ', '.join(
-            f"{p} {v['median']:.1f}" for p, v in r['breakdown'].items()) + ' (median per call)')
+            f"{p} {v['median']:.1f}" for p, v in r['breakdown'].items())
+            + ' (median CPU per call)')
         if r['estimator_phases']:
             lines.append('  estimator phases     ' + ', '.join(
                 f"{p} {v['median']:.1f}" for p, v in r['estimator_phases'].items()) + ' us')
