@@ -817,6 +817,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     loop0 = clock()
     # Everything alive now (model, config, bag index, modules) lasts the whole replay: keep it
     # out of the cyclic collector's scans, which otherwise cost ~30 % of a tick on average.
+    # (A caller that froze objects itself keeps them frozen.)
+    thaw = gc.get_freeze_count() == 0
     gc.freeze()
     try:
         for topic, msgtype, log_time, data in bags.read_messages(bag, roles, raw=roles):
@@ -883,7 +885,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                 shutil.rmtree(output.writer.path, ignore_errors=True)
         raise
     finally:
-        gc.unfreeze()
+        if thaw:
+            gc.unfreeze()
     bar.clear()
     if output is not None:
         c0 = clock()
