@@ -145,6 +145,7 @@ class DynamicsModel:
         self._fext = pin.StdVec_Force()
         self._fext.extend(self._zero_forces)
         self._foot_joints = {foot: f.joint_id for foot, f in robot.feet.items()}
+        self._noise_input: np.ndarray | None = None
 
     def generalised_torque(self, tau_joints: np.ndarray) -> np.ndarray:
         """Return tau (nv,) from joint torques (nj,): zero on the six base coordinates."""
@@ -268,16 +269,18 @@ class DynamicsModel:
         Joint-torque noise enters through M^-1 S^T, foot-wrench noise through M^-1 J_sole^T
         (J_sole in the sole frame, matching the wrench's frame).
         """
-        nv = self.nv
-        minv_s = lin.minv[:, 6:]
-        cov = (torque_sigma ** 2) * (minv_s @ minv_s.T)
+        # One product: cov = G G^T with G = M^-1 [sigma_tau S^T, J_left^T W, J_right^T W].
+        nv, nj = self.nv, self.nj
+        feet = self.robot.feet
+        B = self._noise_input
+        if B is None or B.shape[1] != nj + 6 * len(feet):
+            B = self._noise_input = np.zeros((nv, nj + 6 * len(feet)))
+        B.reshape(-1)[6 * B.shape[1]::B.shape[1] + 1][:nj] = torque_sigma
         w_sd = np.array([force_sigma] * 3 + [torque_sigma_foot] * 3)
-        for foot in self.robot.feet:
-            G = lin.minv @ (lin.foot_jac[foot].T * w_sd)
-            cov += G @ G.T
-        cov = 0.5 * (cov + cov.T)
-        assert cov.shape == (nv, nv)
-        return cov
+        for k, foot in enumerate(feet):
+            np.multiply(lin.foot_jac[foot].T, w_sd, out=B[:, nj + 6 * k:nj + 6 * k + 6])
+        G = lin.minv @ B
+        return G @ G.T
 
     # --- measurement models: h(x) and dh/dx = (dh/dq, dh/dv) ---
 

@@ -44,6 +44,18 @@ class _Group:
     R_full: np.ndarray | None = None
 
 
+def _input_covariance(dyn, lin: Linearisation, torque_sigma: float, force_sigma: float,
+                      torque_sigma_foot: float) -> np.ndarray:
+    """Return the acceleration covariance of the input noise (DynamicsModel's, as written)."""
+    minv_s = lin.minv[:, 6:]
+    cov = (torque_sigma ** 2) * (minv_s @ minv_s.T)
+    w_sd = np.array([force_sigma] * 3 + [torque_sigma_foot] * 3)
+    for foot in dyn.robot.feet:
+        G = lin.minv @ (lin.foot_jac[foot].T * w_sd)
+        cov += G @ G.T
+    return 0.5 * (cov + cov.T)
+
+
 class ReferenceDynamicsEstimator(DynamicsEstimator):
     """The dynamics EKF with the straightforward propagation and update."""
 
@@ -54,7 +66,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         dyn = self.dyn
         if self.relinearise or lin is None or self._q_in is None:
             lin = dyn.linearise(q, v, self.tau, self.wrenches)
-            q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
+            q_in = _input_covariance(dyn, lin, self.torque_sigma, self.force_sigma,
                                         self.foot_torque_sigma)
         else:
             # ABA derivatives of the predicted state (from this tick's update), the mean and
@@ -119,7 +131,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             Ji = lin.imu_jac[:3]
             var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2)
             # Input noise reaches the predicted specific force through M^-1 (full 3x3).
-            self._q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
+            self._q_in = _input_covariance(dyn, lin, self.torque_sigma, self.force_sigma,
                                               self.foot_torque_sigma)
             Ra = Ji @ self._q_in @ Ji.T
             Ra[np.diag_indices(3)] += var
