@@ -33,6 +33,15 @@ Every Jacobian comes from Pinocchio's analytic derivatives (computeABADerivative
 forces, computeForwardKinematicsDerivatives, getFrame{Velocity,Acceleration}Derivatives,
 dIntegrate, Jlog6); test/core/test_dynamics_jacobians.py checks each against central finite
 differences.
+
+Speed (structure the filter exploits, identical results): with a free-flyer root and
+one-coordinate joints, dIntegrate is the identity on the joints, so P is propagated by blocks
+(only the nv rows of F that carry the dynamics are full products); the encoder groups are
+selections of error-state coordinates, so their rows of S and columns of P H^T and A H^T are
+slices, never products; the accepted groups are fused in two exact Joseph-form stages (dense
+rows, then the encoder selections), which shrinks the Cholesky factorisations and triangular
+solves. test/core/dynamics_reference.py keeps the straightforward filter, and
+test_dynamics_equivalence.py checks that every output agrees with it within 1e-9.
 """
 
 from __future__ import annotations
