@@ -25,6 +25,13 @@ form, Cholesky, NIS gate).
 The output base twist uses the gyro fused with the angular rate implied by the stance legs
 (a stance sole does not rotate, up to ``contact.angular_rate_noise``), which removes most of the
 gyro's white noise from the angular velocity and from the lever-arm term of the linear velocity.
+
+Speed (issue 7): at these sizes a tick is the sum of ~150 calls into numpy and Pinocchio, so the
+hot path keeps calls few and cheap: ``ndarray.dot`` rather than the ``@`` operator (several
+times its per-call cost on 3x3 and 3-vectors), the covariance propagated with the whole-state
+transition in two products, only the four frames used updated, preallocated work arrays and
+no ufunc ``out=`` on strided views. ``test/core/ins_reference.py`` keeps the straightforward
+version; ``test_ins_equivalence.py`` holds this one to it within 1e-9 on the walk.
 """
 
 from __future__ import annotations
