@@ -185,5 +185,5 @@ humanoid_estimator:
       rest_gyro: 0.05
       # At rest: largest deviation of the specific force norm from gravity [m/s^2] (range [0.001, 10.0]; default 0.5)
       rest_accel: 0.5
-      # At rest: largest joint velocity [rad/s] (range [0.0001, 10.0]; default 0.1)
-      rest_joint_velocity: 0.1
+      # At rest: largest joint velocity (low-passed) [rad/s] (range [0.0001, 10.0]; default 0.02)
+      rest_joint_velocity: 0.02
