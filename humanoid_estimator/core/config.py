@@ -244,8 +244,8 @@ SCHEMA: tuple[Param, ...] = (
           'IMU angular rate [rad/s]', 1.0e-4, 10.0),
     Param('health.rest_accel', 0.5, 'At rest: largest deviation of the specific force norm '
           'from gravity [m/s^2]', 1.0e-3, 10.0),
-    Param('health.rest_joint_velocity', 0.02, 'At rest: largest joint velocity (low-passed) [rad/s]',
-          1.0e-4, 10.0),
+    Param('health.rest_joint_velocity', 0.02, 'At rest: largest joint velocity (low-passed) '
+          '[rad/s]', 1.0e-4, 10.0),
 )
 
 # Parameters every ROS 2 node has; a parameter file may set them, the core ignores them.
