@@ -153,6 +153,8 @@ class PeriodCounts:
     duplicate: int = 0
     rejected: int = 0
     nonfinite: int = 0
+    future: int = 0
+    divergences: int = 0
 
 
 def assess(monitor: StreamMonitor, *, outputs: int, had_output: bool, resets: int,
@@ -164,7 +166,9 @@ def assess(monitor: StreamMonitor, *, outputs: int, had_output: bool, resets: in
         outputs: Estimates emitted in the period.
         had_output: Whether any estimate was ever emitted.
         resets: Filter resets in the period.
-        problems: Counts in the period of 'rejected', 'late', 'duplicate', 'nonfinite'.
+        problems: Counts in the period of 'rejected', 'late', 'duplicate', 'future',
+            'nonfinite', 'divergence'; 'waiting' is 1 while the filter waits for rest to
+            re-initialise after a divergence (core.health).
 
     """
     states = monitor.states
@@ -174,6 +178,10 @@ def assess(monitor: StreamMonitor, *, outputs: int, had_output: bool, resets: in
             errors.append(f'{name} stopped')
         elif st.status == 'missing':
             (errors if name in REQUIRED else warnings).append(f'{name} missing')
+    if problems.get('waiting'):
+        errors.append('filter diverged: re-initialising at the next rest')
+    elif problems.get('divergence'):
+        warnings.append(f'filter diverged {problems["divergence"]}x and re-initialised')
     if problems.get('nonfinite'):
         errors.append(f'{problems["nonfinite"]} non-finite estimate(s) withheld')
     imu_flowing = states['imu'].status == 'ok' and states['imu'].count > 0
@@ -184,7 +192,7 @@ def assess(monitor: StreamMonitor, *, outputs: int, had_output: bool, resets: in
         warnings.append('waiting for input')
     if resets:
         warnings.append(f'filter reset {resets}x (clock jump)')
-    for key in ('rejected', 'late', 'duplicate'):
+    for key in ('rejected', 'late', 'duplicate', 'future'):
         if problems.get(key):
             warnings.append(f'{problems[key]} {key} message(s)')
     if errors:

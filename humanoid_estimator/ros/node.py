@@ -326,9 +326,12 @@ class EstimatorNode(Node):
         rejected = sum(stats.rejected.values())
         p = self._period
         period_outputs = stats.outputs - p.outputs
+        future, health = sum(stats.future.values()), stats.health
         problems = Counter({'late': late - p.late, 'duplicate': duplicate - p.duplicate,
-                            'rejected': rejected - p.rejected,
-                            'nonfinite': self._nonfinite - p.nonfinite})
+                            'rejected': rejected - p.rejected, 'future': future - p.future,
+                            'nonfinite': self._nonfinite - p.nonfinite,
+                            'divergence': health.divergences - p.divergences,
+                            'waiting': int(health.waiting)})
         resets = stats.resets - p.resets
         level, message = assess(self.monitor, outputs=period_outputs,
                                 had_output=self._had_output, resets=resets, problems=problems)
@@ -340,7 +343,10 @@ class EstimatorNode(Node):
             'outputs': stats.outputs,
             'output_rate_hz': period_outputs / elapsed,
             'resets': stats.resets,
-            'late': late, 'duplicate': duplicate, 'rejected': rejected,
+            'late': late, 'duplicate': duplicate, 'rejected': rejected, 'future': future,
+            'health.divergences': health.divergences,
+            'health.reinitialisations': health.reinitialisations,
+            'health.waiting': health.waiting, 'health.withheld': health.withheld,
             'nonfinite_withheld': self._nonfinite,
             'streams_awaited': ' '.join(self.pipeline.streams),
             'tick_time_mean_ms': 1e3 * self._ticks.mean(),
@@ -375,7 +381,7 @@ class EstimatorNode(Node):
                     'rejected': sum(n for (s, _), n in stats.rejected.items() if s == stream),
                     'publishers': self.count_publishers(topic)}))
         self._period = PeriodCounts(stats.outputs, stats.resets, late, duplicate, rejected,
-                                    self._nonfinite)
+                                    self._nonfinite, future, health.divergences)
         self._period_start = now
         self._ticks = TickTimes()
         self._publish_time = TickTimes()

@@ -12,10 +12,11 @@ import time
 import numpy as np
 
 from humanoid_estimator import bags
+from humanoid_estimator.ros.monitor import ERROR
 
-from ..replay.synth import write_standing_bag
+from ..replay.synth import T0, write_standing_bag
 from ..ros.conftest import FILTER, SENSOR_TOPICS, read_diagnostics
-from ..ros.test_live import NODE_ARGS, RATE, run_live
+from ..ros.test_live import NODE_ARGS, RATE, filter_levels, run_live
 from .test_replay import Catalogue
 
 
@@ -74,3 +75,29 @@ def test_node_with_joint_names_the_urdf_lacks_rejects_them_and_says_so(procs, tm
             and 'lacks 32 model joint' in k)
     assert n >= 100, values          # counted (the last period may not have closed yet)
     assert values['initialised'] == 'false'
+
+
+def test_node_reports_a_divergence_and_the_reinitialisation_in_diagnostics(procs, tmp_path,
+                                                                          talos):
+    """A long run of wrong kinematics (a knee encoder oscillating by 0.2 rad for 1 s)."""
+    knee = list(talos.joint_names).index('leg_left_4_joint')
+
+    def wrong_kinematics(topic, k, msg):
+        if topic == '/joint_states' and RATE <= k < 2 * RATE:
+            msg.position[knee] += 0.2 * np.sin(2.0 * np.pi * 3.0 * k / RATE)
+        return msg
+
+    bag = write_standing_bag(tmp_path / 'knee', talos, duration=3.5, rate=RATE,
+                             hook=wrong_kinematics)
+    log, (t, odom), diags, end = run_live(procs, tmp_path / 'out', bag, SENSOR_TOPICS)
+    assert 'filter diverged (NIS above its gate' in log
+    assert 're-initialised at rest' in log
+    assert np.isfinite(odom).all()
+    levels = filter_levels(diags)
+    assert any(lv == ERROR and 'filter diverged' in msg for _, lv, msg, _ in levels), levels
+    final = levels[-1][3]
+    assert final['health.divergences'] == '1' and final['health.reinitialisations'] == '1'
+    assert final['health.waiting'] == 'false'
+    # Nothing was published while the filter waited, and it published again afterwards.
+    rel = t - T0
+    assert np.max(np.diff(rel)) > 0.3 and np.sum(rel > 2.5) >= 0.9 * RATE
