@@ -409,6 +409,7 @@ class DynamicsEstimator(Estimator):
     """
 
     name = 'dynamics'
+    requires_torques = True
 
     def __init__(self, robot: RobotModel, config: Config):
         super().__init__(robot, config)
@@ -479,6 +480,7 @@ class DynamicsEstimator(Estimator):
         self.t = -math.inf
         self.anchors: dict[str, pin.SE3 | None] = {f: None for f in FEET}
         self.tau = np.zeros(self.robot.nj)
+        self._have_tau = False   # no initialisation before the first measured torques
         self.wrenches = {f: np.zeros(6) for f in FEET}
         self._joints: JointSample | None = None
         self._pending_imu: ImuSample | None = None
@@ -542,10 +544,14 @@ class DynamicsEstimator(Estimator):
         if (joints.tau is not None and joints.tau.shape == (nj,)
                 and np.isfinite(joints.tau).all()):
             self.tau = np.asarray(joints.tau, float).copy()
-        elif not self._warned_tau:
-            self._warned_tau = True
-            self.stats.events.append((joints.t, 'joint torques missing or invalid: the dynamics '
-                                      'model holds the last valid torques'))
+            self._have_tau = True
+        else:
+            self.stats.rejected['joint_torques'] += 1
+            if not self._warned_tau:
+                self._warned_tau = True
+                self.stats.events.append((joints.t, 'joint torques missing or invalid: the '
+                                          'dynamics model holds the last valid torques (and '
+                                          'does not initialise before it has some)'))
         self._joints = joints
         if self.q is not None:
             self._pending_joints = joints
@@ -580,7 +586,7 @@ class DynamicsEstimator(Estimator):
     # --- initialisation ---
 
     def _accumulate_init(self, imu: ImuSample) -> None:
-        if self._joints is None:
+        if self._joints is None or not self._have_tau:
             return
         if self._init_t0 is None:
             self._init_t0 = imu.t

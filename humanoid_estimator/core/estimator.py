@@ -56,6 +56,8 @@ class Estimator(ABC):
     """
 
     name = 'base'
+    # True for an estimator whose model needs measured joint torques (JointState.effort).
+    requires_torques = False
 
     def __init__(self, robot: RobotModel, config: Config):
         self.robot = robot

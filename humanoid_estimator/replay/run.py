@@ -512,6 +512,16 @@ def _check_topics(bag: Path, summary: BagSummary, config: Config,
     return feet
 
 
+def _check_torques(bag: Path, topic: str, estimator: str) -> None:
+    """Raise a BagError when the bag's first JointState carries no efforts (joint torques)."""
+    for _, _, _, msg in bags.read_messages(bag, [topic]):
+        if len(msg.effort) == 0:
+            raise BagError(f'bag {bag}: {topic} carries no joint torques (JointState.effort is '
+                           f'empty) and the {estimator} estimator needs them; use --estimator '
+                           'ins')
+        return
+
+
 class _Gaps:
     """Track the interval between samples of each stream; record gaps over the timeout."""
 
@@ -792,6 +802,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     else:
         robot = robot or RobotModel(config)
         inner = make_estimator(estimator, robot, config)
+    if inner.requires_torques:
+        _check_torques(bag, config['joint_states.topic'], inner.name)
     timed = _TimedEstimator(inner)
     streams = ('imu', 'joints', *feet)
     pipeline = Pipeline(timed, config, streams=streams, on_event=emit)

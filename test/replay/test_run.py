@@ -9,6 +9,7 @@ from humanoid_estimator import bags
 from humanoid_estimator.core.errors import BagError
 from humanoid_estimator.replay.run import BIAS_TOPIC, CONTACT_TOPIC, run_bag
 
+from ..conftest import BAG_DIR
 from .doubles import RecordingEstimator
 from .synth import (
     GT_TOPIC,
@@ -349,3 +350,24 @@ def test_non_finite_estimates_are_neither_written_nor_scored(tmp_path, standing_
         assert math.isfinite(m.msg.pose.pose.position.y)
         n += 1
     assert n == len(result.estimates)
+
+
+
+def test_dynamics_on_a_bag_without_torques_is_one_clear_error(tmp_path, talos_config, talos):
+    # Strip the efforts from the first 1.5 s of the walk (as on a robot that logs no torques).
+    store = bags.typestore()
+    dst = tmp_path / 'no_torques'
+    start = None
+    with bags.BagWriter(dst) as out:
+        for topic, msgtype, log_time, msg in bags.read_messages(BAG_DIR / 'walk'):
+            start = log_time if start is None else start
+            if log_time - start > 1.5e9:
+                break
+            if msgtype == bags.JOINT_STATE:
+                msg = store.types[msgtype](msg.header, msg.name, msg.position, msg.velocity,
+                                           np.zeros(0))
+            out.write(topic, msgtype, msg, log_time)
+    with pytest.raises(BagError, match='carries no joint torques.*use --estimator ins'):
+        run_bag(dst, talos_config, 'dynamics', robot=talos)
+    # ins needs no torques and runs on the same bag
+    assert run_bag(dst, talos_config, 'ins', robot=talos).metrics['ate_rmse_m'] < 0.005
