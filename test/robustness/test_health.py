@@ -54,7 +54,9 @@ def test_ins_corrupted_velocity_mid_walk_is_detected_and_recovered_at_the_final_
     assert not [s for s in r.states if t_div <= s.t < t_back]    # nothing emitted meanwhile
     assert_finite(r.states)
     after = [s for s in r.states if s.t >= t_back]
-    assert len(after) >= 300
+    # The bag ends 0.9 s after the robot stops: the rest is confirmed (0.3 s held, once the
+    # joints have settled) and averaged (init.duration) in time for ~50 ticks at the end.
+    assert len(after) >= 40
     # Recovered: level, standing still, at the right height (odom restarts at init.position).
     for s in after:
         assert tilt_error_deg(walk, s) < 0.3
