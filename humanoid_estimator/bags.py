@@ -99,6 +99,8 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None,
     try:
         wanted = set(topics) if topics is not None else None
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        if not conns:
+            return   # rosbags reads every connection when given none
         keep_raw = set(raw)
         count = 0
         try:

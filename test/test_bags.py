@@ -28,6 +28,7 @@ def test_round_trip(tmp_path):
     assert len(msgs) == 50
     assert msgs[7].msg.angular_velocity.z == pytest.approx(0.07)
     assert msgs[7].msg.header.stamp.nanosec == 7_000_000
+    assert list(read_messages(tmp_path / 'bag', ['/not_in_the_bag'])) == []
 
 
 def test_missing_and_corrupt_bags(tmp_path):
