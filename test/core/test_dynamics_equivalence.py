@@ -12,26 +12,20 @@ import pytest
 
 from humanoid_estimator.core.dynamics import DynamicsEstimator, standing_configuration
 from humanoid_estimator.core.measurements import ImuSample, JointSample, WrenchSample
-from humanoid_estimator.replay.run import run_bag
 
-from ..conftest import BAG_DIR, head_of_bag
+from ..conftest import BAG_DIR
 from .dynamics_reference import ReferenceDynamicsEstimator
+from .equivalence import FIELDS, TOL, assert_field_matches, assert_stats_match, replay_both
 
 SECONDS = 3.0
-TOL = 1e-9
-FIELDS = ('t', 'position', 'quaternion', 'linear_velocity', 'angular_velocity',
-          'pose_covariance', 'twist_covariance')
 
 
 @pytest.fixture(scope='module')
 def replays(tmp_path_factory, talos_config, talos):
     if not (BAG_DIR / 'walk').is_dir():
         pytest.skip('bags/walk is not in the checkout')
-    bag = tmp_path_factory.mktemp('dynamics_equivalence') / 'walk_head'
-    head_of_bag(BAG_DIR / 'walk', bag, SECONDS)
-    fast = DynamicsEstimator(talos, talos_config)
-    ref = ReferenceDynamicsEstimator(talos, talos_config)
-    return run_bag(bag, talos_config, fast), run_bag(bag, talos_config, ref), fast, ref
+    return replay_both(tmp_path_factory, talos_config, DynamicsEstimator(talos, talos_config),
+                       ReferenceDynamicsEstimator(talos, talos_config), SECONDS)
 
 
 def test_slice_exercises_contact_changes(replays):
@@ -45,20 +39,12 @@ def test_slice_exercises_contact_changes(replays):
 @pytest.mark.parametrize('field', FIELDS)
 def test_every_output_field_matches(replays, field):
     fast, ref, _, _ = replays
-    a, b = getattr(fast.estimates, field), getattr(ref.estimates, field)
-    assert a.shape == b.shape
-    np.testing.assert_allclose(a, b, rtol=0.0, atol=TOL)
+    assert_field_matches(fast, ref, field)
 
 
 def test_state_counters_and_diagnostics_match(replays):
     fast, ref, fast_est, ref_est = replays
-    for foot in ('left', 'right'):
-        np.testing.assert_array_equal(fast.estimates.contacts[foot], ref.estimates.contacts[foot])
-    assert fast.estimator_stats.accepted == ref.estimator_stats.accepted
-    assert fast.estimator_stats.rejected == ref.estimator_stats.rejected
-    assert [t for t, _ in fast.estimator_stats.events] == [
-        t for t, _ in ref.estimator_stats.events]
-    np.testing.assert_allclose(fast_est.P, ref_est.P, rtol=0.0, atol=TOL)
+    assert_stats_match(fast, ref, fast_est, ref_est)
     np.testing.assert_allclose(fast_est.q, ref_est.q, rtol=0.0, atol=TOL)
     np.testing.assert_allclose(fast_est.v, ref_est.v, rtol=0.0, atol=TOL)
     for foot in ('left', 'right'):
@@ -66,12 +52,6 @@ def test_state_counters_and_diagnostics_match(replays):
         assert (a is None) == (b is None)
         if a is not None:
             np.testing.assert_allclose(a.homogeneous, b.homogeneous, rtol=0.0, atol=TOL)
-    for group, info in ref.estimator_stats.last.items():
-        mine = fast.estimator_stats.last[group]
-        assert mine.accepted == info.accepted
-        np.testing.assert_allclose(mine.innovation, info.innovation, rtol=0.0, atol=TOL)
-        np.testing.assert_allclose(mine.covariance, info.covariance, rtol=0.0, atol=TOL)
-        assert mine.nis == pytest.approx(info.nis, rel=1e-7, abs=1e-9)
 
 
 def _feed(est, robot, ticks, seed):
