@@ -837,41 +837,33 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
             count += 1
             role, stream = roles[topic]
             c0 = clock()
-            if role < _TRUTH:
-                sample = fast_paths[role](data, stream)
-                if sample is not None:
-                    c2 = clock()
-                    t_decode += c2 - c0
-                    gaps.see(stream, sample.t)
-                    states = pipeline.push(sample)
-                    c3 = clock()
-                    t_estimate += c3 - c2
-                    if states:
-                        sink(states)
-                        t_write += clock() - c3
-                    if count & 511 == 0 or bar.t0 is None:
-                        bar.update(count, sample.t)
+            # Clean input payloads are decoded and converted in one step (time counted as
+            # decoding); anything else, and the ground truth, goes the general way.
+            sample = fast_paths[role](data, stream) if role < _TRUTH else None
+            if sample is not None:
+                c2 = clock()
+                t_decode += c2 - c0
+            else:
+                try:
+                    msg = decoders[role](data)
+                except cdr.CdrError:
+                    msg = _slow_decode(bag, topic, msgtype, role, data)
+                c1 = clock()
+                t_decode += c1 - c0
+                if role >= _TRUTH:
+                    if role == _TRUTH:
+                        truth_rec.add_odometry_values(*msg)
+                    elif role == _CONTACT:
+                        truth_rec.add_contact(stream, log_time, msg)
+                    else:
+                        truth_rec.add_bias(msg)
+                    t_convert += clock() - c1
                     continue
-            try:
-                msg = decoders[role](data)
-            except cdr.CdrError:
-                msg = _slow_decode(bag, topic, msgtype, role, data)
-            c1 = clock()
-            t_decode += c1 - c0
-            if role >= _TRUTH:
-                if role == _TRUTH:
-                    truth_rec.add_odometry_values(*msg)
-                elif role == _CONTACT:
-                    truth_rec.add_contact(stream, log_time, msg)
-                else:
-                    truth_rec.add_bias(msg)
-                t_convert += clock() - c1
-                continue
-            sample = convert(topic, stream, msg, log_time)
-            c2 = clock()
-            t_convert += c2 - c1
-            if sample is None:
-                continue
+                sample = convert(topic, stream, msg, log_time)
+                c2 = clock()
+                t_convert += c2 - c1
+                if sample is None:
+                    continue
             gaps.see(stream, sample.t)
             states = pipeline.push(sample)
             c3 = clock()
