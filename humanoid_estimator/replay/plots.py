@@ -36,6 +36,15 @@ def _runs(t: np.ndarray, state: np.ndarray) -> list[tuple[float, float]]:
             if state[a]]
 
 
+def _error_panel(ax, t: np.ndarray, err: np.ndarray, sig: np.ndarray, scale: float,
+                 labels: list[str], ylabel: str, title: str) -> None:
+    """Draw three error components with their +-3 sigma bands on one axis."""
+    for i in range(3):
+        _band(ax, t, err[:, i], sig[:, i], scale, AXIS_COLORS[i], labels[i])
+    ax.set(xlabel='time [s]', ylabel=ylabel, title=title)
+    ax.legend(loc='best', fontsize=8, ncol=3)
+
+
 def _band(ax, t, err, sigma, scale, color, label):
     ax.plot(t, scale * err, color=color, lw=1.0, label=label)
     ax.fill_between(t, -3 * scale * sigma, 3 * scale * sigma, color=color, alpha=0.15,
@@ -118,30 +127,16 @@ def plot_replay(result: ReplayResult, path: str | Path, dpi: int = 110) -> Path:
     ax.legend(loc='best', fontsize=8, ncol=3)
 
     sig_p = np.sqrt(np.maximum(np.diagonal(s.pose_covariance, axis1=1, axis2=2), 0.0))
-    ax = axs[2, 1]
-    for i in range(3):
-        _band(ax, t, -s.pose_error[:, i], sig_p[:, i], 1e3, AXIS_COLORS[i],
-              f'{AXES[i]} error')
-    ax.set(xlabel='time [s]', ylabel='estimate - truth [mm]',
-           title='Position error (world axes) with +-3 sigma')
-    ax.legend(loc='best', fontsize=8, ncol=3)
-
-    ax = axs[3, 0]
-    for i in range(3):
-        _band(ax, t, -s.pose_error[:, 3 + i], sig_p[:, 3 + i], np.degrees(1.0),
-              AXIS_COLORS[i], f'about {AXES[i]}')
-    ax.set(xlabel='time [s]', ylabel='rotation error [deg]',
-           title='Orientation error (log3(R_est R_true^T), world axes) with +-3 sigma')
-    ax.legend(loc='best', fontsize=8, ncol=3)
-
     sig_v = np.sqrt(np.maximum(np.diagonal(s.velocity_covariance, axis1=1, axis2=2), 0.0))
-    ax = axs[3, 1]
-    for i in range(3):
-        _band(ax, t, -s.velocity_error[:, i], sig_v[:, i], 1e3, AXIS_COLORS[i],
-              f'v{AXES[i]} error')
-    ax.set(xlabel='time [s]', ylabel='estimate - truth [mm/s]',
-           title='Velocity error (base frame) with +-3 sigma')
-    ax.legend(loc='best', fontsize=8, ncol=3)
+    _error_panel(axs[2, 1], t, -s.pose_error[:, :3], sig_p[:, :3], 1e3,
+                 [f'{a} error' for a in AXES], 'estimate - truth [mm]',
+                 'Position error (world axes) with +-3 sigma')
+    _error_panel(axs[3, 0], t, -s.pose_error[:, 3:6], sig_p[:, 3:6], np.degrees(1.0),
+                 [f'about {a}' for a in AXES], 'rotation error [deg]',
+                 'Orientation error (log3(R_est R_true^T), world axes) with +-3 sigma')
+    _error_panel(axs[3, 1], t, -s.velocity_error[:, :3], sig_v[:, :3], 1e3,
+                 [f'v{a} error' for a in AXES], 'estimate - truth [mm/s]',
+                 'Velocity error (base frame) with +-3 sigma')
 
     ax = axs[4, 0]
     rows = []
