@@ -10,6 +10,7 @@ PACKAGE = 'humanoid_estimator'
 CORE = [
     'numpy==2.4.6',
     'scipy==1.17.1',
+    'numba==0.68.1',
     'pin==4.1.0',
     'example-robot-data==6.0.0',
     'PyYAML==6.0.4',
@@ -43,7 +44,7 @@ setup(
     python_requires='>=3.11',
     install_requires=CORE,
     extras_require=EXTRAS,
-    zip_safe=True,
+    zip_safe=False,   # numba caches compiled kernels beside the sources
     maintainer='humanoid_estimator maintainers',
     maintainer_email='maintainers@humanoid-estimator.dev',
     description='Floating-base state estimation for humanoid robots (EKFs on Pinocchio, ROS 2).',
