@@ -8,6 +8,13 @@ so ``core.convert`` and ``replay.groundtruth`` consume them unchanged. Anything 
 big-endian payload, a short buffer) raises :class:`CdrError`; the caller falls back to rosbags.
 Tests cross-check every decoder and the Odometry encoder against rosbags.
 
+Bulk decoding: within one topic of a bag the messages usually share their byte length and
+everything but the stamp and the numbers (frame_id, joint names, array lengths). A
+:class:`Layout`, taken from one message, says where those repeated bytes and the float64 fields
+are; :func:`matching` finds the messages of a batch that have that layout, and
+:func:`gather_f8` / :func:`gather_stamps` read their fields for all of them with a few numpy
+calls. Messages that differ in any repeated byte are left to the per-message decoders.
+
 CDR (XCDR1) as ROS 2 writes it: a 4-byte encapsulation header (``00 01 00 00`` for little
 endian), then the fields, each aligned to its size relative to the end of that header; strings
 are a uint32 length (including the NUL) and the bytes; sequences a uint32 count, then elements.
@@ -16,7 +23,7 @@ are a uint32 length (including the NUL) and the bytes; sequences a uint32 count,
 from __future__ import annotations
 
 import struct
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -279,6 +286,161 @@ class JointStateDecoder:
         return JointStateMsg(header, names, position, velocity, effort)
 
 
+class Layout(NamedTuple):
+    """Where the fields lie in payloads that repeat one message's layout.
+
+    Attributes:
+        size: Payload length [bytes].
+        fixed: (offset, bytes) ranges every message of the layout repeats exactly
+            (encapsulation, frame_id, names, array lengths, padding).
+        values: Offset of the block of float64 fields.
+        count: Number of float64 words in that block (array-length words between arrays
+            included; they are also in ``fixed``).
+        frame: header.frame_id as bytes.
+        names: JointState names (empty for other types).
+        arrays: JointState: word offsets of position, velocity and effort in the block, and
+            the effort count (0 or the name count); empty for other types.
+
+    """
+
+    size: int
+    fixed: tuple[tuple[int, bytes], ...]
+    values: int
+    count: int
+    frame: bytes
+    names: tuple[str, ...] = ()
+    arrays: tuple[int, ...] = ()
+
+
+def _fixed_layout(buf: bytes, values: int, count: int, frame: bytes) -> Layout | None:
+    if len(buf) != values + 8 * count:
+        return None
+    return Layout(len(buf), ((0, bytes(buf[0:4])), (12, bytes(buf[12:values]))), values, count,
+                  frame)
+
+
+def imu_layout(buf: bytes) -> Layout | None:
+    """Return the layout of a sensor_msgs/Imu payload (37 float64 after the header), or None."""
+    try:
+        _, _, frame, off = header_fields(buf)
+    except CdrError:
+        return None
+    return _fixed_layout(buf, _align(off, 8), 37, frame)
+
+
+def wrench_layout(buf: bytes) -> Layout | None:
+    """Return the layout of a geometry_msgs/WrenchStamped payload (6 float64), or None."""
+    try:
+        _, _, frame, off = header_fields(buf)
+    except CdrError:
+        return None
+    return _fixed_layout(buf, _align(off, 8), 6, frame)
+
+
+def odometry_layout(buf: bytes) -> Layout | None:
+    """Return the layout of a nav_msgs/Odometry payload (85 float64 after both ids), or None."""
+    try:
+        _, _, frame, off = header_fields(buf)
+        _, off = _string(buf, off)
+    except (CdrError, struct.error):
+        return None
+    return _fixed_layout(buf, _align(off, 8), 85, frame)
+
+
+def joint_state_layout(buf: bytes) -> Layout | None:
+    """Return the layout of a sensor_msgs/JointState payload, or None.
+
+    None also when position or velocity does not have one value per name, or effort is
+    neither empty nor one per name (the per-message path decides about those).
+    """
+    try:
+        _, _, frame, off = header_fields(buf)
+        names, off = JointStateDecoder()._names_at(buf, off)
+        n = len(names)
+        bounds = []
+        for _ in range(3):
+            off = _align(off, 4)
+            (count,) = _U32.unpack_from(buf, off)
+            off += 4
+            if count:
+                off = _align(off, 8)
+            bounds.append((off, count))
+            off += 8 * count
+    except (CdrError, struct.error):
+        return None
+    (p0, np_), (v0, nv), (e0, ne) = bounds
+    if n == 0 or np_ != n or nv != n or ne not in (0, n) or off != len(buf):
+        return None
+    pos_end, vel_end = p0 + 8 * n, v0 + 8 * n
+    end = e0 + 8 * ne if ne else vel_end
+    fixed = ((0, bytes(buf[0:4])), (12, bytes(buf[12:p0])), (pos_end, bytes(buf[pos_end:v0])),
+             (vel_end, bytes(buf[vel_end:e0 if ne else len(buf)])))
+    return Layout(len(buf), fixed, p0, (end - p0) // 8, frame, names,
+                  (0, (v0 - p0) // 8, (e0 - p0) // 8, ne))
+
+
+def matching(buf: bytes, arr: np.ndarray, start: np.ndarray, size: np.ndarray,
+             layout: Layout) -> np.ndarray:
+    """Return which payloads repeat ``layout`` byte for byte outside the stamp and the values.
+
+    Args:
+        buf: The batch's bytes.
+        arr: ``buf`` as a uint8 array.
+        start: Payload offsets in ``buf`` (n,).
+        size: Payload lengths (n,).
+        layout: The layout to match.
+
+    Returns:
+        (n,) bool.
+
+    """
+    ok = size == layout.size
+    for off, ref in layout.fixed:
+        if not ref:
+            continue
+        if len(ref) <= 64:
+            cols = arr[start[:, None] + (off + np.arange(len(ref)))]
+            ok &= (cols == np.frombuffer(ref, np.uint8)).all(axis=1)
+        else:       # a name list: compare slices, no large index arrays
+            end = off + len(ref)
+            ok &= np.fromiter((buf[s + off:s + end] == ref for s in start.tolist()), bool,
+                              start.size)
+    return ok
+
+
+def gather_f8(arr: np.ndarray, at: np.ndarray, count: int) -> np.ndarray:
+    """Return ``count`` little-endian float64 read at each offset ``at`` of a uint8 array.
+
+    Returns:
+        (n, count) float64, a new C-contiguous array.
+
+    """
+    out = np.empty((at.size, count))
+    if not at.size:
+        return out
+    residue = at % 8
+    words = np.arange(count)
+    for r in np.unique(residue).tolist():
+        view = np.frombuffer(arr, '<f8', (arr.size - r) // 8, r)
+        if residue.size and (residue == r).all():
+            return view[((at - r) // 8)[:, None] + words]
+        sel = residue == r
+        out[sel] = view[((at[sel] - r) // 8)[:, None] + words]
+    return out
+
+
+def gather_stamps(arr: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Return header.stamp in seconds (sec + nanosec * 1e-9, as per message) of payloads (n,)."""
+    at = start + 4
+    words = np.empty((at.size, 2), dtype=np.uint32)
+    residue = at % 4
+    for r in np.unique(residue).tolist():
+        view = np.frombuffer(arr, '<u4', (arr.size - r) // 4, r)
+        sel = residue == r
+        words[sel] = view[((at[sel] - r) // 4)[:, None] + np.arange(2)]
+    return words[:, 0].view(np.int32) + words[:, 1] * 1e-9
+
+
 class OdometryEncoder:
     """Serialise nav_msgs/Odometry with fixed frame ids into CDR bytes (little endian).
 
@@ -317,6 +479,33 @@ class OdometryEncoder:
         _TIME.pack_into(out, 4, sec, nanosec)
         out[self._offset:] = v.tobytes()
         return bytes(out)
+
+    def many(self, sec: np.ndarray, nanosec: np.ndarray, values: np.ndarray) -> list[bytes]:
+        """Return the CDR bytes of many messages.
+
+        Args:
+            sec: Stamp seconds (n,), within int32.
+            nanosec: Stamp nanoseconds (n,).
+            values: (n, 85) fields in message order: position, quaternion, pose covariance
+                (row-major), linear, angular, twist covariance.
+
+        """
+        n = sec.size
+        template = np.frombuffer(self._template, np.uint8)
+        out = np.empty((n, template.size), dtype=np.uint8)
+        out[:] = template
+        out[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
+        out[:, 8:12] = nanosec.astype('<u4').view(np.uint8).reshape(n, 4)
+        out[:, self._offset:] = np.ascontiguousarray(values, dtype='<f8').view(
+            np.uint8).reshape(n, 85 * 8)
+        return split_rows(out)
+
+
+def split_rows(rows: np.ndarray) -> list[bytes]:
+    """Return the rows of a 2-D uint8 array as one bytes object each."""
+    blob = rows.tobytes()
+    width = rows.shape[1]
+    return [blob[i:i + width] for i in range(0, len(blob), width)]
 
 
 def encode_bool(value: bool) -> bytes:

@@ -37,6 +37,7 @@ Ground truth (scoring only) is collected in the same pass: ``ground_truth.topic`
 from __future__ import annotations
 
 import gc
+import itertools
 import math
 import shutil
 import struct
@@ -56,7 +57,6 @@ from humanoid_estimator.core.convert import (
     JointStateConverter,
     WrenchConverter,
     imu_sample,
-    odometry_values,
     stamp_to_sec,
 )
 from humanoid_estimator.core.errors import (
@@ -86,6 +86,10 @@ EventSink = Callable[[str, str], None]
 
 # Topic roles in the read loop (inputs first, then the ground truth: role >= _TRUTH).
 _IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
+
+# Decode plain messages a batch at a time (``_Bulk``); False sends every message the
+# per-message way (the tests compare both).
+_BULK = True
 
 
 @dataclass
@@ -326,7 +330,12 @@ _NCHECK = 86   # columns that must be finite (t to twist covariance)
 
 
 class _EstimateLog:
-    """Copy estimates into one preallocated array (the estimator may reuse its own arrays)."""
+    """Copy estimates into one preallocated array (the estimator may reuse its own arrays).
+
+    Besides the values, it keeps what the output bag needs to write the estimates later as if
+    one by one: whether a row had biases, and the feet (in the estimate's order) of its
+    contact dict, stored once per change of that key tuple.
+    """
 
     def __init__(self, capacity: int, feet: tuple[str, ...]):
         self.n = 0
@@ -334,16 +343,24 @@ class _EstimateLog:
         self.cap = max(capacity, 16)
         self.rows = np.full((self.cap, _NCOLS), np.nan)
         self.contacts = np.zeros((self.cap, len(feet)), dtype=bool)
+        self.has_bias = np.zeros(self.cap, dtype=bool)
+        self.contact_keys: list[tuple[int, tuple[str, ...]]] = []   # (first row, feet)
+        self._keys: tuple[str, ...] | None = None
+
+    def _grow(self) -> None:
+        self.cap *= 2
+        rows = np.full((self.cap, _NCOLS), np.nan)
+        rows[:self.n] = self.rows[:self.n]
+        contacts = np.zeros((self.cap, len(self.feet)), dtype=bool)
+        contacts[:self.n] = self.contacts[:self.n]
+        has_bias = np.zeros(self.cap, dtype=bool)
+        has_bias[:self.n] = self.has_bias[:self.n]
+        self.rows, self.contacts, self.has_bias = rows, contacts, has_bias
 
     def append(self, s: BaseState) -> bool:
         """Copy one estimate; return False (and keep nothing) when it holds NaN/Inf."""
         if self.n == self.cap:
-            self.cap *= 2
-            rows = np.full((self.cap, _NCOLS), np.nan)
-            rows[:self.n] = self.rows[:self.n]
-            contacts = np.zeros((self.cap, len(self.feet)), dtype=bool)
-            contacts[:self.n] = self.contacts[:self.n]
-            self.rows, self.contacts = rows, contacts
+            self._grow()
         row = self.rows[self.n]
         row[0] = s.t
         row[1:4] = s.position
@@ -358,7 +375,12 @@ class _EstimateLog:
             row[86:89] = s.gyro_bias
         if s.accel_bias is not None:
             row[89:92] = s.accel_bias
+        self.has_bias[self.n] = s.gyro_bias is not None and s.accel_bias is not None
         contacts = s.contacts
+        keys = tuple(contacts)
+        if keys != self._keys:
+            self._keys = keys
+            self.contact_keys.append((self.n, keys))
         for k, foot in enumerate(self.feet):
             self.contacts[self.n, k] = contacts.get(foot, False)
         self.n += 1
@@ -378,52 +400,121 @@ class _EstimateLog:
             a['accel_bias'].copy() if has_bias else None)
 
 
+# Odometry values in message order, as columns of the estimate log.
+_ODOM_COLUMNS = np.r_[1:8, 14:50, 8:14, 50:86]
+
+
 class _OutputBag:
-    """Write estimates into an MCAP bag (topics in the module docstring)."""
+    """Write estimates into an MCAP bag (topics in the module docstring).
+
+    The estimates are taken from the log in blocks of :attr:`BLOCK` rows (and the rest at the
+    end) and serialised with numpy; the messages, their order and their log times are those
+    of writing each estimate as it came (odometry, then the contact changes in the estimate's
+    foot order, then the bias when due).
+    """
+
+    BLOCK = 4096
 
     def __init__(self, path: Path, config: Config, robot: RobotModel):
         self.writer = bags.BagWriter(path)
         self.writer.__enter__()
-        T = self.writer.msg
-        self.Imu = T(bags.IMU)
-        self.Header = T('std_msgs/msg/Header')
-        self.Time = T('builtin_interfaces/msg/Time')
-        self.Quaternion = T('geometry_msgs/msg/Quaternion')
-        self.Vector3 = T('geometry_msgs/msg/Vector3')
         self.encode = cdr.OdometryEncoder(config['output.frame_id'], robot.base_frame)
-        self.topic = config['output.topic']
-        self.imu_frame = robot.imu_frame
+        self.topics = [(config['output.topic'], bags.ODOMETRY), (BIAS_TOPIC, bags.IMU)] + [
+            (CONTACT_TOPIC.format(foot=foot), bags.BOOL) for foot in FEET]
         self.contact: dict[str, bool] = {}
         self.last_bias_t = -math.inf
-        self.no_orientation = np.zeros(9)
-        self.no_orientation[0] = -1.0
-        self.zeros9 = np.zeros(9)
+        self.written = 0
+        T = self.writer.msg
+        V3 = T('geometry_msgs/msg/Vector3')
+        no_orientation = np.zeros(9)
+        no_orientation[0] = -1.0
+        zero = V3(x=0.0, y=0.0, z=0.0)
+        template = self.writer._store.serialize_cdr(T(bags.IMU)(
+            header=T('std_msgs/msg/Header')(stamp=T('builtin_interfaces/msg/Time')(
+                sec=0, nanosec=0), frame_id=robot.imu_frame),
+            orientation=T('geometry_msgs/msg/Quaternion')(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=no_orientation, angular_velocity=zero,
+            angular_velocity_covariance=np.zeros(9), linear_acceleration=zero,
+            linear_acceleration_covariance=np.zeros(9)), bags.IMU)
+        layout = cdr.imu_layout(template)
+        assert layout is not None
+        self.bias_template = np.frombuffer(template, np.uint8)
+        self.bias_at = layout.values
 
-    def write(self, s: BaseState) -> None:
-        v = odometry_values(s)
-        log_time = v.sec * 1_000_000_000 + v.nanosec
-        w = self.writer
-        w.write_cdr(self.topic, bags.ODOMETRY, self.encode(*v), log_time)
-        for foot, state in s.contacts.items():
-            state = bool(state)
-            if self.contact.get(foot) != state:
-                self.contact[foot] = state
-                w.write_cdr(CONTACT_TOPIC.format(foot=foot), bags.BOOL,
-                            cdr.encode_bool(state), log_time)
-        if s.gyro_bias is not None and s.accel_bias is not None and (
-                s.t - self.last_bias_t >= BIAS_PERIOD - 1e-9):
-            self.last_bias_t = s.t
-            g, a = s.gyro_bias, s.accel_bias
-            V3 = self.Vector3
-            w.write(BIAS_TOPIC, bags.IMU, self.Imu(
-                header=self.Header(stamp=self.Time(sec=v.sec, nanosec=v.nanosec),
-                                   frame_id=self.imu_frame),
-                orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
-                orientation_covariance=self.no_orientation,
-                angular_velocity=V3(x=float(g[0]), y=float(g[1]), z=float(g[2])),
-                angular_velocity_covariance=self.zeros9,
-                linear_acceleration=V3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
-                linear_acceleration_covariance=self.zeros9), log_time)
+    def flush(self, log: _EstimateLog, final: bool = False) -> None:
+        """Write the logged estimates not written yet (a whole block of them unless final)."""
+        n0, n1 = self.written, log.n
+        if n1 == n0 or (n1 - n0 < self.BLOCK and not final):
+            return
+        self.written = n1
+        rows = log.rows[n0:n1]
+        m = n1 - n0
+        ns = np.rint(rows[:, 0] * 1e9).astype(np.int64)
+        sec, nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        if sec.min() < -2**31 or sec.max() >= 2**31:
+            raise BagError(f'estimate stamp {rows[0, 0]} s does not fit a ROS time')
+        odom = self.encode.many(sec, nanosec, rows[:, _ODOM_COLUMNS])
+        # Events: (row, rank within the row, topic, payload); rank 0 odometry, 1 + k the k-th
+        # foot of the estimate's contact dict, 9 the bias.
+        ev_row = [np.arange(m)]
+        ev_rank = [np.zeros(m, dtype=np.int64)]
+        ev_topic = [np.zeros(m, dtype=np.int64)]
+        payloads: list[Any] = [odom]
+        starts = [r for r, _ in log.contact_keys]
+        for k, foot in enumerate(FEET):
+            present = np.zeros(m, dtype=bool)
+            rank = np.zeros(m, dtype=np.int64)
+            for j, (first, keys) in enumerate(log.contact_keys):
+                last = starts[j + 1] if j + 1 < len(starts) else n1
+                lo, hi = max(first, n0) - n0, min(last, n1) - n0
+                if hi > lo and foot in keys:
+                    present[lo:hi] = True
+                    rank[lo:hi] = 1 + keys.index(foot)
+            idx = np.flatnonzero(present)
+            if not idx.size:
+                continue
+            state = log.contacts[n0:n1, k][idx]
+            prev = np.empty(idx.size, dtype=np.int8)
+            prev[0] = -1 if foot not in self.contact else int(self.contact[foot])
+            prev[1:] = state[:-1]
+            changed = idx[state.astype(np.int8) != prev]
+            self.contact[foot] = bool(state[-1])
+            ev_row.append(changed)
+            ev_rank.append(rank[changed])
+            ev_topic.append(np.full(changed.size, 2 + k, dtype=np.int64))
+            payloads.append([cdr.encode_bool(bool(v)) for v in log.contacts[n0:n1, k][changed]])
+        due = []
+        last = self.last_bias_t
+        t = rows[:, 0].tolist()
+        for i in np.flatnonzero(log.has_bias[n0:n1]).tolist():
+            if t[i] - last >= BIAS_PERIOD - 1e-9:
+                last = t[i]
+                due.append(i)
+        self.last_bias_t = last
+        if due:
+            b = np.asarray(due)
+            ev_row.append(b)
+            ev_rank.append(np.full(b.size, 9, dtype=np.int64))
+            ev_topic.append(np.ones(b.size, dtype=np.int64))
+            payloads.append(self._bias(sec[b], nanosec[b], rows[b]))
+        row, rank, topic = (np.concatenate(x) for x in (ev_row, ev_rank, ev_topic))
+        flat = [p for group in payloads for p in group]
+        order = np.lexsort((rank, row))
+        self.writer.write_cdr_many(self.topics, topic[order].tolist(),
+                                   [flat[i] for i in order.tolist()], ns[row[order]].tolist())
+
+    def _bias(self, sec: np.ndarray, nanosec: np.ndarray, rows: np.ndarray) -> list[bytes]:
+        n = sec.size
+        out = np.empty((n, self.bias_template.size), dtype=np.uint8)
+        out[:] = self.bias_template
+        out[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
+        out[:, 8:12] = nanosec.astype('<u4').view(np.uint8).reshape(n, 4)
+        at = self.bias_at
+        out[:, at + 13 * 8:at + 16 * 8] = np.ascontiguousarray(
+            rows[:, 86:89], dtype='<f8').view(np.uint8)
+        out[:, at + 25 * 8:at + 28 * 8] = np.ascontiguousarray(
+            rows[:, 89:92], dtype='<f8').view(np.uint8)
+        return cdr.split_rows(out)
 
     def close(self) -> None:
         self.writer.__exit__(None, None, None)
@@ -716,7 +807,7 @@ class _FastInputs:
 
 
 class _Sink:
-    """Keep the estimates and write them to the output bag; drop (and count) non-finite ones."""
+    """Keep the estimates (and write them to the output bag); drop (and count) non-finite ones."""
 
     def __init__(self, log: _EstimateLog, output: _OutputBag | None):
         self.log = log
@@ -724,12 +815,146 @@ class _Sink:
         self.non_finite = 0
 
     def __call__(self, states: list[BaseState]) -> None:
+        log = self.log
         for s in states:
-            if self.log.append(s):
-                if self.output is not None:
-                    self.output.write(s)
-            else:
+            if not log.append(s):
                 self.non_finite += 1
+        output = self.output
+        if output is not None and log.n - output.written >= output.BLOCK:
+            output.flush(log)
+
+
+class _TruthRows(TruthRecorder):
+    """A TruthRecorder that also takes the rows of many messages at once."""
+
+    def add_odometry_rows(self, rows: list[Any]) -> None:
+        """Record rows (t, position 3, orientation xyzw 4, linear 3, angular 3)."""
+        self._odom.extend(rows)
+
+    def add_contact_rows(self, foot: str, rows: list[Any]) -> None:
+        """Record rows (log time [s], in contact) of one foot."""
+        self._contacts.setdefault(foot, []).extend(rows)
+
+    def add_bias_rows(self, rows: list[Any]) -> None:
+        """Record rows (t, gyro bias 3, accel bias 3)."""
+        self._bias.extend(rows)
+
+
+_NOTHING: tuple[np.ndarray, list[Any]] = (np.zeros(0, dtype=np.int64), [])
+
+
+class _Bulk:
+    """Decode and convert the plain messages of one topic in a batch at once.
+
+    The layout (``cdr.Layout``) is taken from the topic's first message in the batch; the
+    messages that repeat it byte for byte outside the stamp and the values, and whose values
+    pass the same checks as :class:`_FastInputs`, become the very samples (or ground-truth rows)
+    the per-message path would have made. The others are left to the per-message path, at
+    their place in the bag order.
+
+    Args:
+        fast: The per-message fast path (frames, limits, joint mapping).
+
+    """
+
+    def __init__(self, fast: _FastInputs):
+        self.fast = fast
+
+    def inputs(self, role: int, stream: str, buf: bytes, arr: np.ndarray, start: np.ndarray,
+               size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+        """Return (positions into ``start``, their samples) of the messages decoded in bulk."""
+        first = buf[int(start[0]):int(start[0] + size[0])]
+        if role == _IMU:
+            return self._imu(first, buf, arr, start, size)
+        if role == _JOINTS:
+            return self._joints(first, buf, arr, start, size)
+        return self._wrench(first, stream, buf, arr, start, size)
+
+    def _imu(self, first: bytes, buf: bytes, arr: np.ndarray, start: np.ndarray,
+             size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+        fast = self.fast
+        lay = cdr.imu_layout(first)
+        if lay is None or lay.frame not in fast.imu_frames:
+            return _NOTHING
+        idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
+        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
+        g, a = w[:, 13:16], w[:, 25:28]
+        # NaN and Inf fail these comparisons: those messages go the general way.
+        good = (np.abs(g) < fast.sat_gyro).all(axis=1) & (np.abs(a) < fast.sat_accel).all(axis=1)
+        if not good.all():
+            idx, g, a = idx[good], g[good], a[good]
+        t = cdr.gather_stamps(arr, start[idx])
+        return idx, list(map(ImuSample, t.tolist(), np.ascontiguousarray(g),
+                             np.ascontiguousarray(a)))
+
+    def _wrench(self, first: bytes, foot: str, buf: bytes, arr: np.ndarray, start: np.ndarray,
+                size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+        frames, max_force2 = self.fast.feet[foot]
+        lay = cdr.wrench_layout(first)
+        if lay is None or lay.frame not in frames:
+            return _NOTHING
+        idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
+        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
+        fx, fy, fz, tx, ty, tz = w.T
+        good = np.isfinite(fx + fy + fz + tx + ty + tz) & (fx * fx + fy * fy + fz * fz
+                                                          < max_force2)
+        if not good.all():
+            idx, w = idx[good], w[good]
+        t = cdr.gather_stamps(arr, start[idx])
+        return idx, list(map(WrenchSample, t.tolist(), itertools.repeat(foot),
+                             np.ascontiguousarray(w[:, :3]), np.ascontiguousarray(w[:, 3:])))
+
+    def _joints(self, first: bytes, buf: bytes, arr: np.ndarray, start: np.ndarray,
+                size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+        lay = cdr.joint_state_layout(first)
+        if lay is None:
+            return _NOTHING
+        try:
+            index = self.fast.joints.indices(lay.names)
+        except JointNameError:
+            return _NOTHING
+        idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
+        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
+        p0, v0, e0, ne = lay.arrays
+        q, v = w[:, p0 + index], w[:, v0 + index]
+        good = np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1)
+        tau = w[:, e0 + index] if ne else None
+        if tau is not None:
+            good &= np.isfinite(tau).all(axis=1)
+        if not good.all():
+            idx, q, v = idx[good], q[good], v[good]
+            tau = tau[good] if tau is not None else None
+        t = cdr.gather_stamps(arr, start[idx]).tolist()
+        taus = itertools.repeat(None) if tau is None else tau
+        return idx, list(map(JointSample, t, q, v, taus))
+
+    def truth(self, role: int, buf: bytes, arr: np.ndarray, start: np.ndarray,
+              size: np.ndarray, log_time: np.ndarray) -> list[Any]:
+        """Return the ground-truth row of each message, None where it needs the general path.
+
+        Rows: odometry (t, position 3, orientation 4, linear 3, angular 3); contact (log time
+        [s], state); bias (t, gyro 3, accel 3).
+        """
+        rows: list[Any] = [None] * start.size
+        if role == _CONTACT:
+            idx = np.flatnonzero((size == 5) & (arr[start] == 0) & (arr[start + 1] == 1))
+            values = (arr[start[idx] + 4] != 0).tolist()
+            for i, t, v in zip(idx.tolist(), (log_time[idx] * 1e-9).tolist(), values,
+                                 strict=True):
+                rows[i] = (t, v)
+            return rows
+        first = buf[int(start[0]):int(start[0] + size[0])]
+        lay = cdr.odometry_layout(first) if role == _TRUTH else cdr.imu_layout(first)
+        if lay is None:
+            return rows
+        idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
+        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
+        t = cdr.gather_stamps(arr, start[idx])[:, None]
+        cols = np.hstack((t, w[:, 0:7], w[:, 43:49]) if role == _TRUTH else
+                         (t, w[:, 13:16], w[:, 25:28]))
+        for i, row in zip(idx.tolist(), cols.tolist(), strict=True):
+            rows[i] = row
+        return rows
 
 
 def _roles(config: Config, summary: BagSummary, feet: dict[str, str]
@@ -809,7 +1034,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     pipeline = Pipeline(timed, config, streams=streams, on_event=emit)
     roles = _roles(config, summary, feet)
     convert = _Converter(bag, config, robot, pipeline, emit)
-    truth_rec = TruthRecorder()
+    truth_rec = _TruthRows()
     gaps = _Gaps(streams, float(config['time.stream_timeout']), emit)
     log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET)
     output = _OutputBag(Path(out_bag), config, robot) if out_bag is not None else None
@@ -823,6 +1048,9 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     fast = _FastInputs(convert)
     fast_paths: dict[int, Callable[[Any, str], Any]] = {
         _IMU: fast.imu, _JOINTS: fast.joint_state, _WRENCH: fast.wrench}
+    bulk = _Bulk(fast)
+    topics = list(roles)
+    topic_roles = [roles[t] for t in topics]
     t_decode = t_convert = t_estimate = t_write = 0.0
     count = 0
     setup_s = clock() - wall0
@@ -832,46 +1060,99 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     # (A caller that froze objects itself keeps them frozen.)
     thaw = gc.get_freeze_count() == 0
     gc.freeze()
+    push = pipeline.push
+    see = gaps.see
     try:
-        for topic, msgtype, log_time, data in bags.read_messages(bag, roles, raw=roles):
-            count += 1
-            role, stream = roles[topic]
+        for batch in bags.read_batches(bag, topics):
             c0 = clock()
-            # Clean input payloads are decoded and converted in one step (time counted as
-            # decoding); anything else, and the ground truth, goes the general way.
-            sample = fast_paths[role](data, stream) if role < _TRUTH else None
-            if sample is not None:
-                c2 = clock()
-                t_decode += c2 - c0
-            else:
-                try:
-                    msg = decoders[role](data)
-                except cdr.CdrError:
-                    msg = _slow_decode(bag, topic, msgtype, role, data)
-                c1 = clock()
-                t_decode += c1 - c0
-                if role >= _TRUTH:
-                    if role == _TRUTH:
-                        truth_rec.add_odometry_values(*msg)
-                    elif role == _CONTACT:
-                        truth_rec.add_contact(stream, log_time, msg)
-                    else:
-                        truth_rec.add_bias(msg)
-                    t_convert += clock() - c1
+            buf = batch.buf
+            arr = np.frombuffer(buf, np.uint8)
+            n = batch.topic.size
+            which = batch.topic
+            samples: list[Any] = [None] * n
+            visit = np.zeros(n, dtype=bool)
+            truth_rows: dict[int, tuple[list[Any], dict[int, int]]] = {}
+            for k, (role, _) in enumerate(topic_roles):
+                pos = np.flatnonzero(which == k)
+                if not pos.size:
                     continue
-                sample = convert(topic, stream, msg, log_time)
-                c2 = clock()
-                t_convert += c2 - c1
+                start, size = batch.start[pos], batch.size[pos]
+                if role < _TRUTH:
+                    visit[pos] = True
+                    if _BULK:
+                        got, objs = bulk.inputs(role, topic_roles[k][1], buf, arr, start, size)
+                        for i, obj in zip(pos[got].tolist(), objs, strict=True):
+                            samples[i] = obj
+                    continue
+                rows = (bulk.truth(role, buf, arr, start, size, batch.log_time[pos]) if _BULK
+                        else [None] * pos.size)
+                slow = [j for j, row in enumerate(rows) if row is None]
+                visit[pos[slow]] = True
+                truth_rows[k] = (rows, dict(zip(pos[slow].tolist(), slow, strict=True)))
+            c1 = clock()
+            t_decode += c1 - c0
+            t_side = 0.0      # general-path decoding, conversion and writing in this batch
+            sample = None
+            whichs = which.tolist()
+            for i in np.flatnonzero(visit).tolist():
+                sample = samples[i]
+                k = whichs[i]
+                role, stream = topic_roles[k]
                 if sample is None:
-                    continue
-            gaps.see(stream, sample.t)
-            states = pipeline.push(sample)
-            c3 = clock()
-            t_estimate += c3 - c2
-            if states:
-                sink(states)
-                t_write += clock() - c3
-            if count & 511 == 0 or bar.t0 is None:
+                    d0 = clock()
+                    data = batch.payload(i)
+                    # The per-message path: fast decoding and conversion in one step, else the
+                    # general decoder (rosbags for anything unusual) and converter.
+                    sample = fast_paths[role](data, stream) if role < _TRUTH else None
+                    if sample is None:
+                        topic = topics[k]
+                        try:
+                            msg = decoders[role](data)
+                        except cdr.CdrError:
+                            msg = _slow_decode(bag, topic, summary.topics[topic][0], role,
+                                               data)
+                        d1 = clock()
+                        t_decode += d1 - d0
+                        if role >= _TRUTH:
+                            rows, local = truth_rows[k]
+                            rows[local[i]] = _truth_row(role, msg, int(batch.log_time[i]))
+                            d2 = clock()
+                            t_convert += d2 - d1
+                            t_side += d2 - d0
+                            continue
+                        sample = convert(topic, stream, msg, int(batch.log_time[i]))
+                        d2 = clock()
+                        t_convert += d2 - d1
+                        t_side += d2 - d0
+                        if sample is None:
+                            continue
+                    else:
+                        d1 = clock()
+                        t_decode += d1 - d0
+                        t_side += d1 - d0
+                see(stream, sample.t)
+                states = push(sample)
+                if states:
+                    w0 = clock()
+                    sink(states)
+                    w1 = clock()
+                    t_write += w1 - w0
+                    t_side += w1 - w0
+                if bar.t0 is None:
+                    bar.update(count, sample.t)
+            c2 = clock()
+            t_estimate += c2 - c1 - t_side
+            for k, (rows, _) in truth_rows.items():
+                role, foot = topic_roles[k]
+                if role == _TRUTH:
+                    truth_rec.add_odometry_rows(rows)
+                elif role == _CONTACT:
+                    truth_rec.add_contact_rows(foot, rows)
+                else:
+                    truth_rec.add_bias_rows(rows)
+            t_convert += clock() - c2
+            count += n
+            if sample is not None:
                 bar.update(count, sample.t)
         c0 = clock()
         states = pipeline.flush()
@@ -894,6 +1175,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     bar.clear()
     if output is not None:
         c0 = clock()
+        output.flush(log, final=True)
         output.close()
         t_write += clock() - c0
     loop_s = clock() - loop0
@@ -934,6 +1216,17 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         longest_gap=gaps.longest, gaps=gaps.gaps, warnings=events, streams=streams,
         out_bag=Path(out_bag) if out_bag is not None else None,
         non_finite_estimates=sink.non_finite)
+
+
+def _truth_row(role: int, msg: Any, log_time: int) -> Any:
+    """Return the ground-truth row (as ``_Bulk.truth`` makes) of a message decoded singly."""
+    if role == _TRUTH:
+        t, values = msg
+        return [t, *values[0:7], *values[43:49]]
+    if role == _CONTACT:
+        return (log_time * 1e-9, bool(msg))
+    g, a = msg.angular_velocity, msg.linear_acceleration
+    return (stamp_to_sec(msg.header.stamp), g.x, g.y, g.z, a.x, a.y, a.z)
 
 
 def _slow_decode(bag: Path, topic: str, msgtype: str, role: int, data: Any) -> Any:
