@@ -408,21 +408,25 @@ def matching(buf: bytes, arr: np.ndarray, start: np.ndarray, size: np.ndarray,
     return ok
 
 
-def gather_f8(arr: np.ndarray, at: np.ndarray, count: int) -> np.ndarray:
-    """Return ``count`` little-endian float64 read at each offset ``at`` of a uint8 array.
+def gather_f8(arr: np.ndarray, at: np.ndarray, words: np.ndarray) -> np.ndarray:
+    """Return little-endian float64 words of payloads in a uint8 array.
+
+    Args:
+        arr: The batch's bytes as uint8.
+        at: Per payload, the offset of its word 0 (n,).
+        words: Word indices to read, the same for every payload (m,).
 
     Returns:
-        (n, count) float64, a new C-contiguous array.
+        (n, m) float64, a new C-contiguous array: column j is word ``words[j]``.
 
     """
-    out = np.empty((at.size, count))
+    out = np.empty((at.size, words.size))
     if not at.size:
         return out
     residue = at % 8
-    words = np.arange(count)
     for r in np.unique(residue).tolist():
         view = np.frombuffer(arr, '<f8', (arr.size - r) // 8, r)
-        if residue.size and (residue == r).all():
+        if r == residue[0] and (residue == r).all():
             return view[((at - r) // 8)[:, None] + words]
         sel = residue == r
         out[sel] = view[((at[sel] - r) // 8)[:, None] + words]

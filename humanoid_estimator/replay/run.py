@@ -36,17 +36,21 @@ Ground truth (scoring only) is collected in the same pass: ``ground_truth.topic`
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import gc
-import itertools
 import math
+import multiprocessing
+import os
+import pickle
 import shutil
 import struct
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from rosbags.rosbag2 import Reader
@@ -90,6 +94,9 @@ _IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
 # Decode plain messages a batch at a time (``_Bulk``); False sends every message the
 # per-message way (the tests compare both).
 _BULK = True
+# Bags with at least this many messages are read by a reader process when a core is spare
+# (for small ones, forking costs more than it saves).
+_READER_PROCESS_MESSAGES = 20_000
 
 
 @dataclass
@@ -174,11 +181,17 @@ class Timing:
             joint and wrench updates applied at that tick, and building the estimate (ticks
             spent initialising, which only accumulate samples, are left out).
         wall_s: Wall time of the whole replay, bag I/O and output included [s].
-        cpu_s: CPU time of the process over the replay [s] (less sensitive than wall time to
-            other processes sharing the machine).
+        cpu_s: CPU time over the replay [s], of this process and of the reader process when
+            there is one (less sensitive than wall time to other processes sharing the
+            machine).
         bag_duration_s: Log-time span of the bag [s].
-        stages: Wall time per stage [s]: read (bag I/O), decode (CDR), convert, estimate
-            (pipeline and estimator), write (output bag), setup (model, estimator).
+        stages: Wall time per stage of this (main) thread [s], summing to ``wall_s``: setup
+            (model, estimator), read (bag I/O; with a reader process, waiting for it and
+            receiving its batches), decode (CDR, including the bulk decoding of plain messages
+            when done here), convert (messages to samples), estimate (pipeline and
+            estimator), write (estimate log and output bag), score.
+        reader: With a reader process: its CPU time, and its wall time reading and decoding
+            [s] ('cpu_s', 'read_s', 'decode_s'), overlapped with the stages; else None.
 
     """
 
@@ -187,6 +200,7 @@ class Timing:
     cpu_s: float
     bag_duration_s: float
     stages: dict[str, float]
+    reader: dict[str, float] | None = None
 
     def summary(self) -> dict[str, object]:
         """Return median / p99 / max tick time [us] and the speed relative to real time."""
@@ -203,7 +217,8 @@ class Timing:
                                     if self.wall_s > 0 else None),
                 'realtime_factor_cpu': (self.bag_duration_s / self.cpu_s
                                         if self.cpu_s > 0 else None),
-                'stages_s': dict(self.stages)}
+                'stages_s': dict(self.stages),
+                'reader_process_s': dict(self.reader) if self.reader else None}
 
 
 @dataclass
@@ -840,17 +855,28 @@ class _TruthRows(TruthRecorder):
         self._bias.extend(rows)
 
 
-_NOTHING: tuple[np.ndarray, list[Any]] = (np.zeros(0, dtype=np.int64), [])
+_NONE: tuple[np.ndarray, tuple[np.ndarray, ...]] = (np.zeros(0, dtype=np.int64), ())
+# float64 words after the header: Imu angular_velocity, linear_acceleration (both, for the
+# ground-truth bias); WrenchStamped force and torque; Odometry pose and twist (no covariance).
+_WORDS = np.arange(6)
+_IMU_GYRO, _IMU_ACCEL = np.arange(13, 16), np.arange(25, 28)
+_IMU_RATES_WORDS = np.r_[13:16, 25:28]
+_ODOM_TRUTH = np.r_[0:7, 43:49]
+
+
+def _samples(kind: Any, *columns: Any) -> list[Any]:
+    """Return ``kind`` NamedTuples made of the columns' items (array rows are views)."""
+    return list(map(functools.partial(tuple.__new__, kind), zip(*columns, strict=True)))
 
 
 class _Bulk:
-    """Decode and convert the plain messages of one topic in a batch at once.
+    """Decode the plain messages of one topic in a batch at once, into sample columns.
 
     The layout (``cdr.Layout``) is taken from the topic's first message in the batch; the
     messages that repeat it byte for byte outside the stamp and the values, and whose values
-    pass the same checks as :class:`_FastInputs`, become the very samples (or ground-truth rows)
-    the per-message path would have made. The others are left to the per-message path, at
-    their place in the bag order.
+    pass the same checks as :class:`_FastInputs`, give the very values (stamps, arrays) the
+    per-message path would have made. The others are left to the per-message path, at their
+    place in the bag order.
 
     Args:
         fast: The per-message fast path (frames, limits, joint mapping).
@@ -861,8 +887,12 @@ class _Bulk:
         self.fast = fast
 
     def inputs(self, role: int, stream: str, buf: bytes, arr: np.ndarray, start: np.ndarray,
-               size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
-        """Return (positions into ``start``, their samples) of the messages decoded in bulk."""
+               size: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Return (positions into ``start``, sample columns) of the messages decoded in bulk.
+
+        Columns: Imu (t, gyro, accel); WrenchStamped (t, force, torque); JointState (t, q, v,
+        tau or nothing when the messages carry no efforts).
+        """
         first = buf[int(start[0]):int(start[0] + size[0])]
         if role == _IMU:
             return self._imu(first, buf, arr, start, size)
@@ -871,90 +901,154 @@ class _Bulk:
         return self._wrench(first, stream, buf, arr, start, size)
 
     def _imu(self, first: bytes, buf: bytes, arr: np.ndarray, start: np.ndarray,
-             size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+             size: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         fast = self.fast
         lay = cdr.imu_layout(first)
         if lay is None or lay.frame not in fast.imu_frames:
-            return _NOTHING
+            return _NONE
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
-        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
-        g, a = w[:, 13:16], w[:, 25:28]
+        at = start[idx] + lay.values
+        g = cdr.gather_f8(arr, at, _IMU_GYRO)
+        a = cdr.gather_f8(arr, at, _IMU_ACCEL)
         # NaN and Inf fail these comparisons: those messages go the general way.
         good = (np.abs(g) < fast.sat_gyro).all(axis=1) & (np.abs(a) < fast.sat_accel).all(axis=1)
         if not good.all():
             idx, g, a = idx[good], g[good], a[good]
-        t = cdr.gather_stamps(arr, start[idx])
-        return idx, list(map(ImuSample, t.tolist(), np.ascontiguousarray(g),
-                             np.ascontiguousarray(a)))
+        return idx, (cdr.gather_stamps(arr, start[idx]), g, a)
 
     def _wrench(self, first: bytes, foot: str, buf: bytes, arr: np.ndarray, start: np.ndarray,
-                size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+                size: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         frames, max_force2 = self.fast.feet[foot]
         lay = cdr.wrench_layout(first)
         if lay is None or lay.frame not in frames:
-            return _NOTHING
+            return _NONE
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
-        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
-        fx, fy, fz, tx, ty, tz = w.T
-        good = np.isfinite(fx + fy + fz + tx + ty + tz) & (fx * fx + fy * fy + fz * fz
-                                                          < max_force2)
+        at = start[idx] + lay.values
+        f = cdr.gather_f8(arr, at, _WORDS[0:3])
+        tq = cdr.gather_f8(arr, at, _WORDS[3:6])
+        fx, fy, fz = f.T
+        # The fast path's own tests: a finite sum, the force below max_force.
+        good = np.isfinite(fx + fy + fz + tq[:, 0] + tq[:, 1] + tq[:, 2]) & (
+            fx * fx + fy * fy + fz * fz < max_force2)
         if not good.all():
-            idx, w = idx[good], w[good]
-        t = cdr.gather_stamps(arr, start[idx])
-        return idx, list(map(WrenchSample, t.tolist(), itertools.repeat(foot),
-                             np.ascontiguousarray(w[:, :3]), np.ascontiguousarray(w[:, 3:])))
+            idx, f, tq = idx[good], f[good], tq[good]
+        return idx, (cdr.gather_stamps(arr, start[idx]), f, tq)
 
     def _joints(self, first: bytes, buf: bytes, arr: np.ndarray, start: np.ndarray,
-                size: np.ndarray) -> tuple[np.ndarray, list[Any]]:
+                size: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         lay = cdr.joint_state_layout(first)
         if lay is None:
-            return _NOTHING
+            return _NONE
         try:
             index = self.fast.joints.indices(lay.names)
         except JointNameError:
-            return _NOTHING
+            return _NONE
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
-        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
+        at = start[idx] + lay.values
         p0, v0, e0, ne = lay.arrays
-        q, v = w[:, p0 + index], w[:, v0 + index]
+        q, v = cdr.gather_f8(arr, at, p0 + index), cdr.gather_f8(arr, at, v0 + index)
         good = np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1)
-        tau = w[:, e0 + index] if ne else None
+        tau = cdr.gather_f8(arr, at, e0 + index) if ne else None
         if tau is not None:
             good &= np.isfinite(tau).all(axis=1)
         if not good.all():
             idx, q, v = idx[good], q[good], v[good]
             tau = tau[good] if tau is not None else None
-        t = cdr.gather_stamps(arr, start[idx]).tolist()
-        taus = itertools.repeat(None) if tau is None else tau
-        return idx, list(map(JointSample, t, q, v, taus))
+        t = cdr.gather_stamps(arr, start[idx])
+        return idx, (t, q, v) if tau is None else (t, q, v, tau)
 
     def truth(self, role: int, buf: bytes, arr: np.ndarray, start: np.ndarray,
-              size: np.ndarray, log_time: np.ndarray) -> list[Any]:
-        """Return the ground-truth row of each message, None where it needs the general path.
+              size: np.ndarray, log_time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (positions into ``start``, rows) of the ground truth decoded in bulk.
 
         Rows: odometry (t, position 3, orientation 4, linear 3, angular 3); contact (log time
-        [s], state); bias (t, gyro 3, accel 3).
+        [s], state 0/1); bias (t, gyro 3, accel 3).
         """
-        rows: list[Any] = [None] * start.size
         if role == _CONTACT:
             idx = np.flatnonzero((size == 5) & (arr[start] == 0) & (arr[start + 1] == 1))
-            values = (arr[start[idx] + 4] != 0).tolist()
-            for i, t, v in zip(idx.tolist(), (log_time[idx] * 1e-9).tolist(), values,
-                                 strict=True):
-                rows[i] = (t, v)
-            return rows
+            return idx, np.stack((log_time[idx] * 1e-9, arr[start[idx] + 4] != 0), axis=1)
         first = buf[int(start[0]):int(start[0] + size[0])]
         lay = cdr.odometry_layout(first) if role == _TRUTH else cdr.imu_layout(first)
         if lay is None:
-            return rows
+            return _NONE[0], np.zeros((0, 1))
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
-        w = cdr.gather_f8(arr, start[idx] + lay.values, lay.count)
-        t = cdr.gather_stamps(arr, start[idx])[:, None]
-        cols = np.hstack((t, w[:, 0:7], w[:, 43:49]) if role == _TRUTH else
-                         (t, w[:, 13:16], w[:, 25:28]))
-        for i, row in zip(idx.tolist(), cols.tolist(), strict=True):
-            rows[i] = row
-        return rows
+        w = cdr.gather_f8(arr, start[idx] + lay.values,
+                          _ODOM_TRUTH if role == _TRUTH else _IMU_RATES_WORDS)
+        return idx, np.hstack((cdr.gather_stamps(arr, start[idx])[:, None], w))
+
+
+class _Decoded(NamedTuple):
+    """A batch of the bag, decoded as far as it goes in bulk (see :func:`_decode`).
+
+    Attributes:
+        which: Topic index (into the replay's topic list) of each message (n,).
+        log_time: Log time of each message [ns] (n,).
+        visit: Positions the read loop visits, in bag order: every input message, and the
+            ground-truth messages that need the per-message path.
+        inputs: Per input topic with bulk-decoded messages: (topic index, positions, sample
+            columns of ``_Bulk.inputs``).
+        truth: Per ground-truth topic: (topic index, message count, positions of the rows
+            decoded in bulk within the topic, rows, position -> index within the topic of the
+            messages left to the per-message path).
+        payloads: Position -> serialised bytes of the visited messages not decoded in bulk.
+
+    """
+
+    which: np.ndarray
+    log_time: np.ndarray
+    visit: np.ndarray
+    inputs: list[tuple[int, np.ndarray, tuple[np.ndarray, ...]]]
+    truth: list[tuple[int, int, np.ndarray, np.ndarray, dict[int, int]]]
+    payloads: dict[int, bytes]
+
+
+def _decode(batch: bags.RawBatch, topic_roles: list[tuple[int, str]],
+            bulk: _Bulk | None) -> _Decoded:
+    """Decode a batch's plain messages in bulk; keep the bytes of the others (None: all)."""
+    buf = batch.buf
+    arr = np.frombuffer(buf, np.uint8)
+    n = batch.topic.size
+    which = batch.topic
+    visit = np.zeros(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    inputs, truth = [], []
+    for k, (role, stream) in enumerate(topic_roles):
+        pos = np.flatnonzero(which == k)
+        if not pos.size:
+            continue
+        start, size = batch.start[pos], batch.size[pos]
+        if role < _TRUTH:
+            visit[pos] = True
+            if bulk is not None:
+                got, columns = bulk.inputs(role, stream, buf, arr, start, size)
+                if got.size:
+                    inputs.append((k, pos[got], columns))
+                    done[pos[got]] = True
+            continue
+        if bulk is not None:
+            got, rows = bulk.truth(role, buf, arr, start, size, batch.log_time[pos])
+        else:
+            got, rows = _NONE[0], np.zeros((0, 1))
+        slow = np.ones(pos.size, dtype=bool)
+        slow[got] = False
+        local = np.flatnonzero(slow)
+        visit[pos[local]] = True
+        truth.append((k, int(pos.size), got, rows, dict(zip(pos[local].tolist(),
+                                                            local.tolist(), strict=True))))
+    payloads = {i: batch.payload(i) for i in np.flatnonzero(visit & ~done).tolist()}
+    return _Decoded(which, batch.log_time, np.flatnonzero(visit), inputs, truth, payloads)
+
+
+def _truth_rows(role: int, count: int, got: np.ndarray, rows: np.ndarray) -> list[Any]:
+    """Return the list of ground-truth rows of one topic in a batch (None: not decoded yet)."""
+    values = rows.tolist() if role != _CONTACT else list(zip(
+        rows[:, 0].tolist(), (rows[:, 1] != 0).tolist(), strict=True))
+    if got.size == count:
+        return values
+    out: list[Any] = [None] * count
+    for i, row in zip(got.tolist(), values, strict=True):
+        out[i] = row
+    return out
 
 
 def _roles(config: Config, summary: BagSummary, feet: dict[str, str]
@@ -980,7 +1074,7 @@ def _roles(config: Config, summary: BagSummary, feet: dict[str, str]
 def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = 'ins', *,
             robot: RobotModel | None = None, out_bag: str | Path | None = None,
             progress: bool = False, on_event: EventSink | None = None,
-            max_truth_gap: float = 0.1) -> ReplayResult:
+            max_truth_gap: float = 0.1, reader_process: bool | None = None) -> ReplayResult:
     """Replay a bag through an estimator and score it against the bag's ground truth.
 
     Args:
@@ -994,6 +1088,9 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         on_event: Called with (level, message) for warnings ('warn') and notes ('info') as they
             happen; they are also collected in ``ReplayResult.warnings``.
         max_truth_gap: Longest ground-truth interval interpolated across [s].
+        reader_process: Read and decode the bag in a second process, overlapped with the
+            estimation; None: when the bag is large (``_READER_PROCESS_MESSAGES``) and the
+            machine has a core to spare. The result is the same either way.
 
     Returns:
         The estimates, truth, metrics (None when the bag has no ground truth), counters,
@@ -1048,13 +1145,17 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     fast = _FastInputs(convert)
     fast_paths: dict[int, Callable[[Any, str], Any]] = {
         _IMU: fast.imu, _JOINTS: fast.joint_state, _WRENCH: fast.wrench}
-    bulk = _Bulk(fast)
     topics = list(roles)
     topic_roles = [roles[t] for t in topics]
+    bulk = _Bulk(fast) if _BULK else None
+    if reader_process is None:
+        reader_process = summary.messages >= _READER_PROCESS_MESSAGES and _spare_core()
     t_decode = t_convert = t_estimate = t_write = 0.0
     count = 0
     setup_s = clock() - wall0
     loop0 = clock()
+    source: _Reader | _LocalSource = (_Reader if reader_process else _LocalSource)(
+        bag, topics, topic_roles, bulk)
     # Everything alive now (model, config, bag index, modules) lasts the whole replay: keep it
     # out of the cyclic collector's scans, which otherwise cost ~30 % of a tick on average.
     # (A caller that froze objects itself keeps them frozen.)
@@ -1062,45 +1163,39 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     gc.freeze()
     push = pipeline.push
     see = gaps.see
+    kinds = {_IMU: ImuSample, _JOINTS: JointSample, _WRENCH: WrenchSample}
     try:
-        for batch in bags.read_batches(bag, topics):
+        for dec in source:
             c0 = clock()
-            buf = batch.buf
-            arr = np.frombuffer(buf, np.uint8)
-            n = batch.topic.size
-            which = batch.topic
+            n = dec.which.size
             samples: list[Any] = [None] * n
-            visit = np.zeros(n, dtype=bool)
-            truth_rows: dict[int, tuple[list[Any], dict[int, int]]] = {}
-            for k, (role, _) in enumerate(topic_roles):
-                pos = np.flatnonzero(which == k)
-                if not pos.size:
-                    continue
-                start, size = batch.start[pos], batch.size[pos]
-                if role < _TRUTH:
-                    visit[pos] = True
-                    if _BULK:
-                        got, objs = bulk.inputs(role, topic_roles[k][1], buf, arr, start, size)
-                        for i, obj in zip(pos[got].tolist(), objs, strict=True):
-                            samples[i] = obj
-                    continue
-                rows = (bulk.truth(role, buf, arr, start, size, batch.log_time[pos]) if _BULK
-                        else [None] * pos.size)
-                slow = [j for j, row in enumerate(rows) if row is None]
-                visit[pos[slow]] = True
-                truth_rows[k] = (rows, dict(zip(pos[slow].tolist(), slow, strict=True)))
+            for k, pos, columns in dec.inputs:
+                role, stream = topic_roles[k]
+                t = columns[0].tolist()
+                if role == _WRENCH:
+                    columns = (columns[1], columns[2])
+                    objs = _samples(WrenchSample, t, [stream] * len(t), *columns)
+                elif role == _JOINTS and len(columns) == 3:
+                    objs = _samples(JointSample, t, columns[1], columns[2], [None] * len(t))
+                else:
+                    objs = _samples(kinds[role], t, *columns[1:])
+                for i, obj in zip(pos.tolist(), objs, strict=True):
+                    samples[i] = obj
+            truth_rows = {k: (_truth_rows(topic_roles[k][0], m, got, rows), local)
+                          for k, m, got, rows, local in dec.truth}
             c1 = clock()
-            t_decode += c1 - c0
+            t_convert += c1 - c0
             t_side = 0.0      # general-path decoding, conversion and writing in this batch
             sample = None
-            whichs = which.tolist()
-            for i in np.flatnonzero(visit).tolist():
+            whichs = dec.which.tolist()
+            payloads = dec.payloads
+            for i in dec.visit.tolist():
                 sample = samples[i]
                 k = whichs[i]
                 role, stream = topic_roles[k]
                 if sample is None:
                     d0 = clock()
-                    data = batch.payload(i)
+                    data = payloads[i]
                     # The per-message path: fast decoding and conversion in one step, else the
                     # general decoder (rosbags for anything unusual) and converter.
                     sample = fast_paths[role](data, stream) if role < _TRUTH else None
@@ -1115,12 +1210,12 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                         t_decode += d1 - d0
                         if role >= _TRUTH:
                             rows, local = truth_rows[k]
-                            rows[local[i]] = _truth_row(role, msg, int(batch.log_time[i]))
+                            rows[local[i]] = _truth_row(role, msg, int(dec.log_time[i]))
                             d2 = clock()
                             t_convert += d2 - d1
                             t_side += d2 - d0
                             continue
-                        sample = convert(topic, stream, msg, int(batch.log_time[i]))
+                        sample = convert(topic, stream, msg, int(dec.log_time[i]))
                         d2 = clock()
                         t_convert += d2 - d1
                         t_side += d2 - d0
@@ -1170,9 +1265,11 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                 shutil.rmtree(output.writer.path, ignore_errors=True)
         raise
     finally:
+        source.close()
         if thaw:
             gc.unfreeze()
     bar.clear()
+    t_decode += source.decode_s
     if output is not None:
         c0 = clock()
         output.flush(log, final=True)
@@ -1208,14 +1305,124 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
               'decode': t_decode, 'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
               'score': wall - setup_s - loop_s}
     ticks = np.asarray(timed.ticks, dtype=float)[np.asarray(timed.emitted, dtype=bool)]
-    timing = Timing(ticks, wall, time.process_time() - cpu0,
-                    summary.duration_s, stages)
+    reader_stats = source.stats if isinstance(source, _Reader) else None
+    timing = Timing(ticks, wall, time.process_time() - cpu0 + (
+        reader_stats['cpu_s'] if reader_stats else 0.0), summary.duration_s, stages,
+        reader_stats)
     return ReplayResult(
         bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,
         pipeline=pipeline.stats, estimator_stats=inner.stats, timing=timing,
         longest_gap=gaps.longest, gaps=gaps.gaps, warnings=events, streams=streams,
         out_bag=Path(out_bag) if out_bag is not None else None,
         non_finite_estimates=sink.non_finite)
+
+
+class _LocalSource:
+    """Read and decode the bag batch by batch in this thread (see :class:`_Reader`)."""
+
+    def __init__(self, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
+                 bulk: _Bulk | None):
+        self._batches = bags.read_batches(bag, topics)
+        self.topic_roles = topic_roles
+        self.bulk = bulk
+        self.decode_s = 0.0       # [s] spent decoding (the rest of the wait is reading)
+
+    def __iter__(self) -> Iterator[_Decoded]:
+        clock = time.perf_counter
+        for batch in self._batches:
+            c0 = clock()
+            decoded = _decode(batch, self.topic_roles, self.bulk)
+            self.decode_s += clock() - c0
+            yield decoded
+
+    def close(self) -> None:
+        self._batches.close()
+
+
+class _Reader:
+    """Read and decode the bag in a forked process, a batch ahead of the replay.
+
+    Reading (zstd, record parsing) and bulk decoding then run on another core while this
+    process converts, estimates and writes. Batches arrive in bag order; an error of the reader
+    is raised here when the replay reaches the batch it stopped at, as if read in this process.
+    ``stats`` holds the reader's CPU, read and decode times once the bag is done.
+    """
+
+    def __init__(self, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
+                 bulk: _Bulk | None):
+        ctx = multiprocessing.get_context('fork')
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_reader_main, args=(child, bag, topics, topic_roles,
+                                                            bulk), daemon=True)
+        self._proc.start()
+        child.close()
+        self.bag = bag
+        self.decode_s = 0.0       # decoding in this process: none
+        self.stats: dict[str, float] | None = None
+
+    def __iter__(self) -> Iterator[_Decoded]:
+        while True:
+            try:
+                kind, value = self._conn.recv()
+            except EOFError as err:
+                raise BagError(f'bag {self.bag}: the reader process stopped unexpectedly '
+                               f'(exit code {self._proc.exitcode})') from err
+            if kind == 'batch':
+                yield value
+            elif kind == 'error':
+                raise value
+            else:
+                self.stats = value
+                return
+
+    def close(self) -> None:
+        self._conn.close()
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+
+
+def _reader_main(conn: Any, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
+                 bulk: _Bulk | None) -> None:
+    """Send ('batch', _Decoded)... then ('done', stats) or ('error', exception) on ``conn``."""
+    clock = time.perf_counter
+    cpu0 = time.process_time()
+    read_s = decode_s = 0.0
+    try:
+        batches = bags.read_batches(bag, topics)
+        while True:
+            c0 = clock()
+            batch = next(batches, None)
+            c1 = clock()
+            read_s += c1 - c0
+            if batch is None:
+                break
+            decoded = _decode(batch, topic_roles, bulk)
+            decode_s += clock() - c1
+            conn.send(('batch', decoded))
+        conn.send(('done', {'cpu_s': time.process_time() - cpu0, 'read_s': read_s,
+                            'decode_s': decode_s}))
+    except (BrokenPipeError, ConnectionResetError):
+        pass                    # the replay stopped reading (it failed or was interrupted)
+    except BaseException as err:
+        try:
+            pickle.dumps(err)
+        except Exception:
+            err = BagError(f'bag {bag}: {type(err).__name__}: {err}')
+        with contextlib.suppress(OSError):
+            conn.send(('error', err))
+    finally:
+        conn.close()
+
+
+def _spare_core() -> bool:
+    """Return True when a reader process can run beside this one (2+ cores, may fork)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:      # not Linux
+        cores = os.cpu_count() or 1
+    return (cores > 1 and 'fork' in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
 
 
 def _truth_row(role: int, msg: Any, log_time: int) -> Any:
