@@ -1,8 +1,9 @@
 """Inertial-kinematic error-state EKF (``--estimator ins``): strapdown IMU plus leg kinematics.
 
-ROS-free (numpy + Pinocchio). The filter navigates the IMU frame, where strapdown integration is
-exact whatever the joints do: on Talos the IMU sits on the torso, behind two torso joints and
-mounted upside down, so the base is reached through forward kinematics at output time.
+ROS-free (numpy, numba and Pinocchio). The filter navigates the IMU frame, where strapdown
+integration is exact whatever the joints do: on Talos the IMU sits on the torso, behind two
+torso joints and mounted upside down, so the base is reached through forward kinematics at
+output time.
 
 Nominal state: IMU orientation ``R`` (world-from-IMU), position ``p`` and velocity ``v`` in the
 world, gyro bias ``bg`` and accelerometer bias ``ba`` (IMU frame), and the world pose of each
@@ -13,25 +14,32 @@ foot in contact. Error state (27 entries, fixed layout)::
 
 (pose first: its covariance is one block; rotation and accel bias side by side: they share the
 velocity and position rows of the transition). A foot out of contact has zero rows and columns
-in P. Prediction integrates the IMU with ``pin.exp3`` (gravity along -z from the robot model).
+in P. Prediction integrates the IMU with exp3 (gravity along -z from the robot model).
 Each joint sample gives the pose of every stance sole relative to the IMU frame by Pinocchio
 forward kinematics (chain IMU <- torso <- base -> leg -> sole), whose covariance is the encoder
 noise mapped through the relative Jacobian plus ``contact.kinematics_noise``. A foot entering
 contact (``ContactDetector``) is added to the state from the current estimate and the
 kinematics, with its cross-covariance, optionally with a flat-ground prior on its tilt and
-height; a foot leaving it is marginalised out. Updates go through ``ekf.kalman_update`` (Joseph
-form, Cholesky, NIS gate).
+height; a foot leaving it is marginalised out. Updates are Joseph form with Cholesky solves and
+an NIS gate (the kinematic update in its kernel, the rare ground prior through
+``ekf.kalman_update``).
 
 The output base twist uses the gyro fused with the angular rate implied by the stance legs
 (a stance sole does not rotate, up to ``contact.angular_rate_noise``), which removes most of the
 gyro's white noise from the angular velocity and from the lever-arm term of the linear velocity.
 
-Speed (issue 7): at these sizes a tick is the sum of ~150 calls into numpy and Pinocchio, so the
-hot path keeps calls few and cheap: ``ndarray.dot`` rather than the ``@`` operator (several
-times its per-call cost on 3x3 and 3-vectors), the covariance propagated with the whole-state
-transition in two products, only the four frames used updated, preallocated work arrays and
-no ufunc ``out=`` on strided views. ``test/core/ins_reference.py`` keeps the straightforward
-version; ``test_ins_equivalence.py`` holds this one to it within 1e-9 on the walk.
+Speed (issue 7): the state is small, so run as numpy calls a tick was ~150 calls of
+interpreter overhead. The arithmetic now runs in four compiled kernels
+(:mod:`humanoid_estimator.core.ins_kernels`, numba): ``propagate`` (strapdown with exp3, the
+transition, P = F P F^T + Q without the feet's identity rows), ``kinematics`` (placements and
+relative sole Jacobians from the ``data.J`` and ``data.oMf`` that Pinocchio's
+``computeJointJacobians`` and ``updateFramePlacement`` fill, read through views taken once),
+``kinematic_update`` (residual with log3, H, the encoder noise through the sole Jacobians,
+Cholesky, NIS gate, Joseph form on the active block of P, the correction) and ``estimate``.
+State, covariance, kinematics and work arrays are allocated once and written in place; Python
+validates the inputs, follows the contacts and records the updates. Contact changes (a few per
+step) stay in numpy. ``test/core/ins_reference.py`` keeps the straightforward version;
+``test_ins_equivalence.py`` holds this one to it within 1e-9 on the walk.
 """
 
 from __future__ import annotations
@@ -41,131 +49,96 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from humanoid_estimator.core import ins_kernels as _k
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector
-from humanoid_estimator.core.ekf import kalman_update
+from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
     JointSample,
+    UpdateInfo,
     WrenchSample,
 )
 from humanoid_estimator.core.robot import FEET, RobotModel
 
-IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
-NCORE = 15
+IP, ITH, IBA, IV, IBG = _k.IP, _k.ITH, _k.IBA, _k.IV, _k.IBG
+NCORE = _k.NCORE
 FOOT_SLOT = {'left': 15, 'right': 21}
-NSTATE = 27
+NSTATE = _k.NSTATE
 
 _I3 = np.eye(3)
 _EZ = np.array([0.0, 0.0, 1.0])
 _skew = pin.skew
 _RATE_GATE = 21.1   # chi-square 99.99 % quantile, 3 dof
+_NDARRAY = np.ndarray
+_F64 = np.dtype(np.float64)
+_SHAPE3 = (3,)
 
 
 class Kinematics:
     """Leg and torso kinematics of one joint sample, relative to the IMU frame.
 
-    Jacobians are with respect to the joint positions; the relative sole Jacobians are formed
-    on demand (``foot_jacobian``) for the feet that need them.
+    Plain arrays filled by ``ins_kernels.kinematics`` (layouts in its module docstring); the
+    estimator keeps one and overwrites it with every joint sample.
 
     Attributes:
         t: Stamp of the joint sample [s].
-        v: Joint velocities [rad/s] (nj,).
-        iMb: IMU-from-base placement.
-        iMf: IMU-from-sole placement per foot.
-        Ji: 6 x nj local Jacobian of the IMU frame relative to the base.
-        Jf: 6 x nj local Jacobian of each sole relative to the base.
+        se3: IMU-from-base, IMU-from-left-sole, IMU-from-right-sole (3, 4, 3): rotation rows,
+            then the translation [m].
+        jac: IMU local Jacobian relative to the base (rows 0-5), relative sole Jacobians
+            (6-11 left, 12-17 right), joint velocities [rad/s] (row 18); (19, nj).
+        twist: Base-from-IMU twist transform and the IMU twist's joint-velocity noise (2, 6, 6).
+        rate: Per sole, the IMU rate it implies [rad/s] (unweighted) and its weight (2, 4).
 
     """
 
-    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_J', '_Jm', '_imu_rate', '_twist')
+    __slots__ = ('t', 'se3', 'jac', 'twist', 'rate')
 
-    def __init__(self, t: float, v: np.ndarray, iMb: pin.SE3, iMf: dict[str, pin.SE3],
-                 Ji: np.ndarray, Jf: dict[str, np.ndarray]):
-        self.t = t
-        self.v = v
-        self.iMb = iMb
-        self.iMf = iMf
-        self.Ji = Ji
-        self.Jf = Jf
-        # Relative sole Jacobians, stacked in FEET order (rows 0:6 left, 6:12 right).
-        self._J = np.empty((6 * len(FEET), Ji.shape[1]))
-        self._Jm: dict[str, np.ndarray] = {}
-        self._imu_rate: dict[tuple[str, ...], tuple[np.ndarray, float]] = {}
-        self._twist: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    def __init__(self, nj: int):
+        self.t = math.nan
+        self.se3 = np.zeros((3, 4, 3))
+        self.jac = np.zeros((19, nj))
+        self.twist = np.zeros((2, 6, 6))
+        self.rate = np.zeros((2, 4))
+
+    @property
+    def v(self) -> np.ndarray:
+        """Joint velocities [rad/s] (nj,)."""
+        return self.jac[18]
+
+    @property
+    def Ji(self) -> np.ndarray:  # noqa: N802 (Jacobian, the usual capital)
+        """6 x nj local Jacobian of the IMU frame relative to the base."""
+        return self.jac[0:6]
+
+    @property
+    def iMb(self) -> pin.SE3:  # noqa: N802 (Pinocchio naming)
+        """IMU-from-base placement (a new SE3)."""
+        return pin.SE3(self.se3[0, :3].copy(), self.se3[0, 3].copy())
+
+    @property
+    def iMf(self) -> dict[str, pin.SE3]:  # noqa: N802 (Pinocchio naming)
+        """IMU-from-sole placement per foot (new SE3s)."""
+        return {foot: pin.SE3(self.se3[1 + k, :3].copy(), self.se3[1 + k, 3].copy())
+                for k, foot in enumerate(FEET)}
 
     def foot_jacobian(self, foot: str) -> np.ndarray:
-        """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame.
+        """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame (a view).
 
         Rows: sole position in the IMU frame [m/rad], then sole rotation in its own frame
         [rad/rad] (a right perturbation), the convention of the kinematic measurement.
         """
-        J = self._Jm.get(foot)
-        if J is None:
-            M = self.iMf[foot]
-            o = 6 * FEET.index(foot)
-            J = self._J[o:o + 6]
-            # Sole twist relative to the IMU, in the sole frame, per joint velocity.
-            np.subtract(self.Jf[foot], M.inverse().toActionMatrix().dot(self.Ji), out=J)
-            J[:3] = M.rotation.dot(J[:3])
-            self._Jm[foot] = J
-        return J
+        o = 6 + 6 * FEET.index(foot)
+        return self.jac[o:o + 6]
 
-    def stacked_foot_jacobian(self) -> np.ndarray:
-        """Return the relative Jacobians of both soles stacked (12 x nj, FEET order)."""
-        for foot in FEET:
-            self.foot_jacobian(foot)
-        return self._J
-
-    def twist_terms(self, joint_velocity_var: float
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return base-from-IMU twist transform and the joint-velocity noise of the IMU twist.
-
-        Args:
-            joint_velocity_var: Joint velocity noise variance [rad^2/s^2].
-
-        Returns:
-            The 6 x 6 action matrix taking IMU-frame twists to the base frame, the 6 x 6
-            covariance of the IMU twist relative to the base from joint-velocity noise, and
-            -[t_ib]x (t_ib: base origin in the IMU frame).
-
-        """
-        if self._twist is None:
-            self._twist = (self.iMb.inverse().toActionMatrix(),
-                           joint_velocity_var * self.Ji.dot(self.Ji.T),
-                           -_skew(self.iMb.translation))
-        return self._twist
-
-    def stance_rate(self, stance: tuple[str, ...], joint_velocity_var: float,
-                    rate_var: float) -> tuple[np.ndarray, float]:
-        """Return the IMU angular velocity implied by static stance soles, and its variance.
-
-        Args:
-            stance: Feet in contact (not empty).
-            joint_velocity_var: Joint velocity noise variance [rad^2/s^2].
-            rate_var: Variance of a stance sole's own rotation rate [rad^2/s^2].
-
-        Returns:
-            The rate [rad/s, IMU frame], averaged over the feet with inverse-variance
-            weights, and its isotropic variance per axis [rad^2/s^2].
-
-        """
-        out = self._imu_rate.get(stance)
-        if out is None:
-            total = np.zeros(3)
-            info = 0.0
-            for foot in stance:
-                # Sole fixed in the world: the IMU turns at minus the sole's rate relative to
-                # it. The Gram trace is rotation invariant: taken on the sole-frame rows.
-                Jr = self.foot_jacobian(foot)[3:]
-                flat = Jr.reshape(-1)
-                w = 1.0 / (joint_velocity_var * float(flat.dot(flat)) / 3.0 + rate_var)
-                total += self.iMf[foot].rotation.dot(Jr.dot(-self.v)) * w
-                info += w
-            out = (total / info, 1.0 / info)
-            self._imu_rate[stance] = out
+    def copy(self) -> Kinematics:
+        """Return an independent copy."""
+        out = Kinematics(self.jac.shape[1])
+        out.t = self.t
+        for name in ('se3', 'jac', 'twist', 'rate'):
+            getattr(out, name)[:] = getattr(self, name)
         return out
 
 
@@ -182,6 +155,10 @@ class InsEstimator(Estimator):
         initialised: True once the rest phase has been averaged and the state set.
         t: Filter time [s] (stamp of the last IMU sample), None before the first sample.
         P: Error-state covariance (27 x 27, layout in the module docstring).
+        R: IMU orientation (world-from-IMU), 3 x 3; assigning to it copies in place.
+        x: Vector parts of the state in the error-state layout (27,); ``p``, ``v``, ``ba``,
+            ``bg`` and ``foot_p`` are views of it.
+        foot_R: World-from-sole orientation per foot (in-place arrays).
         active: Feet whose pose is in the state.
 
     """
@@ -195,6 +172,7 @@ class InsEstimator(Estimator):
         self.contacts = ContactDetector(robot, config)
         self._gravity = np.array([0.0, 0.0, -robot.gravity])
         self._gate = float(config['filter.nis_gate'])
+        self._gates = np.array([chi2_gate(self._gate, 6), chi2_gate(self._gate, 12)])
         self._max_dt = float(config['time.max_dt'])
         self._sg2 = float(config['imu.gyro_noise']) ** 2
         self._sa2 = float(config['imu.accel_noise']) ** 2
@@ -214,17 +192,10 @@ class InsEstimator(Estimator):
         self._init_yaw2 = float(config['init.yaw_std']) ** 2
         self._imu_id = robot.imu_frame_id
         self._base_id = robot.base_frame_id
-        self._foot_ids = {foot: robot.feet[foot].frame_id for foot in FEET}
+        self._foot_ids = tuple(robot.feet[foot].frame_id for foot in FEET)
         self._nj = robot.nj
-        self._foot_items = tuple(self._foot_ids.items())
-        # With the free flyer at the identity, a base frame on the root joint has a constant
-        # placement: no per-sample update needed.
-        base_frame = self.model.frames[self._base_id]
-        self._oMb = (base_frame.placement if base_frame.parentJoint == 1
-                     and self.model.joints[1].nq == 7 else None)
-        # Configuration with the free flyer at the identity: frame placements are then relative
-        # to the root joint, and relative placements do not depend on the base pose.
-        self._q = pin.neutral(self.model)
+        self._nj_shape = (robot.nj,)
+        self._setup_kinematics()
         # Continuous-time process noise (diagonal, per second); foot entries set while active.
         self._qdiag = np.zeros(NSTATE)
         self._qdiag[ITH:ITH + 3] = self._sg2
@@ -236,29 +207,88 @@ class InsEstimator(Estimator):
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
                           [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
         self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
-        # Preallocated work arrays (constant blocks set once).
+        # State and work arrays, allocated once: the kernels write into them in place.
+        self._rot = np.zeros((3, 3, 3))          # R, left and right sole orientations
+        self._R = self._rot[0]
+        self.foot_R = {foot: self._rot[1 + k] for k, foot in enumerate(FEET)}
+        self.x = np.zeros(NSTATE)
+        self.p = self.x[IP:IP + 3]
+        self.ba = self.x[IBA:IBA + 3]
+        self.v = self.x[IV:IV + 3]
+        self.bg = self.x[IBG:IBG + 3]
+        self.foot_p = {foot: self.x[slot:slot + 3] for foot, slot in FOOT_SLOT.items()}
         self.P = np.zeros((NSTATE, NSTATE))
-        self._Pdiag = self.P.reshape(-1)[::NSTATE + 1]
-        # Transition on the whole error state (feet: identity); _F is its core block (a view).
-        self._F27 = np.eye(NSTATE)
-        self._F = self._F27[:NCORE, :NCORE]
-        self._Sa = np.zeros((3, 6))      # [skew(a) | I]: R @ it gives the rotation/bias rows
-        self._Sa[:, 3:] = _I3
-        self._H: dict[tuple[str, ...], np.ndarray] = {}
-        for stance in (('left',), ('right',), FEET):
-            H = np.zeros((6 * len(stance), NSTATE))
-            for k, foot in enumerate(stance):
-                slot = FOOT_SLOT[foot]
-                H[6 * k + 3:6 * k + 6, slot + 3:slot + 6] = _I3
-            self._H[stance] = H
-        # Output Jacobian: (base pose, IMU local twist) from (dp, dtheta, dba, dv, dbg).
-        self._G = np.zeros((12, NCORE))
+        self._act = np.zeros(len(FEET), np.int64)    # feet in the state, for the kernels
+        self._active = [False] * len(FEET)           # the same, for Python
+        self._stance_mask = np.zeros(len(FEET), np.int64)
+        self._F = np.eye(NCORE)                  # core transition (constant entries set)
+        self._G = np.zeros((12, NCORE))          # output Jacobian
         self._G[0:3, IP:IP + 3] = _I3
-        self._nu = np.zeros(6)
-        self._ones = np.ones(144)
+        self._C = np.zeros((12, 39))
+        self._work = np.zeros(_k.work_size(self._nj))
+        self._rw = np.zeros((2, 3, 3))
+        # Output parameters: gyro noise density, last step, sole rate variance, rate gate.
+        self._eparams = np.array([self._sg2, 1e-3, self._rate2, _RATE_GATE])
+        self._kin_buffer = Kinematics(self._nj)
         self.reset()
 
+    def _setup_kinematics(self) -> None:
+        """Resolve the frames, their supporting joints and Pinocchio's result arrays."""
+        model, data = self.model, self.data
+        # Configuration with the free flyer at the identity: frame placements are then relative
+        # to the root joint, and relative placements do not depend on the base pose.
+        self._q = pin.neutral(model)
+        masks = np.zeros((3, self._nj))
+        for row, fid in enumerate((self._imu_id, *self._foot_ids)):
+            for jid in model.supports[model.frames[fid].parentJoint]:
+                joint = model.joints[jid]
+                for col in range(joint.idx_v, joint.idx_v + joint.nv):
+                    if col >= 6:
+                        masks[row, col - 6] = 1.0
+        self._masks = masks
+        # Pinocchio writes computeJointJacobians' data.J and updateFramePlacement's data.oMf[i]
+        # in place: these are views of its memory (self.data keeps it alive).
+        self._Jw = data.J
+        self._frames = [data.oMf[fid] for fid in (self._imu_id, *self._foot_ids)]
+        views = [(M.rotation, M.translation) for M in self._frames]
+        base_frame = model.frames[self._base_id]
+        # With the free flyer at the identity, a base frame on the root joint has a constant
+        # placement: no per-sample update needed.
+        self._base_live = not (base_frame.parentJoint == 1 and model.joints[1].nq == 7)
+        if self._base_live:
+            M = data.oMf[self._base_id]
+            self._frames.append(M)
+            base = (M.rotation, M.translation)
+        else:
+            base = (np.asfortranarray(base_frame.placement.rotation.copy()),
+                    base_frame.placement.translation.copy())
+        self._frame_arrays = (views[0][0], views[0][1], base[0], base[1],
+                              views[1][0], views[1][1], views[2][0], views[2][1])
+
     # ------------------------------------------------------------------ state handling
+
+    @property
+    def R(self) -> np.ndarray:  # noqa: N802 (rotation matrix)
+        """IMU orientation, world-from-IMU (the state's array)."""
+        return self._R
+
+    @R.setter
+    def R(self, value: np.ndarray) -> None:  # noqa: N802
+        self._R[:] = value
+
+    @property
+    def active(self) -> dict[str, bool]:
+        """Return whether each foot's pose is in the state ('left'/'right' -> bool), a copy."""
+        return dict(zip(FEET, self._active, strict=True))
+
+    @active.setter
+    def active(self, value: dict[str, bool]) -> None:
+        for k, foot in enumerate(FEET):
+            self._set_active(k, bool(value[foot]))
+
+    def _set_active(self, k: int, state: bool) -> None:
+        self._active[k] = state
+        self._act[k] = 1 if state else 0
 
     def reset(self) -> None:
         """Forget the state; the filter re-initialises from the next samples at rest."""
@@ -266,23 +296,15 @@ class InsEstimator(Estimator):
         self.stats.contacts = self.contacts.state
         self.initialised = False
         self.t: float | None = None
-        self.R = np.eye(3)
-        # The vector parts of the state in the error-state layout (the rotation entries are
-        # unused), so that a correction is one addition; p, v, biases, foot positions are views.
-        self.x = np.zeros(NSTATE)
-        self.p = self.x[IP:IP + 3]
-        self.ba = self.x[IBA:IBA + 3]
-        self.v = self.x[IV:IV + 3]
-        self.bg = self.x[IBG:IBG + 3]
-        self.foot_p = {foot: self.x[slot:slot + 3] for foot, slot in FOOT_SLOT.items()}
-        self.foot_R = {foot: np.eye(3) for foot in FEET}
-        self.active: dict[str, bool] = {foot: False for foot in FEET}
-        self._stance: tuple[str, ...] = ()
+        self._rot[:] = _I3
+        self.x[:] = 0.0
+        for k in range(len(FEET)):
+            self._set_active(k, False)
         self.P[:] = 0.0
         self._qdiag[NCORE:] = 0.0
         self._ground_z = 0.0
         self._gyro = np.zeros(3)
-        self._last_dt = 1e-3
+        self._eparams[1] = 1e-3
         self._kin: Kinematics | None = None
         self._init_sum_gyro = np.zeros(3)
         self._init_sum_accel = np.zeros(3)
@@ -309,57 +331,46 @@ class InsEstimator(Estimator):
             imu: Gyro [rad/s] and specific force [m/s^2] in the IMU frame, stamp [s].
 
         """
-        t = float(imu.t)
+        t = imu.t
+        if t.__class__ is not float:
+            t = float(t)
         gyro, accel = imu.gyro, imu.accel
-        if type(gyro) is not np.ndarray or type(accel) is not np.ndarray:
+        if (gyro.__class__ is not _NDARRAY or accel.__class__ is not _NDARRAY
+                or gyro.dtype is not _F64 or accel.dtype is not _F64):
             gyro = np.asarray(gyro, dtype=float)
             accel = np.asarray(accel, dtype=float)
-        if (not math.isfinite(t) or gyro.shape != (3,) or accel.shape != (3,)
-                or not math.isfinite(float(gyro.dot(gyro) + accel.dot(accel)))):
+        if not math.isfinite(t) or gyro.shape != _SHAPE3 or accel.shape != _SHAPE3:
+            self._reject_input('imu_input', t, 'non-finite or malformed')
+            return
+        t_prev = self.t
+        if t_prev is None or t <= t_prev or not self.initialised:
+            self._imu_before_propagation(t, gyro, accel)
+            return
+        # The kernel checks the samples' finiteness before changing anything.
+        dt = _k.propagate(self._rot, self.x, self.P, self._qdiag, gyro, accel, self._gravity,
+                          t - t_prev, self._max_dt, self._F, self._work)
+        if dt != dt:
+            self._reject_input('imu_input', t, 'non-finite or malformed')
+            return
+        self.t = t
+        self._gyro = gyro
+        self._eparams[1] = dt
+
+    def _imu_before_propagation(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
+        """Handle a sample that is not propagated: first, out of order, or before init."""
+        if not math.isfinite(float(gyro.dot(gyro) + accel.dot(accel))):
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
         if self.t is not None and t <= self.t:
             self._reject_input('imu_input', t, f'stamp {t:.6f} s not after {self.t:.6f} s')
             return
-        if not self.initialised:
-            self._accumulate_init(t, gyro, accel)
-            return
-        dt_total = t - self.t
-        steps = max(1, math.ceil(dt_total / self._max_dt - 1e-9))
-        dt = dt_total / steps
-        for _ in range(steps):
-            self._propagate(gyro, accel, dt)
-        self.t = t
-        self._gyro = gyro
-        self._last_dt = dt
+        self._accumulate_init(t, gyro, accel)
 
     def _propagate(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
-        R = self.R
-        a = accel - self.ba
-        wdt = (gyro - self.bg) * dt
-        acc = R.dot(a)
-        acc += self._gravity
-        hdt2 = 0.5 * dt * dt
-        self.p += (self.v + acc * (0.5 * dt)) * dt
-        self.v += acc * dt
-        dR = pin.exp3(wdt)
-        Sa = self._Sa
-        Sa[:, :3] = _skew(a)
-        RS = R.dot(Sa)   # [R [a]x | R]: sensitivity of the acceleration to (dtheta, dba), negated
-        # Error-state transition (right perturbation of R, evaluated at the prior R).
-        F = self._F
-        F[0, IV] = F[1, IV + 1] = F[2, IV + 2] = dt
-        np.multiply(RS, -hdt2, out=F[IP:IP + 3, ITH:ITH + 6])
-        np.multiply(RS, -dt, out=F[IV:IV + 3, ITH:ITH + 6])
-        F[ITH:ITH + 3, ITH:ITH + 3] = dR.T
-        np.multiply(pin.Jexp3(wdt), -dt, out=F[ITH:ITH + 3, IBG:IBG + 3])
-        self.R = R.dot(dR)
-        # F P F^T as two whole products: fewer calls than the core-block form.
-        P = self.P
-        F27 = self._F27
-        np.dot(F27.dot(P), F27.T, out=P)
-        # White gyro and accel noise, bias and foot random walks (diagonal densities).
-        self._Pdiag += self._qdiag * dt
+        """Integrate one step of ``dt`` [s] (no sub-steps); the transition is left in _F."""
+        _k.propagate(self._rot, self.x, self.P, self._qdiag, np.asarray(gyro, dtype=float),
+                     np.asarray(accel, dtype=float), self._gravity, float(dt), math.inf,
+                     self._F, self._work)
 
     # ------------------------------------------------------------------ initialisation
 
@@ -390,15 +401,16 @@ class InsEstimator(Estimator):
         u = f / fn   # world up, in the IMU frame
         R = pin.Quaternion.FromTwoVectors(u, _EZ).matrix()
         # Rotate about the vertical so that the base yaw is init.yaw.
-        Rb = R @ kin.iMb.rotation
+        R_ib = kin.se3[0, :3]
+        Rb = R @ R_ib
         yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
         R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
         span = max(t - self._init_t0, 1e-3)
         # Position: base at init.position, or its height from the stance soles at z = 0.
-        t_ib = kin.iMb.translation.copy()
+        t_ib = kin.se3[0, 3].copy()
         base = self._init_position.copy()
-        feet = [foot for foot in FEET if self.contacts.in_contact(foot)] or list(FEET)
-        heights = [float((R @ (kin.iMf[foot].translation - t_ib))[2]) for foot in feet]
+        feet = [k for k, foot in enumerate(FEET) if self.contacts.in_contact(foot)] or [0, 1]
+        heights = [float((R @ (kin.se3[1 + k, 3] - t_ib))[2]) for k in feet]
         if base[2] < 0.0:
             base[2] = -float(np.mean(heights))
         # The ground (for the optional flat-ground prior) is at the initial soles' height.
@@ -408,7 +420,7 @@ class InsEstimator(Estimator):
         self.p[:] = base - R @ t_ib
         self.bg[:] = self._init_sum_gyro / n
         self.t = t
-        self._last_dt = span / max(n - 1, 1)
+        self._eparams[1] = span / max(n - 1, 1)
 
         # Covariance: independent initial uncertainties mapped into the error state.
         # At rest the mean specific force is f = R^T g_up + ba, so with a zero bias guess
@@ -432,7 +444,7 @@ class InsEstimator(Estimator):
         P[IP:IP + 3, IBA:IBA + 3] = L @ Pth_ba
         P[:] = np.triu(P) + np.triu(P, 1).T
         self.initialised = True
-        rpy = np.degrees(pin.rpy.matrixToRpy(R @ kin.iMb.rotation))
+        rpy = np.degrees(pin.rpy.matrixToRpy(R @ R_ib))
         self.stats.events.append(
             (t, f'initialised from {n} IMU samples over {span:.3f} s: base at '
                 f'{np.round(base, 4).tolist()} m, roll/pitch/yaw '
@@ -450,29 +462,32 @@ class InsEstimator(Estimator):
 
     # ------------------------------------------------------------------ kinematics
 
-    def kinematics(self, t: float, q: np.ndarray, v: np.ndarray) -> Kinematics:
+    def kinematics(self, t: float, q: np.ndarray, v: np.ndarray,
+                   out: Kinematics | None = None) -> Kinematics:
         """Return the IMU-relative kinematics of one joint sample (one FK + Jacobians pass).
 
         Args:
             t: Stamp [s].
             q: Joint positions [rad] (nj,), model order.
-            v: Joint velocities [rad/s] (nj,), kept by reference.
+            v: Joint velocities [rad/s] (nj,), copied.
+            out: Kinematics to overwrite; a new one when None.
 
         """
         model, data = self.model, self.data
         self._q[7:] = q
         pin.computeJointJacobians(model, data, self._q)
-        # Only the frames used: updateFramePlacement returns the placement it computes.
-        update, jacobian, local = pin.updateFramePlacement, pin.getFrameJacobian, pin.LOCAL
-        iMo = update(model, data, self._imu_id).inverse()
-        Ji = jacobian(model, data, self._imu_id, local)[:, 6:]
-        iMf = {}
-        Jf = {}
-        for foot, fid in self._foot_items:
-            iMf[foot] = iMo * update(model, data, fid)
-            Jf[foot] = jacobian(model, data, fid, local)[:, 6:]
-        oMb = self._oMb if self._oMb is not None else update(model, data, self._base_id)
-        return Kinematics(t, v, iMo * oMb, iMf, Ji, Jf)
+        # Only the frames used; their placements land in the data.oMf views.
+        update = pin.updateFramePlacement
+        update(model, data, self._imu_id)
+        update(model, data, self._foot_ids[0])
+        update(model, data, self._foot_ids[1])
+        if self._base_live:
+            update(model, data, self._base_id)
+        kin = Kinematics(self._nj) if out is None else out
+        _k.kinematics(self._Jw, *self._frame_arrays, np.asarray(v, dtype=float), self._masks,
+                      self._sqd2, self._rate2, kin.se3, kin.jac, kin.twist, kin.rate)
+        kin.t = t
+        return kin
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply the leg-kinematics update of every stance foot at the current filter time.
@@ -486,33 +501,46 @@ class InsEstimator(Estimator):
             joints: Joint positions [rad] and velocities [rad/s] in the model's joint order.
 
         """
-        t = float(joints.t)
-        q = np.asarray(joints.q, dtype=float)
-        v = np.asarray(joints.v, dtype=float)
-        if (q.shape != (self._nj,) or v.shape != (self._nj,) or not math.isfinite(t)
+        t = joints.t
+        if t.__class__ is not float:
+            t = float(t)
+        q, v = joints.q, joints.v
+        if (q.__class__ is not _NDARRAY or v.__class__ is not _NDARRAY
+                or q.dtype is not _F64 or v.dtype is not _F64):
+            q = np.asarray(q, dtype=float)
+            v = np.asarray(v, dtype=float)
+        if (q.shape != self._nj_shape or v.shape != self._nj_shape or not math.isfinite(t)
                 or not math.isfinite(float(q.dot(q) + v.dot(v)))):
             self._reject_input('joints_input', t,
                                f'expected {self._nj} finite positions and velocities')
             return
-        kin = self.kinematics(t, q, v.copy())
+        kin = self.kinematics(t, q, v, self._kin_buffer)
         self._kin = kin
         if not self.initialised:
             return
-        stance = []
-        for foot in FEET:
-            if self.contacts.in_contact(foot):
-                if self.active[foot]:
-                    stance.append(foot)
+        active = self._active
+        in_contact = self.contacts.in_contact
+        if in_contact('left') == active[0] and in_contact('right') == active[1]:
+            # No contact change: every foot in the state is in stance.
+            if active[0] or active[1]:
+                self._kinematic_update(self._act, kin)
+            return
+        stance = self._stance_mask
+        stance[:] = 0
+        for k, foot in enumerate(FEET):
+            if in_contact(foot):
+                if active[k]:
+                    stance[k] = 1
                 else:
                     self._add_foot(foot, kin)
-            elif self.active[foot]:
+            elif active[k]:
                 self._remove_foot(foot)
-        if stance:
-            self._kinematic_update(tuple(stance), kin)
+        if stance.any():
+            self._kinematic_update(stance, kin)
 
     def _foot_noise(self, stance: tuple[str, ...], kin: Kinematics) -> np.ndarray:
         """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
-        J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.stacked_foot_jacobian()
+        J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.jac[6:18]
         Rn = J.dot(J.T)
         Rn *= self._sq2
         Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
@@ -520,12 +548,12 @@ class InsEstimator(Estimator):
 
     def _add_foot(self, foot: str, kin: Kinematics) -> None:
         """Add a foot entering contact: its world pose from the estimate and the kinematics."""
+        k = FEET.index(foot)
         slot = FOOT_SLOT[foot]
-        M = kin.iMf[foot]
-        t_if, R_if = M.translation, M.rotation
+        t_if, R_if = kin.se3[1 + k, 3], kin.se3[1 + k, :3]
         R = self.R
         self.foot_p[foot][:] = self.p + R @ t_if
-        self.foot_R[foot] = R @ R_if
+        self.foot_R[foot][:] = R @ R_if
         # dpf = dp - R [t_if]x dtheta + R n_p ;  dphi = R_if^T dtheta + n_r
         Jc = np.zeros((6, NSTATE))
         Jc[0:3, IP:IP + 3] = _I3
@@ -540,8 +568,7 @@ class InsEstimator(Estimator):
         P[:, slot:slot + 6] = rows.T
         P[slot:slot + 6, slot:slot + 6] = rows @ Jc.T + Rn
         self._qdiag[slot:slot + 6] = self._foot_q
-        self.active[foot] = True
-        self._stance = tuple(f for f in FEET if self.active[f])
+        self._set_active(k, True)
         self._rejected_since = None
         if self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0:
             self._ground_update(foot)
@@ -576,12 +603,13 @@ class InsEstimator(Estimator):
         self.P[slot:slot + 6, :] = 0.0
         self.P[:, slot:slot + 6] = 0.0
         self._qdiag[slot:slot + 6] = 0.0
-        self.active[foot] = False
-        self._stance = tuple(f for f in FEET if self.active[f])
+        self._set_active(FEET.index(foot), False)
 
     def kinematic_residual(self, stance: tuple[str, ...], kin: Kinematics
                            ) -> tuple[np.ndarray, np.ndarray]:
         """Return the residual and Jacobian of the stance-sole poses relative to the IMU.
+
+        The same kernel as the update's (``ins_kernels.kinematic_residual``).
 
         Args:
             stance: Feet in the state whose kinematics are used, in FEET order.
@@ -589,44 +617,31 @@ class InsEstimator(Estimator):
 
         Returns:
             Residual (6 per foot: position [m] in the IMU frame, rotation [rad] local to the
-            sole, measured minus predicted) and its Jacobian w.r.t. the error state (the
-            returned H is a work array, overwritten by the next call).
+            sole, measured minus predicted) and its Jacobian w.r.t. the error state.
 
         """
-        H = self._H[stance]
-        r = np.empty(H.shape[0])
-        R = self.R
-        Rt = R.T
-        mRt = -Rt
-        p = self.p
-        for k, foot in enumerate(stance):
-            slot = FOOT_SLOT[foot]
-            meas = kin.iMf[foot]
-            y = Rt.dot(self.foot_p[foot] - p)    # predicted sole position, IMU frame
-            MhT = self.foot_R[foot].T.dot(R)      # predicted (IMU-from-sole rotation)^T
-            o = 6 * k
-            r[o:o + 3] = meas.translation - y
-            r[o + 3:o + 6] = pin.log3(MhT.dot(meas.rotation))
-            H[o:o + 3, IP:IP + 3] = mRt
-            H[o:o + 3, ITH:ITH + 3] = _skew(y)
-            H[o:o + 3, slot:slot + 3] = Rt
-            H[o + 3:o + 6, ITH:ITH + 3] = -MhT
-        return r, H
+        mask = np.array([foot in stance for foot in FEET], np.int64)
+        r = np.empty(12)
+        H = np.empty((12, NSTATE))
+        m = _k.kinematic_residual(self._rot, self.x, mask, kin.se3, r, H)
+        return r[:m], H[:m]
 
-    def _kinematic_update(self, stance: tuple[str, ...], kin: Kinematics) -> None:
-        r, H = self.kinematic_residual(stance, kin)
-        Rn = self._foot_noise(stance, kin)
-        dx, info = kalman_update(self.P, H, r, Rn, 'kinematics', self._gate)
-        if dx is not None and not math.isfinite(dx.dot(self._ones[:NSTATE])):
-            # Cannot happen with a positive-definite covariance; guard the state anyway.
-            info.accepted = False
-            dx = None
-        self.stats.record(info)
-        if dx is None:
-            self._handle_rejection(stance, kin)
-            return
-        self._rejected_since = None
-        self._apply(dx)
+    def _kinematic_update(self, stance: np.ndarray, kin: Kinematics) -> None:
+        """Run the update kernel on the stance feet (mask) and record it."""
+        m = 6 * int(stance[0] + stance[1])
+        r = np.empty(m)
+        S = np.empty((m, m))
+        status, nis = _k.kinematic_update(self._rot, self.x, self.P, self._act, stance,
+                                          kin.se3, kin.jac, self._rdiag[2], self._sq2,
+                                          self._gates, r, S, self._work)
+        stats = self.stats
+        accepted = status == 0
+        (stats.accepted if accepted else stats.rejected)['kinematics'] += 1
+        stats.last['kinematics'] = UpdateInfo('kinematics', r, S, nis, accepted)
+        if accepted:
+            self._rejected_since = None
+        else:
+            self._handle_rejection(tuple(f for k, f in enumerate(FEET) if stance[k]), kin)
 
     def _handle_rejection(self, stance: tuple[str, ...], kin: Kinematics) -> None:
         """Re-anchor the stance feet after rejected updates lasting contact.slip_timeout."""
@@ -644,11 +659,9 @@ class InsEstimator(Estimator):
         self._rejected_since = None
 
     def _apply(self, dx: np.ndarray) -> None:
-        self.x += dx   # vector parts; inactive feet have dx = 0 (zero covariance rows)
-        self.R = self.R.dot(pin.exp3(dx[ITH:ITH + 3]))
-        for foot, slot in FOOT_SLOT.items():
-            if self.active[foot]:
-                self.foot_R[foot] = self.foot_R[foot].dot(pin.exp3(dx[slot + 3:slot + 6]))
+        """Add an error-state correction (27,) to the state."""
+        _k.apply_correction(self._rot, self.x, self._act,
+                            np.ascontiguousarray(dx, dtype=float), self._rw)
 
     # ------------------------------------------------------------------ wrenches
 
@@ -661,98 +674,56 @@ class InsEstimator(Estimator):
             wrench: Ground-on-foot wrench in the sole frame [N, N m].
 
         """
-        force = np.asarray(wrench.force, dtype=float)
-        t = float(wrench.t)
-        if (wrench.foot not in FOOT_SLOT or force.shape != (3,) or not math.isfinite(t)
+        force = wrench.force
+        if force.__class__ is not _NDARRAY or force.dtype is not _F64:
+            force = np.asarray(force, dtype=float)
+        t = wrench.t
+        if t.__class__ is not float:
+            t = float(t)
+        foot = wrench.foot
+        if (foot not in FOOT_SLOT or force.shape != _SHAPE3 or not math.isfinite(t)
                 or not math.isfinite(float(force.dot(force)))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
         if not self.contacts.update(wrench):
             return
-        state = self.contacts.in_contact(wrench.foot)
+        state = self.contacts.in_contact(foot)
         self.stats.contacts = self.contacts.state
         self.stats.events.append(
-            (t, f'{wrench.foot} foot contact {"on" if state else "off"} '
+            (t, f'{foot} foot contact {"on" if state else "off"} '
                 f'(normal force {force[2]:.1f} N)'))
-        if not state and self.active[wrench.foot]:
-            self._remove_foot(wrench.foot)
+        if not state and self._active[FEET.index(foot)]:
+            self._remove_foot(foot)
 
     # ------------------------------------------------------------------ output
-
-    def _imu_rate(self, kin: Kinematics) -> tuple[np.ndarray, float, float]:
-        """Fuse the gyro with the angular rate implied by the static stance soles.
-
-        Isotropic variances: the gyro's white noise per sample, and for the soles the
-        joint-velocity noise through the leg Jacobians plus contact.angular_rate_noise (0
-        turns fusion off). When the soles' rate disagrees with the gyro beyond the 99.99 %
-        chi-square bound (3 dof), a sole is rolling or slipping and the gyro is used alone.
-
-        Returns:
-            IMU angular velocity [rad/s, IMU frame], the weight of the gyro in it, and the
-            variance of its white-noise part [rad^2/s^2 per axis].
-
-        """
-        omega = self._gyro - self.bg
-        var_g = self._sg2 / self._last_dt
-        if self._rate2 <= 0.0 or var_g <= 0.0 or not self._stance:
-            return omega, 1.0, var_g
-        rate, var_k = kin.stance_rate(self._stance, self._sqd2, self._rate2)
-        d = omega - rate
-        if float(d.dot(d)) > _RATE_GATE * (var_g + var_k):
-            return omega, 1.0, var_g
-        w = var_k / (var_g + var_k)   # weight of the gyro
-        return rate + d * w, w, w * var_g
 
     def estimate(self) -> BaseState | None:
         """Return the base estimate (pose in odom, twist in the base frame), or None.
 
         None before initialisation, and when the state is not finite (the filter then resets
-        and records the event).
+        and records the event). The twist uses the gyro fused with the angular rate implied
+        by the static stance soles (isotropic variances: the gyro's white noise per sample,
+        the joint-velocity noise through the leg Jacobians plus contact.angular_rate_noise,
+        0 turning fusion off); when the two disagree beyond the 99.99 % chi-square bound
+        (3 dof) a sole is rolling or slipping and the gyro is used alone.
 
         """
         kin = self._kin
         if not self.initialised or kin is None:
             return None
-        R = self.R
-        bXi, Cq, mSt = kin.twist_terms(self._sqd2)
-        pq = pin.SE3ToXYZQUAT(pin.SE3(R, self.p) * kin.iMb)   # base position, (x, y, z, w)
-        # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
-        Rt_v = R.T.dot(self.v)
-        omega, w_gyro, var_w = self._imu_rate(kin)
-        nu = self._nu
-        nu[:3] = Rt_v
-        nu[3:] = omega
-        nu -= kin.Ji.dot(kin.v)
-        nu_b = bXi.dot(nu)
-        # Covariances: base pose (dp_b = dp - R [t_ib]x dtheta, rotation about odom axes
-        # R dtheta) and IMU local twist (d(R^T v) = [R^T v]x dtheta + R^T dv,
-        # d(omega) = -w_gyro dbg + white noise), in one product.
-        G = self._G
-        G[0:3, ITH:ITH + 3] = R.dot(mSt)
-        G[3:6, ITH:ITH + 3] = R
-        G[6:9, ITH:ITH + 3] = _skew(Rt_v)
-        G[6:9, IV:IV + 3] = R.T
-        G[9, IBG] = G[10, IBG + 1] = G[11, IBG + 2] = -w_gyro
-        C = G.dot(self.P[:NCORE, :NCORE]).dot(G.T)
-        Ci = C[6:, 6:]
-        Ci += Cq
-        Ci[3, 3] += var_w
-        Ci[4, 4] += var_w
-        Ci[5, 5] += var_w
-        # Sums by dot products (ndarray.sum costs twice as much): NaN or Inf anywhere shows.
-        ones = self._ones
-        if not math.isfinite(C.reshape(-1).dot(ones) + pq.dot(ones[:7]) + nu_b.dot(ones[:6])):
+        out = np.empty(_k.NOUT)
+        if not _k.estimate(self._rot, self.x, self.P, self._act, kin.se3, kin.jac, kin.twist,
+                           kin.rate, self._gyro, self._eparams, self._G, self._C, out):
             self.stats.events.append((float(self.t), 'state not finite: filter reset'))
             self.stats.rejected['state'] += 1
             self.reset()
             return None
-        return BaseState(
-            t=float(self.t), position=pq[:3], quaternion=pq[3:],
-            linear_velocity=nu_b[:3], angular_velocity=nu_b[3:],
-            pose_covariance=C[:6, :6].copy(), twist_covariance=bXi.dot(Ci).dot(bXi.T),
-            contacts=self.contacts.state, gyro_bias=self.bg.copy(), accel_bias=self.ba.copy())
+        # The fields are views of one fresh array (the estimate owns it).
+        return BaseState(self.t, out[0:3], out[3:7], out[7:10], out[10:13],
+                         out[13:49].reshape(6, 6), out[49:85].reshape(6, 6),
+                         self.contacts.state, out[85:88], out[88:91])
 
     def foot_poses(self) -> dict[str, pin.SE3]:
         """Return the world poses of the feet currently in the state (diagnostics)."""
-        return {foot: pin.SE3(self.foot_R[foot], self.foot_p[foot].copy())
-                for foot in FEET if self.active[foot]}
+        return {foot: pin.SE3(self.foot_R[foot].copy(), self.foot_p[foot].copy())
+                for k, foot in enumerate(FEET) if self._active[k]}

@@ -325,9 +325,10 @@ def _state_copy(est):
 
 def _restore(est, state):
     R, x, foot_R = state
-    est.R = R.copy()
+    est.R[:] = R        # the state's arrays, written in place (the kernels hold them)
     est.x[:] = x
-    est.foot_R = {f: r.copy() for f, r in foot_R.items()}
+    for f, r in foot_R.items():
+        est.foot_R[f][:] = r
 
 
 def _difference(a, b):

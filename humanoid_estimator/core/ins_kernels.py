@@ -1,0 +1,807 @@
+"""Compiled kernels of the ``ins`` EKF: strapdown propagation, kinematics, update and output.
+
+Called by :class:`humanoid_estimator.core.ins.InsEstimator`, once or twice per measurement: the
+filter's state is small (15 + 6 per stance foot), so run as numpy and Pinocchio calls from Python
+a tick was ~150 calls, most of its time interpreter and wrapper overhead. Each kernel here does
+one step of the filter in compiled code; the linear algebra goes through
+:mod:`humanoid_estimator.core.linalg` (LAPACK ``dpotrf``, BLAS ``dgemm``/``dtrsm``), 3 x 3
+arithmetic is written out.
+
+SO(3) inside the kernels: ``exp3``, ``jexp3``, ``log3`` and ``quaternion`` follow Pinocchio's own
+formulas (``pinocchio/src/spatial/explog.hxx`` and ``log.hxx``, Eigen's matrix-to-quaternion
+conversion for ``SE3ToXYZQUAT``), including its Taylor thresholds and the renormalisation in
+``log3``; ``test/core/test_ins_kernels.py`` holds them to ``pin.exp3``, ``pin.Jexp3``,
+``pin.log3`` and ``pin.SE3ToXYZQUAT`` within 1e-12 on random inputs. Doing them in the kernels
+saves the per-tick round trips to Python that calling Pinocchio would need between the steps.
+
+Layouts (the module docstring of ``ins`` has the error state):
+
+- ``rot`` (3, 3, 3): IMU orientation R (world-from-IMU), then the left and right sole
+  orientations (world-from-sole).
+- ``kse3`` (3, 4, 3): from one joint sample, IMU-from-base, IMU-from-left-sole and
+  IMU-from-right-sole; rows 0-2 the rotation, row 3 the translation [m].
+- ``kjac`` (19, nj): rows 0-5 the IMU frame's local Jacobian relative to the base, 6-11 and
+  12-17 the left and right sole Jacobians relative to the IMU (sole position in the IMU frame,
+  sole rotation in its own frame), row 18 the joint velocities [rad/s].
+- ``ktwist`` (2, 6, 6): base-from-IMU twist transform, joint-velocity noise of the IMU twist.
+- ``krate`` (2, 4): per sole, the IMU rate it implies (unweighted, 3) and its weight.
+
+Every function is ``cache=True`` with float64 C arrays and int64 flags, so each compiles once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from humanoid_estimator.core.linalg import cholesky, gemm, solve_right, symmetrise
+
+IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
+NCORE = 15
+NSTATE = 27
+NOUT = 91   # estimate(): position 3, quaternion 4, twist 6, two 6x6 covariances, biases 6
+
+_EPS = float(np.finfo(np.float64).eps)
+_PREC2 = _EPS ** (1.0 / 3.0)    # Pinocchio's TaylorSeriesExpansion::precision<2>()
+_PREC3 = _EPS ** (1.0 / 4.0)    # precision<3>()
+_PI = math.pi
+
+_FAST = {'cache': True, 'error_model': 'numpy', 'nogil': True}
+
+
+# ---------------------------------------------------------------------- SO(3)
+
+@njit(**_FAST)
+def exp3(v: np.ndarray, out: np.ndarray) -> None:
+    """Write exp([v]x) into the 3 x 3 ``out`` (Pinocchio's ``exp3``, same thresholds).
+
+    Args:
+        v: Rotation vector [rad] (3,).
+        out: Rotation matrix (3, 3), overwritten.
+
+    """
+    v0, v1, v2 = v[0], v[1], v[2]
+    t2 = v0 * v0 + v1 * v1 + v2 * v2 + _EPS * _EPS
+    t = math.sqrt(t2)
+    st = math.sin(t)
+    ct = math.cos(t)
+    if t > _PREC3:
+        a2 = (1.0 - ct) / t2
+        a1 = st / t
+    else:
+        a2 = 0.5 - t2 / 24.0
+        a1 = 1.0 - t2 / 6.0
+        ct = 1.0 - t2 / 2.0
+    for i in range(3):
+        ai = a2 * v[i]
+        for j in range(3):
+            out[i, j] = ai * v[j]
+    out[0, 1] -= a1 * v2
+    out[1, 0] += a1 * v2
+    out[0, 2] += a1 * v1
+    out[2, 0] -= a1 * v1
+    out[1, 2] -= a1 * v0
+    out[2, 1] += a1 * v0
+    out[0, 0] += ct
+    out[1, 1] += ct
+    out[2, 2] += ct
+
+
+@njit(**_FAST)
+def jexp3(r: np.ndarray, out: np.ndarray) -> None:
+    """Write the right Jacobian of exp3 at ``r`` into ``out`` (Pinocchio's ``Jexp3``).
+
+    Args:
+        r: Rotation vector [rad] (3,).
+        out: Jacobian (3, 3), overwritten.
+
+    """
+    n2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    n = math.sqrt(n2)
+    if n < _PREC3:
+        a = 1.0 - n2 / 6.0
+        b = -0.5 - n2 / 24.0
+        c = 1.0 / 6.0 - n2 / 120.0
+    else:
+        n_inv = 1.0 / n
+        n2_inv = n_inv * n_inv
+        sn = math.sin(n)
+        cn = math.cos(n)
+        a = sn * n_inv
+        b = -(1.0 - cn) * n2_inv
+        c = n2_inv * (1.0 - a)
+    for i in range(3):
+        ci = c * r[i]
+        for j in range(3):
+            out[i, j] = ci * r[j]
+    out[0, 0] += a
+    out[1, 1] += a
+    out[2, 2] += a
+    out[0, 1] += -b * r[2]
+    out[1, 0] += b * r[2]
+    out[0, 2] += b * r[1]
+    out[2, 0] += -b * r[1]
+    out[1, 2] += -b * r[0]
+    out[2, 1] += b * r[0]
+
+
+@njit(**_FAST)
+def _theta_axis(i0: int, val: float, R: np.ndarray, axis: np.ndarray) -> float:
+    """Return the angle and write the axis of a rotation near pi from diagonal entry i0."""
+    i1 = (i0 + 1) % 3
+    i2 = (i0 + 2) % 3
+    s = math.sqrt(val + _EPS + _EPS * _EPS) * (1.0 if R[i2, i1] >= R[i1, i2] else -1.0)
+    axis[i0] = s / 2.0
+    axis[i1] = 1.0 / (2.0 * s) * (R[i1, i0] + R[i0, i1])
+    axis[i2] = 1.0 / (2.0 * s) * (R[i2, i0] + R[i0, i2])
+    w = 1.0 / (2.0 * s) * (R[i2, i1] - R[i1, i2])
+    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+    angle = 2.0 * math.atan2(norm, w)
+    for k in range(3):
+        axis[k] /= norm
+    return angle
+
+
+@njit(**_FAST)
+def log3(R: np.ndarray, out: np.ndarray) -> None:
+    """Write log(R) into ``out`` (Pinocchio's ``log3``: R renormalised, same branches).
+
+    Args:
+        R: Rotation matrix (3, 3).
+        out: Rotation vector [rad] (3,), |out| <= pi, overwritten.
+
+    """
+    Rn = np.empty((3, 3))
+    n0 = math.sqrt(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0])
+    n1 = math.sqrt(R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1])
+    for i in range(3):
+        Rn[i, 0] = R[i, 0] / n0
+        Rn[i, 1] = R[i, 1] / n1
+    Rn[0, 2] = Rn[1, 0] * Rn[2, 1] - Rn[2, 0] * Rn[1, 1]
+    Rn[1, 2] = Rn[2, 0] * Rn[0, 1] - Rn[0, 0] * Rn[2, 1]
+    Rn[2, 2] = Rn[0, 0] * Rn[1, 1] - Rn[1, 0] * Rn[0, 1]
+    Rn[0, 0] = Rn[1, 1] * Rn[2, 2] - Rn[2, 1] * Rn[1, 2]
+    Rn[1, 0] = Rn[2, 1] * Rn[0, 2] - Rn[0, 1] * Rn[2, 2]
+    Rn[2, 0] = Rn[0, 1] * Rn[1, 2] - Rn[1, 1] * Rn[0, 2]
+    tr = Rn[0, 0] + Rn[1, 1] + Rn[2, 2]
+    cos_value = (tr - 1.0) / 2.0
+    if cos_value < -1.0 + _PREC2:
+        # Near pi: the axis from the largest diagonal entry.
+        best = 0
+        vals = np.empty(3)
+        for i in range(3):
+            vals[i] = 2.0 * Rn[i, i] - tr + 1.0
+        if vals[0] >= vals[1]:
+            best = 0 if vals[0] >= vals[2] else 2
+        else:
+            best = 1 if vals[1] >= vals[2] else 2
+        axis = np.empty(3)
+        theta = _theta_axis(best, vals[best], Rn, axis)
+        for k in range(3):
+            out[k] = theta * axis[k]
+        return
+    acos_expansion = math.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
+    if tr <= 3.0 - _PREC2:
+        theta = math.acos(cos_value) if tr >= -1.0 + _PREC2 else _PI - acos_expansion
+    else:
+        theta = acos_expansion
+    a0 = 0.5 * (Rn[2, 1] - Rn[1, 2])
+    a1 = 0.5 * (Rn[0, 2] - Rn[2, 0])
+    a2 = 0.5 * (Rn[1, 0] - Rn[0, 1])
+    if theta >= _PREC2:
+        t = theta / math.sin(theta)
+    else:
+        n2 = a0 * a0 + a1 * a1 + a2 * a2
+        t = 1.0 + n2 / 6.0 + n2 * n2 * 3.0 / 40.0
+    out[0] = t * a0
+    out[1] = t * a1
+    out[2] = t * a2
+
+
+@njit(**_FAST)
+def quaternion(R: np.ndarray, out: np.ndarray) -> None:
+    """Write the unit quaternion (x, y, z, w) of R into ``out`` (Eigen's conversion)."""
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0.0:
+        t = math.sqrt(t + 1.0)
+        out[3] = 0.5 * t
+        t = 0.5 / t
+        out[0] = (R[2, 1] - R[1, 2]) * t
+        out[1] = (R[0, 2] - R[2, 0]) * t
+        out[2] = (R[1, 0] - R[0, 1]) * t
+        return
+    i = 0
+    if R[1, 1] > R[0, 0]:
+        i = 1
+    if R[2, 2] > R[i, i]:
+        i = 2
+    j = (i + 1) % 3
+    k = (j + 1) % 3
+    t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
+    out[i] = 0.5 * t
+    t = 0.5 / t
+    out[3] = (R[k, j] - R[j, k]) * t
+    out[j] = (R[j, i] + R[i, j]) * t
+    out[k] = (R[k, i] + R[i, k]) * t
+
+
+@njit(**_FAST)
+def _matmul3(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """Write A B (3 x 3 each) into ``out`` (not aliasing A or B)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(**_FAST)
+def _rotate_right(R: np.ndarray, phi: np.ndarray, work: np.ndarray) -> None:
+    """Replace R with R exp3(phi) (work: (2, 3, 3) scratch)."""
+    exp3(phi, work[0])
+    _matmul3(R, work[0], work[1])
+    R[:] = work[1]
+
+
+# ---------------------------------------------------------------------- propagation
+
+@njit(**_FAST)
+def propagate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, qdiag: np.ndarray,
+              gyro: np.ndarray, accel: np.ndarray, gravity: np.ndarray, dt_total: float,
+              max_dt: float, F: np.ndarray, work: np.ndarray) -> float:
+    """Integrate one IMU sample held over ``dt_total``; propagate P with the transition.
+
+    Intervals longer than ``max_dt`` are integrated in equal steps no longer than it. For each
+    step: strapdown on SO(3) (R <- R exp3((gyro - bg) dt)), position and velocity with the
+    world acceleration R (accel - ba) + gravity, the error-state transition F (right
+    perturbation of R, at the prior R) and P <- F P F^T + diag(qdiag) dt, with the feet's
+    identity rows left out of the products.
+
+    Args:
+        rot: Orientations (3, 3, 3); rot[0] updated.
+        x: Vector parts of the state (27,); p and v updated.
+        P: Error-state covariance (27, 27), updated.
+        qdiag: Continuous-time process noise densities (27,) [per s].
+        gyro: Angular rate [rad/s, IMU frame] (3,).
+        accel: Specific force [m/s^2, IMU frame] (3,).
+        gravity: Gravity [m/s^2, world] (3,).
+        dt_total: Time since the previous sample [s].
+        max_dt: Longest integration step [s].
+        F: Core transition (15, 15): constant entries set by the caller, the rest written.
+        work: Scratch, at least 15 * 27 + 36 + 18 floats.
+
+    Returns:
+        The step length [s], or NaN (nothing changed) when an input is not finite.
+
+    """
+    for i in range(3):
+        if not (math.isfinite(gyro[i]) and math.isfinite(accel[i])):
+            return math.nan
+    steps = max(1, math.ceil(dt_total / max_dt - 1e-9))
+    dt = dt_total / steps
+    hdt2 = 0.5 * dt * dt
+    T = work[:NCORE * NSTATE].reshape((NCORE, NSTATE))
+    m3 = work[NCORE * NSTATE:NCORE * NSTATE + 36].reshape((4, 3, 3))
+    vec = work[NCORE * NSTATE + 36:NCORE * NSTATE + 54].reshape((6, 3))
+    a, wdt, acc = vec[0], vec[1], vec[2]
+    R = rot[0]
+    for _ in range(steps):
+        for i in range(3):
+            a[i] = accel[i] - x[IBA + i]
+            wdt[i] = (gyro[i] - x[IBG + i]) * dt
+        for i in range(3):
+            acc[i] = R[i, 0] * a[0] + R[i, 1] * a[1] + R[i, 2] * a[2] + gravity[i]
+        for i in range(3):
+            x[IP + i] += (x[IV + i] + acc[i] * (0.5 * dt)) * dt
+            x[IV + i] += acc[i] * dt
+        dR = m3[0]
+        exp3(wdt, dR)
+        # [R [a]x | R]: sensitivity of the acceleration to (dtheta, dba), negated.
+        for i in range(3):
+            s0 = R[i, 1] * a[2] - R[i, 2] * a[1]
+            s1 = R[i, 2] * a[0] - R[i, 0] * a[2]
+            s2 = R[i, 0] * a[1] - R[i, 1] * a[0]
+            F[IP + i, ITH] = s0 * -hdt2
+            F[IP + i, ITH + 1] = s1 * -hdt2
+            F[IP + i, ITH + 2] = s2 * -hdt2
+            F[IV + i, ITH] = s0 * -dt
+            F[IV + i, ITH + 1] = s1 * -dt
+            F[IV + i, ITH + 2] = s2 * -dt
+            for j in range(3):
+                F[IP + i, IBA + j] = R[i, j] * -hdt2
+                F[IV + i, IBA + j] = R[i, j] * -dt
+                F[ITH + i, ITH + j] = dR[j, i]
+            F[IP + i, IV + i] = dt
+        J = m3[1]
+        jexp3(wdt, J)
+        for i in range(3):
+            for j in range(3):
+                F[ITH + i, IBG + j] = J[i, j] * -dt
+        _matmul3(R, dR, m3[2])
+        R[:] = m3[2]
+        # P <- F P F^T with F = diag(F_core, I): core rows, then the core block's columns.
+        gemm(1.0, F, False, P[:NCORE], False, 0.0, T)
+        gemm(1.0, T[:, :NCORE], False, F, True, 0.0, P[:NCORE, :NCORE])
+        for i in range(NCORE):
+            for j in range(NCORE, NSTATE):
+                P[i, j] = T[i, j]
+                P[j, i] = T[i, j]
+        for i in range(NSTATE):
+            P[i, i] += qdiag[i] * dt
+    return dt
+
+
+# ---------------------------------------------------------------------- kinematics
+
+@njit(**_FAST)
+def _relative(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray,
+              out: np.ndarray) -> None:
+    """Write a^-1 b (world-from-a and world-from-b placements) as rows R, t into ``out``."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = R_a[0, i] * R_b[0, j] + R_a[1, i] * R_b[1, j] + R_a[2, i] * R_b[2, j]
+    for i in range(3):
+        # Pinocchio's product of a^-1 = (R_a^T, -R_a^T t_a) with b.
+        out[3, i] = ((R_a[0, i] * t_b[0] + R_a[1, i] * t_b[1] + R_a[2, i] * t_b[2])
+                     - (R_a[0, i] * t_a[0] + R_a[1, i] * t_a[1] + R_a[2, i] * t_a[2]))
+
+
+@njit(**_FAST)
+def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndarray,
+               t_ob: np.ndarray, R_ol: np.ndarray, t_ol: np.ndarray, R_or: np.ndarray,
+               t_or: np.ndarray, v: np.ndarray, masks: np.ndarray, sqd2: float, rate2: float,
+               kse3: np.ndarray, kjac: np.ndarray, ktwist: np.ndarray,
+               krate: np.ndarray) -> None:
+    """Form the IMU-relative kinematics of one joint sample from Pinocchio's results.
+
+    Inputs are what ``computeJointJacobians`` and ``updateFramePlacement`` left in the data,
+    with the free flyer at the identity (world = base-root frame): the joint Jacobians in the
+    world frame and the world placements of the IMU, base and sole frames. The local frame
+    Jacobian of a frame is its world Jacobian on the columns of its supporting joints, moved
+    into the frame (as ``getFrameJacobian(LOCAL)``); the relative sole Jacobian is the sole
+    frame's motion relative to the IMU: Ad(sole <- world) (J_sole - J_imu), position rows
+    rotated into the IMU frame.
+
+    Args:
+        Jw: ``data.J`` (6, 6 + nj).
+        R_oi: World-from-IMU rotation.
+        t_oi: IMU origin in the world [m].
+        R_ob: World-from-base rotation.
+        t_ob: Base origin in the world [m].
+        R_ol: World-from-left-sole rotation.
+        t_ol: Left sole origin in the world [m].
+        R_or: World-from-right-sole rotation.
+        t_or: Right sole origin in the world [m].
+        v: Joint velocities [rad/s] (nj,).
+        masks: Supporting joints (1.0) of the IMU, left and right sole frames (3, nj).
+        sqd2: Joint velocity noise variance [rad^2/s^2].
+        rate2: Variance of a stance sole's rotation rate [rad^2/s^2]; 0 skips the rates.
+        kse3: Placements out (3, 4, 3).
+        kjac: Jacobians and joint velocities out (19, nj).
+        ktwist: Twist transform and noise out (2, 6, 6).
+        krate: Sole rates and weights out (2, 4).
+
+    """
+    nj = v.shape[0]
+    _relative(R_oi, t_oi, R_ob, t_ob, kse3[0])
+    _relative(R_oi, t_oi, R_ol, t_ol, kse3[1])
+    _relative(R_oi, t_oi, R_or, t_or, kse3[2])
+    for c in range(nj):
+        kjac[18, c] = v[c]
+        col = 6 + c
+        mi = masks[0, c]
+        lv0, lv1, lv2 = Jw[0, col], Jw[1, col], Jw[2, col]
+        w0, w1, w2 = Jw[3, col], Jw[4, col], Jw[5, col]
+        # IMU local Jacobian: R_oi^T (v - t_oi x w), R_oi^T w.
+        u0 = mi * (lv0 - (t_oi[1] * w2 - t_oi[2] * w1))
+        u1 = mi * (lv1 - (t_oi[2] * w0 - t_oi[0] * w2))
+        u2 = mi * (lv2 - (t_oi[0] * w1 - t_oi[1] * w0))
+        for i in range(3):
+            kjac[i, c] = R_oi[0, i] * u0 + R_oi[1, i] * u1 + R_oi[2, i] * u2
+            kjac[3 + i, c] = mi * (R_oi[0, i] * w0 + R_oi[1, i] * w1 + R_oi[2, i] * w2)
+        for k in range(2):
+            R_of = R_ol if k == 0 else R_or
+            t_of = t_ol if k == 0 else t_or
+            d = masks[1 + k, c] - mi
+            dv0, dv1, dv2 = d * lv0, d * lv1, d * lv2
+            dw0, dw1, dw2 = d * w0, d * w1, d * w2
+            u0 = dv0 - (t_of[1] * dw2 - t_of[2] * dw1)
+            u1 = dv1 - (t_of[2] * dw0 - t_of[0] * dw2)
+            u2 = dv2 - (t_of[0] * dw1 - t_of[1] * dw0)
+            o = 6 + 6 * k
+            for i in range(3):
+                kjac[o + i, c] = R_oi[0, i] * u0 + R_oi[1, i] * u1 + R_oi[2, i] * u2
+                kjac[o + 3 + i, c] = R_of[0, i] * dw0 + R_of[1, i] * dw1 + R_of[2, i] * dw2
+    # Base-from-IMU twist transform Ad(iMb^-1) and the IMU twist noise from joint velocities.
+    X = ktwist[0]
+    Rb = kse3[0, :3]
+    tb = kse3[0, 3]
+    X[:] = 0.0
+    for i in range(3):
+        for j in range(3):
+            X[i, j] = Rb[j, i]
+            X[3 + i, 3 + j] = Rb[j, i]
+    t_bi = np.empty(3)
+    for i in range(3):
+        t_bi[i] = -(Rb[0, i] * tb[0] + Rb[1, i] * tb[1] + Rb[2, i] * tb[2])
+    for j in range(3):
+        # [t_bi]x R_bi, column j.
+        r0, r1, r2 = X[0, j], X[1, j], X[2, j]
+        X[0, 3 + j] = t_bi[1] * r2 - t_bi[2] * r1
+        X[1, 3 + j] = t_bi[2] * r0 - t_bi[0] * r2
+        X[2, 3 + j] = t_bi[0] * r1 - t_bi[1] * r0
+    Cq = ktwist[1]
+    gemm(1.0, kjac[0:6], False, kjac[0:6], True, 0.0, Cq)
+    for i in range(6):
+        for j in range(6):
+            Cq[i, j] *= sqd2
+    # IMU rate implied by each static sole: minus the sole's rate relative to the IMU.
+    if rate2 > 0.0:
+        for k in range(2):
+            o = 9 + 6 * k
+            ss = 0.0
+            for i in range(3):
+                for c in range(nj):
+                    ss += kjac[o + i, c] * kjac[o + i, c]
+            g = np.zeros(3)
+            for i in range(3):
+                for c in range(nj):
+                    g[i] += kjac[o + i, c] * -v[c]
+            Rf = kse3[1 + k, :3]
+            for i in range(3):
+                krate[k, i] = Rf[i, 0] * g[0] + Rf[i, 1] * g[1] + Rf[i, 2] * g[2]
+            krate[k, 3] = 1.0 / (sqd2 * ss / 3.0 + rate2)
+
+
+# ---------------------------------------------------------------------- kinematic update
+
+@njit(**_FAST)
+def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3: np.ndarray,
+                       r: np.ndarray, H: np.ndarray) -> int:
+    """Write the residual and Jacobian of the stance-sole poses relative to the IMU.
+
+    Args:
+        rot: Orientations (3, 3, 3).
+        x: Vector parts of the state (27,).
+        stance: Per foot (left, right), 1 when its kinematics are used (int64, 2).
+        kse3: Placements of the joint sample.
+        r: Residual out (>= 12): per stance foot, position [m, IMU frame] then rotation
+            [rad, local to the sole], measured minus predicted.
+        H: Jacobian out (>= 12, 27) w.r.t. the error state; rows past the stance zeroed.
+
+    Returns:
+        The number of residual rows (6 per stance foot).
+
+    """
+    R = rot[0]
+    MhT = np.empty((3, 3))
+    M = np.empty((3, 3))
+    y = np.empty(3)
+    H[:] = 0.0
+    o = 0
+    for k in range(2):
+        if stance[k] == 0:
+            continue
+        slot = NCORE + 6 * k
+        Rf = rot[1 + k]
+        meas = kse3[1 + k]
+        for i in range(3):
+            y[i] = (R[0, i] * (x[slot] - x[IP]) + R[1, i] * (x[slot + 1] - x[IP + 1])
+                    + R[2, i] * (x[slot + 2] - x[IP + 2]))
+        for i in range(3):
+            for j in range(3):
+                MhT[i, j] = Rf[0, i] * R[0, j] + Rf[1, i] * R[1, j] + Rf[2, i] * R[2, j]
+        _matmul3(MhT, meas[:3], M)
+        for i in range(3):
+            r[o + i] = meas[3, i] - y[i]
+        log3(M, r[o + 3:o + 6])
+        for i in range(3):
+            for j in range(3):
+                H[o + i, IP + j] = -R[j, i]
+                H[o + i, slot + j] = R[j, i]
+                H[o + 3 + i, ITH + j] = -MhT[i, j]
+            H[o + 3 + i, slot + 3 + i] = 1.0
+        H[o, ITH + 1] = -y[2]
+        H[o, ITH + 2] = y[1]
+        H[o + 1, ITH] = y[2]
+        H[o + 1, ITH + 2] = -y[0]
+        H[o + 2, ITH] = -y[1]
+        H[o + 2, ITH + 1] = y[0]
+        o += 6
+    return o
+
+
+@njit(**_FAST)
+def apply_correction(rot: np.ndarray, x: np.ndarray, active: np.ndarray, dx: np.ndarray,
+                     work: np.ndarray) -> None:
+    """Add an error-state correction dx (27,) to the state (rotations on the right).
+
+    Args:
+        rot: Orientations (3, 3, 3), updated for the IMU and the active feet.
+        x: Vector parts (27,), dx added (rotation entries included; they are unused).
+        active: Per foot (left, right), 1 when its pose is in the state (int64, 2).
+        dx: Correction in the error-state layout.
+        work: Scratch (2, 3, 3).
+
+    """
+    for i in range(NSTATE):
+        x[i] += dx[i]
+    _rotate_right(rot[0], dx[ITH:ITH + 3], work)
+    for k in range(2):
+        if active[k] != 0:
+            s = NCORE + 6 * k + 3
+            _rotate_right(rot[1 + k], dx[s:s + 3], work)
+
+
+@njit(**_FAST)
+def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
+                     stance: np.ndarray, kse3: np.ndarray, kjac: np.ndarray,
+                     rdiag: np.ndarray, sq2: float, gates: np.ndarray, r: np.ndarray,
+                     S: np.ndarray, work: np.ndarray) -> tuple[int, float]:
+    """Apply the leg-kinematics update of the stance soles (Joseph form, Cholesky, NIS gate).
+
+    The products run on the active block of P only (the core state and the feet in the
+    state). S = H P H^T + R_n with R_n = sq2 J J^T + diag(rdiag) (J: the stance soles'
+    relative Jacobians); L L^T = S by LAPACK; K = P H^T S^-1 by two triangular solves;
+    P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as A + (K R_n - A H^T) K^T with
+    A = P - K H P, then symmetrised; the correction is applied to the state.
+
+    Args:
+        rot: Orientations (3, 3, 3), updated when accepted.
+        x: Vector parts of the state (27,), updated when accepted.
+        P: Error-state covariance (27, 27), updated when the gate passes.
+        active: Feet whose pose is in the state (int64, 2).
+        stance: Feet whose kinematics are used, a subset of ``active`` (int64, 2).
+        kse3: Placements of the joint sample.
+        kjac: Jacobians of the joint sample.
+        rdiag: Diagonal of the kinematic model noise per stance row (12,).
+        sq2: Joint position noise variance [rad^2].
+        gates: Chi-square gates for 6 and 12 rows (inf: no gate).
+        r: Innovation out (m,), m = 6 per stance foot.
+        S: Innovation covariance out (m, m).
+        work: Scratch (see ``work_size``).
+
+    Returns:
+        (status, NIS): status 0 accepted, 1 gated (NIS above the gate or not finite),
+        2 S not positive definite (NIS inf), 3 accepted by the gate but a non-finite
+        correction (P already updated, the state not).
+
+    """
+    m = r.shape[0]
+    o = 0
+    H = work[o:o + 12 * NSTATE].reshape((12, NSTATE))
+    o += 12 * NSTATE
+    kinematic_residual(rot, x, stance, kse3, r, H)
+    idx = np.empty(NSTATE, np.int64)
+    n = 0
+    for i in range(NCORE):
+        idx[n] = i
+        n += 1
+    for k in range(2):
+        if active[k] != 0:
+            for i in range(6):
+                idx[n] = NCORE + 6 * k + i
+                n += 1
+    Pa = work[o:o + n * n].reshape((n, n))
+    o += n * n
+    A = work[o:o + n * n].reshape((n, n))
+    o += n * n
+    Ha = work[o:o + m * n].reshape((m, n))
+    o += m * n
+    PHt = work[o:o + n * m].reshape((n, m))
+    o += n * m
+    K = work[o:o + n * m].reshape((n, m))
+    o += n * m
+    E = work[o:o + n * m].reshape((n, m))
+    o += n * m
+    Rn = work[o:o + m * m].reshape((m, m))
+    o += m * m
+    L = work[o:o + m * m].reshape((m, m))
+    o += m * m
+    wr = work[o:o + m].reshape((1, m))
+    o += m
+    dxa = work[o:o + n]
+    o += n
+    dx = work[o:o + NSTATE]
+    o += NSTATE
+    rw = work[o:o + 18].reshape((2, 3, 3))
+    for i in range(n):
+        for j in range(n):
+            Pa[i, j] = P[idx[i], idx[j]]
+        for j in range(m):
+            Ha[j, i] = H[j, idx[i]]
+    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous).
+    first = 0 if stance[0] != 0 else 1
+    Js = kjac[6 + 6 * first:6 + 6 * first + m]
+    gemm(1.0, Js, False, Js, True, 0.0, Rn)
+    for i in range(m):
+        for j in range(m):
+            Rn[i, j] *= sq2
+        Rn[i, i] += rdiag[i]
+    gemm(1.0, Pa, False, Ha, True, 0.0, PHt)
+    S[:] = Rn
+    gemm(1.0, Ha, False, PHt, False, 1.0, S)
+    symmetrise(S)
+    L[:] = S
+    if cholesky(L) != 0:
+        return 2, math.inf
+    for i in range(m):
+        wr[0, i] = r[i]
+    solve_right(L, wr, True)
+    solve_right(L, wr, False)      # r^T S^-1
+    nis = 0.0
+    for i in range(m):
+        nis += r[i] * wr[0, i]
+    gate = gates[0] if m == 6 else gates[1]
+    if not math.isfinite(nis) or nis > gate:
+        return 1, nis
+    K[:] = PHt
+    solve_right(L, K, True)
+    solve_right(L, K, False)       # K = P H^T S^-1
+    for i in range(n):
+        s = 0.0
+        for j in range(m):
+            s += PHt[i, j] * wr[0, j]
+        dxa[i] = s
+    # Joseph form: A = P - K H P; P <- A + (K R_n - A H^T) K^T.
+    A[:] = Pa
+    gemm(-1.0, K, False, PHt, True, 1.0, A)
+    gemm(1.0, K, False, Rn, False, 0.0, E)
+    gemm(-1.0, A, False, Ha, True, 1.0, E)
+    gemm(1.0, E, False, K, True, 1.0, A)
+    for i in range(n):
+        for j in range(n):
+            P[idx[i], idx[j]] = 0.5 * (A[i, j] + A[j, i])
+    finite = True
+    dx[:] = 0.0
+    for i in range(n):
+        dx[idx[i]] = dxa[i]
+        finite = finite and math.isfinite(dxa[i])
+    if not finite:
+        return 3, nis
+    apply_correction(rot, x, active, dx, rw)
+    return 0, nis
+
+
+def work_size(nj: int) -> int:
+    """Return the scratch size [floats] the kernels need (for ``nj`` joints)."""
+    n, m = NSTATE, 12
+    return 12 * NSTATE + 2 * n * n + 4 * n * m + 2 * m * m + m + n + NSTATE + 18 + 6 * nj
+
+
+# ---------------------------------------------------------------------- output
+
+@njit(**_FAST)
+def estimate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
+             kse3: np.ndarray, kjac: np.ndarray, ktwist: np.ndarray, krate: np.ndarray,
+             gyro: np.ndarray, params: np.ndarray, G: np.ndarray, C: np.ndarray,
+             out: np.ndarray) -> bool:
+    """Write the base estimate and its covariances into ``out`` (NOUT floats).
+
+    The IMU angular rate is the gyro fused with the rate implied by the stance soles (when
+    they agree within the 99.99 % chi-square bound), the base pose is the IMU pose composed
+    with IMU-from-base, the base twist the IMU twist minus the IMU's motion relative to the
+    base, moved to the base frame. Covariances through one 12 x 15 output Jacobian G.
+
+    Args:
+        rot: Orientations (3, 3, 3).
+        x: Vector parts of the state (27,).
+        P: Error-state covariance (27, 27).
+        active: Feet whose pose is in the state (int64, 2).
+        kse3: Placements of the last joint sample.
+        kjac: Jacobians and joint velocities of the last joint sample.
+        ktwist: Twist transform and noise of the last joint sample.
+        krate: Sole rates and weights of the last joint sample.
+        gyro: Last gyro sample [rad/s, IMU frame].
+        params: (gyro noise density^2 [rad^2/s], last step [s], sole rate variance
+            [rad^2/s^2], rate gate).
+        G: Output Jacobian (12, 15): constant entries set by the caller, the rest written.
+        C: Scratch (12, 12 + 15 + 6 + 6).
+        out: position [m, odom] 0:3, quaternion (x, y, z, w) 3:7, base linear velocity
+            [m/s] 7:10 and angular velocity [rad/s] 10:13 (base frame), pose covariance
+            13:49, twist covariance 49:85, gyro bias 85:88, accel bias 88:91.
+
+    Returns:
+        False when any output is not finite.
+
+    """
+    R = rot[0]
+    Rb = kse3[0, :3]
+    tb = kse3[0, 3]
+    sg2, last_dt, rate2, rate_gate = params[0], params[1], params[2], params[3]
+    omega = np.empty(3)
+    for i in range(3):
+        omega[i] = gyro[i] - x[IBG + i]
+    var_g = sg2 / last_dt
+    w_gyro = 1.0
+    var_w = var_g
+    if not (rate2 <= 0.0 or var_g <= 0.0) and (active[0] != 0 or active[1] != 0):
+        total = np.zeros(3)
+        info = 0.0
+        for k in range(2):
+            if active[k] != 0:
+                w = krate[k, 3]
+                for i in range(3):
+                    total[i] += krate[k, i] * w
+                info += w
+        rate = np.empty(3)
+        for i in range(3):
+            rate[i] = total[i] / info
+        var_k = 1.0 / info
+        d = np.empty(3)
+        dd = 0.0
+        for i in range(3):
+            d[i] = omega[i] - rate[i]
+            dd += d[i] * d[i]
+        if not dd > rate_gate * (var_g + var_k):
+            w_gyro = var_k / (var_g + var_k)
+            for i in range(3):
+                omega[i] = rate[i] + d[i] * w_gyro
+            var_w = w_gyro * var_g
+    # Base pose: (R, p) * iMb.
+    Rob = np.empty((3, 3))
+    _matmul3(R, Rb, Rob)
+    for i in range(3):
+        out[i] = R[i, 0] * tb[0] + R[i, 1] * tb[1] + R[i, 2] * tb[2] + x[IP + i]
+    quaternion(Rob, out[3:7])
+    # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
+    nu = np.empty(6)
+    Rt_v = np.empty(3)
+    for i in range(3):
+        Rt_v[i] = R[0, i] * x[IV] + R[1, i] * x[IV + 1] + R[2, i] * x[IV + 2]
+        nu[i] = Rt_v[i]
+        nu[3 + i] = omega[i]
+    nj = kjac.shape[1]
+    for i in range(6):
+        s = 0.0
+        for c in range(nj):
+            s += kjac[i, c] * kjac[18, c]
+        nu[i] -= s
+    X = ktwist[0]
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += X[i, j] * nu[j]
+        out[7 + i] = s
+    # Output Jacobian: base pose (dp - R [t_ib]x dtheta, R dtheta), IMU local twist
+    # ([R^T v]x dtheta + R^T dv, -w_gyro dbg).
+    for i in range(3):
+        for j in range(3):
+            G[i, ITH + j] = -(R[i, (j + 1) % 3] * tb[(j + 2) % 3]
+                              - R[i, (j + 2) % 3] * tb[(j + 1) % 3])
+            G[3 + i, ITH + j] = R[i, j]
+            G[6 + i, IV + j] = R[j, i]
+    G[6, ITH], G[6, ITH + 1], G[6, ITH + 2] = 0.0, -Rt_v[2], Rt_v[1]
+    G[7, ITH], G[7, ITH + 1], G[7, ITH + 2] = Rt_v[2], 0.0, -Rt_v[0]
+    G[8, ITH], G[8, ITH + 1], G[8, ITH + 2] = -Rt_v[1], Rt_v[0], 0.0
+    G[9, IBG] = -w_gyro
+    G[10, IBG + 1] = -w_gyro
+    G[11, IBG + 2] = -w_gyro
+    Cov = C[:, :12]
+    GP = C[:, 12:27]
+    gemm(1.0, G, False, P[:NCORE, :NCORE], False, 0.0, GP)
+    gemm(1.0, GP, False, G, True, 0.0, Cov)
+    Cq = ktwist[1]
+    for i in range(6):
+        for j in range(6):
+            Cov[6 + i, 6 + j] += Cq[i, j]
+    for i in range(3):
+        Cov[9 + i, 9 + i] += var_w
+    XC = C[:6, 27:33]
+    twist = C[:6, 33:39]
+    gemm(1.0, X, False, Cov[6:, 6:], False, 0.0, XC)
+    gemm(1.0, XC, False, X, True, 0.0, twist)
+    total_sum = 0.0
+    for i in range(12):
+        for j in range(12):
+            total_sum += Cov[i, j]
+    for i in range(6):
+        for j in range(6):
+            out[13 + 6 * i + j] = Cov[i, j]
+            out[49 + 6 * i + j] = twist[i, j]
+    for i in range(3):
+        out[85 + i] = x[IBG + i]
+        out[88 + i] = x[IBA + i]
+    for i in range(13):
+        total_sum += out[i]
+    return math.isfinite(total_sum)

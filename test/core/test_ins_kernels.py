@@ -1,0 +1,131 @@
+"""The compiled kernels of the ins EKF against Pinocchio and the straightforward formulas.
+
+SO(3) functions against ``pin.exp3``/``Jexp3``/``log3``/``SE3ToXYZQUAT`` (1e-12) on random
+inputs, small and large angles, and rotations near pi; the kinematics kernel against
+Pinocchio's frame placements and ``getFrameJacobian`` (the reference's Kinematics object).
+"""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from humanoid_estimator.core import ins_kernels as k
+from humanoid_estimator.core.ins import InsEstimator
+
+from .ins_reference import ReferenceInsEstimator
+
+TOL = 1e-12
+
+
+def rotation_vectors(rng, n):
+    """Return random rotation vectors: tiny, small, moderate angles and angles near pi."""
+    axes = rng.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    angles = np.concatenate([
+        10.0 ** rng.uniform(-12, -6, n // 4), 10.0 ** rng.uniform(-6, -1, n // 4),
+        rng.uniform(0.1, 3.0, n // 4), np.pi - 10.0 ** rng.uniform(-9, -2, n - 3 * (n // 4))])
+    return axes * angles[:, None]
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(11)
+
+
+def test_exp3_and_its_jacobian_match_pinocchio(rng):
+    out = np.empty((3, 3))
+    for v in rotation_vectors(rng, 400):
+        k.exp3(v, out)
+        np.testing.assert_allclose(out, pin.exp3(v), rtol=0.0, atol=TOL)
+        k.jexp3(v, out)
+        np.testing.assert_allclose(out, pin.Jexp3(v), rtol=0.0, atol=TOL)
+    k.exp3(np.zeros(3), out)
+    np.testing.assert_array_equal(out, np.eye(3))
+
+
+def log3_tolerance(v):
+    """Return 1e-12, times the conditioning of log3 near pi (~1 / (pi - angle)).
+
+    Near pi one rounding of the matrix moves the logarithm by ~1e-16 / (pi - angle): there
+    the kernel and Pinocchio agree to the last bits of what the input determines.
+    """
+    return TOL * max(1.0, 0.1 / max(np.pi - np.linalg.norm(v), 1e-12))
+
+
+def test_log3_matches_pinocchio(rng):
+    out = np.empty(3)
+    for v in rotation_vectors(rng, 400):
+        R = pin.exp3(v)
+        k.log3(R, out)
+        np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=log3_tolerance(v))
+    # Angles up to pi - 0.1, the filter's residuals (milliradians) included: 1e-12 flat.
+    for v in rotation_vectors(rng, 400)[:300]:
+        R = pin.exp3(v)
+        k.log3(R, out)
+        np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=TOL)
+    # Slightly non-orthonormal input (accumulated products): renormalised as Pinocchio does.
+    for v in rotation_vectors(rng, 40):
+        R = pin.exp3(v) + rng.normal(size=(3, 3)) * 1e-9
+        k.log3(R, out)
+        np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=log3_tolerance(v))
+
+
+def test_quaternion_matches_se3_to_xyzquat(rng):
+    out = np.empty(4)
+    for v in rotation_vectors(rng, 400):
+        R = pin.exp3(v)
+        k.quaternion(R, out)
+        expected = pin.SE3ToXYZQUAT(pin.SE3(R, np.zeros(3)))[3:]
+        np.testing.assert_allclose(out, expected, rtol=0.0, atol=TOL)
+
+
+@pytest.fixture(scope='module')
+def filters(talos, talos_config):
+    return InsEstimator(talos, talos_config), ReferenceInsEstimator(talos, talos_config)
+
+
+def test_kinematics_kernel_matches_pinocchio_frame_jacobians(talos, filters):
+    # The reference forms placements with SE3 products and Jacobians with getFrameJacobian.
+    fast, ref = filters
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = rng.uniform(-0.5, 0.5, talos.nj)
+        v = rng.normal(size=talos.nj)
+        mine, theirs = fast.kinematics(0.1, q, v), ref.kinematics(0.1, q, v.copy())
+        for M_mine, M_ref in ((mine.iMb, theirs.iMb), *(
+                (mine.iMf[f], theirs.iMf[f]) for f in ('left', 'right'))):
+            np.testing.assert_allclose(M_mine.homogeneous, M_ref.homogeneous, atol=TOL)
+        np.testing.assert_allclose(mine.Ji, theirs.Ji, atol=TOL)
+        np.testing.assert_array_equal(mine.v, v)
+        for foot in ('left', 'right'):
+            np.testing.assert_allclose(mine.foot_jacobian(foot), theirs.foot_jacobian(foot),
+                                       atol=TOL)
+        bXi, Cq, _ = theirs.twist_terms(fast._sqd2)
+        np.testing.assert_allclose(mine.twist[0], bXi, atol=TOL)
+        np.testing.assert_allclose(mine.twist[1], Cq, atol=TOL)
+        for i, foot in enumerate(('left', 'right')):
+            rate, var = theirs.stance_rate((foot,), fast._sqd2, fast._rate2)
+            np.testing.assert_allclose(mine.rate[i, :3], rate, atol=TOL)
+            assert mine.rate[i, 3] == pytest.approx(1.0 / var, rel=1e-12)
+
+
+def test_kinematics_views_follow_pinocchio_data(talos, filters):
+    # The kernel reads data.J and data.oMf through views taken once: they must stay live.
+    fast, _ = filters
+    model = talos.model
+    fids = (talos.imu_frame_id, talos.feet['left'].frame_id, talos.feet['right'].frame_id)
+    arrays = fast._frame_arrays
+    views = ((arrays[0], arrays[1]), (arrays[4], arrays[5]), (arrays[6], arrays[7]))
+    rng = np.random.default_rng(6)
+    for _ in range(3):
+        q = rng.uniform(-0.5, 0.5, talos.nj)
+        fast.kinematics(0.0, q, np.zeros(talos.nj))
+        data = model.createData()
+        qf = pin.neutral(model)
+        qf[7:] = q
+        pin.computeJointJacobians(model, data, qf)
+        np.testing.assert_array_equal(fast._Jw, data.J)
+        for fid, (R, t) in zip(fids, views, strict=True):
+            M = pin.updateFramePlacement(model, data, fid)
+            np.testing.assert_array_equal(R, M.rotation)
+            np.testing.assert_array_equal(t, M.translation)
