@@ -53,11 +53,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.blas import dtrsm
-from scipy.linalg.lapack import dpotrf, dpotrs
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.dynamics_kernels import (
+    STATUS_SINGULAR,
+    STATUS_UPDATED,
+    fuse,
+    input_covariance,
+    measure,
+    output_covariances,
+    propagate_covariance,
+)
 from humanoid_estimator.core.ekf import chi2_gate
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
@@ -124,6 +131,42 @@ class Linearisation:
     foot_v: dict[str, np.ndarray]
     foot_v_dq: dict[str, np.ndarray]
     foot_jac: dict[str, np.ndarray]
+
+
+class Evaluation:
+    """Work buffers of one fast linearisation (DynamicsModel.evaluate), reused every tick.
+
+    Same quantities as :class:`Linearisation` (LOCAL frames, tangent-space derivatives), kept
+    where the compiled kernels read them: Pinocchio's own result arrays (valid until the next
+    Pinocchio call on the same data) and per-foot rows stacked in foot order.
+
+    Attributes:
+        a_dq: d a / d q (nv, nv), Pinocchio's ``data.ddq_dq``.
+        a_dv: d a / d v (nv, nv), ``data.ddq_dv``.
+        minv: M(q)^-1 (nv, nv), ``data.Minv``.
+        R_oi: World-from-IMU rotation (3, 3).
+        imu_a: IMU frame spatial acceleration (6,).
+        imu_v_dq: d imu_v / d q (6, nv).
+        imu_a_dq: d imu_a / d q (6, nv).
+        imu_a_dv: d imu_a / d v (6, nv).
+        imu_jac: IMU frame Jacobian (6, nv).
+        oMf: World placement of each sole (valid until the next evaluation).
+        foot_v_dq: d foot_v / d q of every foot, stacked in FEET order (6 nfeet, nv).
+        foot_jac: Sole frame Jacobians, stacked in FEET order (6 nfeet, nv).
+
+    """
+
+    def __init__(self, data: pin.Data, nv: int, nfeet: int):
+        # Row-major views of Pinocchio's matrices (its Data never reallocates them).
+        self.a_dq = data.ddq_dq
+        self.a_dv = data.ddq_dv
+        self.minv = data.Minv
+        self.R_oi = np.eye(3)
+        self.imu_a = np.zeros(6)
+        self.imu_v_dq = self.imu_a_dq = self.imu_a_dv = self.imu_jac = np.zeros((6, nv))
+        self.oMf: dict[str, pin.SE3] = {}
+        self.foot_v_dq = np.zeros((6 * nfeet, nv))
+        self.foot_jac = np.zeros((6 * nfeet, nv))
 
 
 class DynamicsModel:
@@ -241,6 +284,40 @@ class DynamicsModel:
                              imu_v_dq, imu_a_dq, imu_a_dv, imu_jac, oMf, foot_v, foot_v_dq,
                              foot_jac)
 
+    def evaluate(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, fext: pin.StdVec_Force,
+                 ev: Evaluation) -> None:
+        """Run the Pinocchio kernels of a linearisation into ``ev`` (the filter's fast path).
+
+        The same calls as :meth:`linearise`, without copies: the results stay in Pinocchio's
+        data and in ``ev`` until the next call on this model's data.
+
+        Args:
+            q: Configuration (nq,).
+            v: Generalised velocity (nv,).
+            tau: Generalised torque (nv,) (zero on the base).
+            fext: External force on each joint, in the joint frame.
+            ev: The buffers to fill (built once with ``Evaluation(self.data, nv, nfeet)``).
+
+        """
+        model, data = self.model, self.data
+        pin.computeABADerivatives(model, data, q, v, tau, fext)
+        pin.computeForwardKinematicsDerivatives(model, data, q, v, data.ddq)
+        iid = self.robot.imu_frame_id
+        ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac = pin.getFrameAccelerationDerivatives(
+            model, data, iid, _LOCAL)
+        ev.R_oi = pin.updateFramePlacement(model, data, iid).rotation
+        ev.imu_a = pin.getFrameAcceleration(model, data, iid, _LOCAL).vector
+        dqs, jacs = [], []
+        oMf = ev.oMf
+        for foot, frames in self.robot.feet.items():
+            fid = frames.frame_id
+            dq, jac = pin.getFrameVelocityDerivatives(model, data, fid, _LOCAL)
+            dqs.append(dq)
+            jacs.append(jac)
+            oMf[foot] = pin.updateFramePlacement(model, data, fid)
+        np.concatenate(dqs, out=ev.foot_v_dq)
+        np.concatenate(jacs, out=ev.foot_jac)
+
     # --- process model ---
 
     def step(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float
@@ -254,12 +331,17 @@ class DynamicsModel:
 
         L maps a perturbation of v+ (the integrated acceleration) into the error state.
         """
+        return self.transition_at(lin.q, lin.v, lin.a, lin.a_dq, lin.a_dv, dt)
+
+    def transition_at(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, a_dq: np.ndarray,
+                      a_dv: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return F and L of ``transition`` from the state, a and its derivatives."""
         nv = self.nv
-        v1 = lin.v + lin.a * dt
-        dq_dq = pin.dIntegrate(self.model, lin.q, v1 * dt, pin.ArgumentPosition.ARG0)
-        dq_du = pin.dIntegrate(self.model, lin.q, v1 * dt, pin.ArgumentPosition.ARG1)
-        dv_dq = lin.a_dq * dt
-        dv_dv = lin.a_dv * dt
+        v1 = v + a * dt
+        dq_dq = pin.dIntegrate(self.model, q, v1 * dt, pin.ArgumentPosition.ARG0)
+        dq_du = pin.dIntegrate(self.model, q, v1 * dt, pin.ArgumentPosition.ARG1)
+        dv_dq = a_dq * dt
+        dv_dv = a_dv * dt
         dv_dv[np.diag_indices(nv)] += 1.0
         F = np.empty((2 * nv, 2 * nv))
         L = np.empty((2 * nv, nv))
@@ -449,21 +531,52 @@ class DynamicsEstimator(Estimator):
         self._jq_var = np.full(nj, self.jq_sigma ** 2)
         self._jv_var = np.full(nj, self.jv_sigma ** 2)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
-        self._sel_cache: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
-        self._foot_v_var = [np.tile(self.foot_v_sd ** 2, k) for k in range(len(FEET) + 1)]
-        self._foot_pose_vars = [np.tile(self.foot_pose_var, k) for k in range(len(FEET) + 1)]
+        self._layouts: dict[tuple, _Layout] = {}
         # Structure of the transition: a free-flyer root and one-coordinate joints make
         # dIntegrate the identity on the joints, so F is propagated by blocks.
         joints = robot.model.joints
         self._structured = (joints[1].shortname() == 'JointModelFreeFlyer'
                             and joints[1].idx_v == 0
                             and all(j.nq == 1 and j.nv == 1 for j in joints[2:]))
-        nx, n = 2 * nv, self.n
-        self._Fv = np.zeros((nv, nx))          # v rows of F: [a_dq dt, I + a_dv dt]
-        self._Fv_diag = np.arange(nv) * nx + nv + np.arange(nv)
-        self._FP = np.zeros((nx, n))           # F P[:nx]
-        self._Pxx = np.zeros((nx, nx))         # F Pxx F^T + noise, before symmetrisation
+        # The root joint alone, for its 6x6 dIntegrate blocks (the joints' blocks are I).
+        self._root_model = pin.Model()
+        self._root_model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), 'root')
         self._bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
+        # Work buffers of the compiled kernels (core/dynamics_kernels.py), reused every tick.
+        nf = len(FEET)
+        self._ev = Evaluation(self.dyn.data, nv, nf)
+        self._a_dq = np.zeros((nv, nv))        # ABA derivatives kept for the next propagation
+        self._a_dv = np.zeros((nv, nv))
+        self._q_in_buf = np.zeros((nv, nv))
+        self._Hd = np.zeros((6 + 12 * nf, self.n))
+        self._Ra = np.zeros((3, 3))
+        self._dx = np.zeros(self.n)
+        self._zero3 = np.zeros(3)
+        self._pose_h = np.zeros((nf, 6))
+        self._pose_Jl = np.zeros((nf, 6, 6))
+        self._pose_Ad = np.zeros((nf, 6, 6))
+        self._wrench_sd = np.array([self.force_sigma] * 3 + [self.foot_torque_sigma] * 3)
+        self._foot_v_var = self.foot_v_sd ** 2
+        self._enc_var = np.concatenate([self._jq_var, self._jv_var])
+        self._model_var = self.model_noise ** 2
+        # Anchor random walk per set of active anchors (zero for an inactive one).
+        self._walk = {}
+        for mask in range(2 ** nf):
+            walk = np.zeros(6 * nf)
+            for i in range(nf):
+                if mask >> i & 1:
+                    walk[6 * i:6 * i + 6] = self.anchor_walk_var
+            self._walk[mask] = walk
+        # Dynamics inputs, updated as samples arrive: tau (nv,) and fext in the joint frames.
+        self._tau_in = np.zeros(nv)
+        self._fext = pin.StdVec_Force()
+        self._fext.extend([pin.Force.Zero() for _ in range(robot.model.njoints)])
+        joint_ids = [f.joint_id for f in robot.feet.values()]
+        # Views of each foot joint's force (a StdVec element's vector aliases it); with two
+        # feet on one joint their forces add up, and fext is rebuilt as a whole instead.
+        self._fext_views = ({foot: self._fext[f.joint_id].vector for foot, f in
+                             robot.feet.items()} if len(set(joint_ids)) == len(joint_ids)
+                            else None)
         self.timings = TickTimings()
         # Clock of the per-phase timings: wall time; time.thread_time gives CPU time (useful
         # on a machine shared with other work).
@@ -482,6 +595,9 @@ class DynamicsEstimator(Estimator):
         self.tau = np.zeros(self.robot.nj)
         self._have_tau = False   # no initialisation before the first measured torques
         self.wrenches = {f: np.zeros(6) for f in FEET}
+        self._tau_in[:] = 0.0
+        for jid in range(len(self._fext)):
+            self._fext[jid] = pin.Force.Zero()
         self._joints: JointSample | None = None
         self._pending_imu: ImuSample | None = None
         self._pending_joints: JointSample | None = None
@@ -544,6 +660,7 @@ class DynamicsEstimator(Estimator):
         if (joints.tau is not None and joints.tau.shape == (nj,)
                 and np.isfinite(joints.tau).all()):
             self.tau = np.asarray(joints.tau, float).copy()
+            self._tau_in[6:] = self.tau
             self._have_tau = True
         else:
             self.stats.rejected['joint_torques'] += 1
@@ -564,6 +681,12 @@ class DynamicsEstimator(Estimator):
             self.stats.rejected['wrench_input'] += 1
             return
         self.wrenches[wrench.foot] = w
+        views = self._fext_views
+        if views is not None:
+            np.dot(self.dyn._sole_to_joint[wrench.foot], w, out=views[wrench.foot])
+        else:
+            for jid, force in enumerate(self.dyn.external_forces(self.wrenches)):
+                self._fext[jid] = force
         if self.contacts.update(wrench):
             state = self.contacts.in_contact(wrench.foot)
             self.stats.events.append(
@@ -654,41 +777,51 @@ class DynamicsEstimator(Estimator):
     def _propagate(self, dt: float, phases: dict[str, float]) -> None:
         t0 = self.clock()
         q, v = self.q, self.v
-        lin = self._lin
         dyn = self.dyn
-        if self.relinearise or lin is None or self._q_in is None:
-            lin = dyn.linearise(q, v, self.tau, self.wrenches)
-            q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
-                                        self.foot_torque_sigma)
-            a = lin.a
+        if self.relinearise or self._lin is None or self._q_in is None:
+            ev = self._ev
+            dyn.evaluate(q, v, self._tau_in, self._fext, ev)
+            a = dyn.data.ddq.copy()
+            np.copyto(self._a_dq, ev.a_dq)
+            np.copyto(self._a_dv, ev.a_dv)
+            input_covariance(self._q_in_buf, ev.minv, ev.foot_jac, self.torque_sigma,
+                             self._wrench_sd)
+            q_in = self._q_in_buf
         else:
             # ABA derivatives of the predicted state (from this tick's update), the mean and
             # dIntegrate at the corrected one: the difference is of the order of one correction.
-            a = dyn.acceleration(q, v, self.tau, self.wrenches)
+            a = pin.aba(dyn.model, dyn.data, q, v, self._tau_in, self._fext)
             q_in = self._q_in
         t1 = self.clock()
-        # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
-        Qv = (dt * dt) * q_in
-        Qv.reshape(-1)[::self.nv + 1] += self.model_noise ** 2 * dt
+        v1 = v + a * dt
+        u = v1 * dt
         if self._structured:
-            self._propagate_blocks(q, v, a, lin.a_dq, lin.a_dv, Qv, dt)
+            root = self._root_model
+            mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
+            propagate_covariance(self.P, self._a_dq, self._a_dv, q_in,
+                                 pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG0),
+                                 pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG1),
+                                 dt, self._model_var, self._walk[mask])
         else:
-            lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
-            self._propagate_dense(lin, Qv, dt)
-        self.q, self.v = dyn.step(q, v, a, dt)
-        nx, P = self.nx, self.P
-        n = self.n
-        for i, foot in enumerate(FEET):
-            if self.anchors[foot] is not None:
-                k = nx + 6 * i
-                P.reshape(-1)[k * (n + 1):(k + 6) * (n + 1):n + 1] += self.anchor_walk_var * dt
+            # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
+            Qv = (dt * dt) * q_in
+            Qv.reshape(-1)[::self.nv + 1] += self._model_var * dt
+            self._propagate_dense(q, v, a, Qv, dt)
+            nx, P = self.nx, self.P
+            for i, foot in enumerate(FEET):
+                if self.anchors[foot] is not None:
+                    k = nx + 6 * i
+                    P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+        self.q = pin.integrate(dyn.model, q, u)
+        self.v = v1
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
 
-    def _propagate_dense(self, lin: Linearisation, Qv: np.ndarray, dt: float) -> None:
+    def _propagate_dense(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, Qv: np.ndarray,
+                         dt: float) -> None:
         """Propagate P through the dense transition F (any joint types)."""
-        F, L = self.dyn.transition(lin, dt)
+        F, L = self.dyn.transition_at(q, v, a, self._a_dq, self._a_dv, dt)
         nv, nx, P = self.nv, self.nx, self.P
         B = L[:nv]
         BQ = B @ Qv
@@ -699,60 +832,6 @@ class DynamicsEstimator(Estimator):
         Pxx[nv:, :nv] += BQ.T
         Pxx[nv:, nv:] += Qv
         P[:nx, :nx] = 0.5 * (Pxx + Pxx.T)
-        P[:nx, nx:] = FP[:, nx:]
-        P[nx:, :nx] = FP[:, nx:].T
-
-    def _propagate_blocks(self, q: np.ndarray, v: np.ndarray, a: np.ndarray,
-                          a_dq: np.ndarray, a_dv: np.ndarray, Qv: np.ndarray, dt: float
-                          ) -> None:
-        """Propagate P by blocks: P+ = F P F^T + L Qv L^T, F and L as in ``transition``.
-
-        With a free-flyer root and one-coordinate joints, dIntegrate is block diagonal with
-        identity joint blocks: D = diag(D0, I) (d q+ / d q) and B = diag(B0, dt I)
-        (d q+ / d v+), so F = [[D, 0], [0, 0]] + [B; I] Fv with Fv = [a_dq dt, I + a_dv dt]
-        the v rows. Only Fv P and (F P) Fv^T are full products (nv rows instead of 2 nv); the
-        q rows and columns, and the noise, follow from them with 6x6 blocks and scalings.
-
-        Args:
-            q: Configuration at the start of the step (nq,).
-            v: Velocity at the start of the step (nv,).
-            a: Acceleration at (q, v) (nv,).
-            a_dq: d a / d q (nv, nv).
-            a_dv: d a / d v (nv, nv).
-            Qv: Covariance of the v+ noise (nv, nv).
-            dt: Step [s].
-
-        """
-        model, nv, nx, P = self.robot.model, self.nv, self.nx, self.P
-        u = (v + a * dt) * dt
-        D0 = pin.dIntegrate(model, q, u, pin.ArgumentPosition.ARG0)[:6, :6]
-        B0 = pin.dIntegrate(model, q, u, pin.ArgumentPosition.ARG1)[:6, :6] * dt
-        Fv, FP, Pxx = self._Fv, self._FP, self._Pxx
-        np.multiply(a_dq, dt, out=Fv[:, :nv])
-        np.multiply(a_dv, dt, out=Fv[:, nv:])
-        Fv.reshape(-1)[self._Fv_diag] += 1.0
-        # F P[:nx]: v rows Fv P, q rows D P_q + B (Fv P).
-        G = FP[nv:]
-        np.matmul(Fv, P[:nx], out=G)
-        np.matmul(D0, P[:6], out=FP[:6])
-        FP[:6] += B0 @ G[:6]
-        np.multiply(G[6:], dt, out=FP[6:nv])
-        FP[6:nv] += P[6:nv]
-        # F Pxx F^T + L Qv L^T = Y E^T + M L^T with Y = (F P)_x, E = diag(D, 0),
-        # M = Y Fv^T + L Qv: v columns M, q columns Y_q D^T + M B^T.
-        Y = FP[:, :nx]
-        M = Pxx[:, nv:]
-        np.matmul(Y, Fv.T, out=M)
-        M[:6] += B0 @ Qv[:6]
-        M[6:nv] += dt * Qv[6:]
-        M[nv:] += Qv
-        np.matmul(Y[:, :6], D0.T, out=Pxx[:, :6])
-        Pxx[:, :6] += M[:, :6] @ B0.T
-        np.multiply(M[:, 6:], dt, out=Pxx[:, 6:nv])
-        Pxx[:, 6:nv] += Y[:, 6:nv]
-        Pn = P[:nx, :nx]
-        np.add(Pxx, Pxx.T, out=Pn)
-        Pn *= 0.5
         P[:nx, nx:] = FP[:, nx:]
         P[nx:, :nx] = FP[:, nx:].T
 
@@ -786,69 +865,110 @@ class DynamicsEstimator(Estimator):
             return
         self._pending_imu = self._pending_joints = None
         t0 = self.clock()
-        dyn = self.dyn
-        lin = dyn.linearise(self.q, self.v, self.tau, self.wrenches)
+        ev = self._ev
+        self.dyn.evaluate(self.q, self.v, self._tau_in, self._fext, ev)
         self._q_in = None
         t1 = self.clock()
-        self._update_anchors(lin)
-        active = [f for f in FEET if self.anchors[f] is not None]
-        idx = self._active_index(active)
-        nv, nx = self.nv, self.nx
+        self._update_anchors(ev)
+        anchors = self.anchors
+        active = [f for f in FEET if anchors[f] is not None]
         stance = [f for f in FEET if self.contacts.in_contact(f)]
         pose_feet = active if stance and self.use_foot_pose else []
-        # Encoders measure error-state coordinates directly (H = rows of I): kept as slices.
-        sel: list[tuple[str, np.ndarray, np.ndarray, slice]] = []
+        key = (joints is not None, imu is not None, tuple(stance), tuple(active),
+               len(pose_feet))
+        lay = self._layouts.get(key)
+        if lay is None:
+            lay = self._layouts[key] = self._layout(joints is not None, imu is not None, stance,
+                                                    active, pose_feet)
+        r = np.empty(lay.m)
+        var = np.empty(lay.m)
+        nj = self.robot.nj
         if joints is not None:
-            sel.append(('joint_position', joints.q - self.q[7:], self._jq_var, slice(6, nv)))
-            sel.append(('joint_velocity', joints.v - self.v[6:], self._jv_var,
-                        slice(nv + 6, nx)))
-        # The other groups are dense rows, written straight into one stacked H.
-        dense: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]] = []
-        md = (6 if imu is not None else 0) + 6 * (len(stance) + len(pose_feet))
-        Hd = np.zeros((md, idx.size))
-        r = 0
+            # Encoders measure error-state coordinates directly (H = rows of I): slices.
+            np.subtract(joints.q, self.q[7:], out=r[:nj])
+            np.subtract(joints.v, self.v[6:], out=r[nj:2 * nj])
+            var[:2 * nj] = self._enc_var
+        for k, foot in enumerate(pose_feet):
+            E = anchors[foot].actInv(ev.oMf[foot])
+            self._pose_h[k] = pin.log6(E).vector
+            self._pose_Jl[k] = pin.Jlog6(E)
+            self._pose_Ad[k] = E.inverse().toActionMatrix()
+        ms = lay.ms
         if imu is not None:
             rate = 1.0 / self._dt_imu
-            h, Hd[:3, :nv], Hd[:3, nv:nx] = dyn.gyro(lin)
-            dense.append(('gyro', imu.gyro - h, np.full(
-                3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), None))
-            f, Hd[3:6, :nv], Hd[3:6, nv:nx] = dyn.accel(lin)
-            Ji = lin.imu_jac[:3]
-            # Input noise reaches the predicted specific force through M^-1 (full 3x3).
-            self._q_in = dyn.input_covariance(lin, self.torque_sigma, self.force_sigma,
-                                              self.foot_torque_sigma)
-            Ra = Ji @ self._q_in @ Ji.T
-            Ra.reshape(-1)[::4] += self.accel_density ** 2 * rate + self.accel_model ** 2
-            dense.append(('accel', imu.accel - f, Ra.diagonal().copy(), Ra))
-            r = 6
-        if stance:
-            res = np.empty(6 * len(stance))
-            for k, foot in enumerate(stance):
-                rows = slice(r + 6 * k, r + 6 * k + 6)
-                Hd[rows, :nv] = lin.foot_v_dq[foot]
-                Hd[rows, nv:nx] = lin.foot_jac[foot]
-                res[6 * k:6 * k + 6] = -lin.foot_v[foot]
-            dense.append(('foot_velocity', res, self._foot_v_var[len(stance)],
-                          None))
-            r += 6 * len(stance)
-        if pose_feet:
-            res = np.empty(6 * len(pose_feet))
-            for k, foot in enumerate(pose_feet):
-                rows = slice(r + 6 * k, r + 6 * k + 6)
-                h, Hd[rows, :nv], Hd[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
-                    lin, foot, self.anchors[foot])
-                res[6 * k:6 * k + 6] = -h
-            dense.append(('foot_pose', res, self._foot_pose_vars[len(pose_feet)],
-                          None))
+            gyro, accel = imu.gyro, imu.accel
+            gyro_var = self.gyro_density ** 2 * rate + self.gyro_floor ** 2
+            accel_var = self.accel_density ** 2 * rate + self.accel_model ** 2
+        else:
+            gyro = accel = self._zero3
+            gyro_var = accel_var = 0.0
+        measure(self._Hd, r[ms:], var[ms:], self._Ra, self._q_in_buf, imu is not None,
+                gyro, accel, gyro_var, accel_var, self.v, ev.imu_a, ev.R_oi, self.dyn.gravity,
+                ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac, ev.a_dq, ev.a_dv, ev.minv,
+                ev.foot_v_dq, ev.foot_jac, lay.stance, lay.pose_feet, lay.pose_col,
+                self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
+                self.foot_pose_var, self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv)
+        if imu is not None:
+            # Input noise of this state, for the next propagation (with the ABA derivatives).
+            self._q_in = self._q_in_buf
         t2 = self.clock()
-        dx = self._fuse(sel, dense, Hd, idx)
+        dx = self._dx
+        S_out = np.empty(lay.s_size)
+        nis = np.empty(lay.ng)
+        ok = np.empty(lay.ng, dtype=np.bool_)
+        status = fuse(self.P, lay.idx, lay.full, r, var, lay.thr, lay.sel_start, lay.sel_off,
+                      self._Hd, lay.dense_off, self._Ra, lay.ra_row, dx, nis, ok, S_out)
+        record = self.stats.record
+        for (name, ro, so, m), g_nis, g_ok in zip(lay.groups, nis.tolist(), ok.tolist(),
+                                                  strict=True):
+            record(UpdateInfo(name, r[ro:ro + m], S_out[so:so + m * m].reshape(m, m), g_nis,
+                              g_ok))
+        if status == STATUS_SINGULAR:
+            self.stats.rejected['batch'] += 1
         t3 = self.clock()
-        if dx is not None:
-            self._apply(dx, active)
+        if status == STATUS_UPDATED:
+            self._apply(dx[:lay.idx.size], active)
         phases['dynamics_derivatives'] += t1 - t0
         phases['measurement_jacobians'] += t2 - t1
         phases['linear_algebra'] += t3 - t2
-        self._lin = lin
+        self._lin = ev
+
+    def _layout(self, joints: bool, imu: bool, stance: list[str], active: list[str],
+                pose_feet: list[str]) -> _Layout:
+        """Return the row and group layout of an update with these measurements (cached)."""
+        nv, nx, nj = self.nv, self.nx, self.robot.nj
+        groups: list[tuple[str, int]] = []
+        sel_start = []
+        if joints:
+            groups += [('joint_position', nj), ('joint_velocity', nj)]
+            sel_start = [6, nv + 6]
+        dense = []
+        if imu:
+            dense += [('gyro', 3), ('accel', 3)]
+        if stance:
+            dense.append(('foot_velocity', 6 * len(stance)))
+        if pose_feet:
+            dense.append(('foot_pose', 6 * len(pose_feet)))
+        groups += dense
+        sizes = [m for _, m in groups]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        s_off = np.concatenate([[0], np.cumsum([m * m for m in sizes])]).astype(np.int64)
+        nsel = len(sel_start)
+        ms = int(offsets[nsel])
+        idx = self._active_index(active)
+        return _Layout(
+            groups=[(name, int(offsets[g]), int(s_off[g]), m)
+                    for g, (name, m) in enumerate(groups)],
+            m=int(offsets[-1]), ms=ms, ng=len(groups), s_size=int(s_off[-1]),
+            idx=idx, full=idx.size == self.n,
+            thr=np.array([chi2_gate(self.gate, m) for m in sizes]),
+            sel_start=np.array(sel_start, dtype=np.int64),
+            sel_off=offsets[:nsel + 1].copy(),
+            dense_off=(offsets[nsel:] - ms).astype(np.int64),
+            ra_row=3 if imu else -1,
+            stance=np.array([FEET.index(f) for f in stance], dtype=np.int64),
+            pose_feet=np.array([FEET.index(f) for f in pose_feet], dtype=np.int64),
+            pose_col=np.array([nx + 6 * k for k in range(len(pose_feet))], dtype=np.int64))
 
     def _active_index(self, active: list[str]) -> np.ndarray:
         """Return the error-state indices in use: x, then the anchors of ``active`` feet."""
@@ -856,176 +976,30 @@ class DynamicsEstimator(Estimator):
         idx = self._index_cache.get(key)
         if idx is None:
             idx = np.concatenate([np.arange(self.nx)] + [
-                self.nx + 6 * FEET.index(f) + np.arange(6) for f in active])
+                self.nx + 6 * FEET.index(f) + np.arange(6) for f in active]).astype(np.int64)
             self._index_cache[key] = idx
         return idx
 
-    def _update_anchors(self, lin: Linearisation) -> None:
+    def _update_anchors(self, ev: Evaluation) -> None:
         """Start anchors at touch-down (from the current estimate) and drop them at lift-off."""
         nx, P = self.nx, self.P
         for i, foot in enumerate(FEET):
-            k = nx + 6 * i
             stance = self.contacts.in_contact(foot)
-            if stance and self.anchors[foot] is None:
-                self.anchors[foot] = lin.oMf[foot].copy()
+            if stance == (self.anchors[foot] is not None):
+                continue
+            k = nx + 6 * i
+            if stance:
+                self.anchors[foot] = ev.oMf[foot].copy()
                 # The anchor error is the sole-pose error now: delta = J dq.
-                T = lin.foot_jac[foot]
+                T = ev.foot_jac[6 * i:6 * i + 6]
                 TP = T @ P[:self.nv, :]
                 P[k:k + 6, :] = TP
                 P[:, k:k + 6] = TP.T
                 P[k:k + 6, k:k + 6] = TP[:, :self.nv] @ T.T + np.diag(self.foot_pose_var)
-            elif not stance and self.anchors[foot] is not None:
+            else:
                 self.anchors[foot] = None
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
-
-    def _fuse(self, sel: list[tuple[str, np.ndarray, np.ndarray, slice]],
-              dense: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
-              Hd: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
-        """Gate each group on its marginal NIS, then apply the accepted ones in Joseph form.
-
-        Every group is gated on its marginal innovation covariance under the prior. The
-        accepted groups are then fused as one linear update, in two exact stages: first the
-        dense rows ``Hd`` (IMU, feet), then the encoder rows, which measure error-state
-        coordinates directly (H = rows of I) and so need only slices of P, with the residual
-        of the first stage's correction. Sequential linear updates with independent noise give
-        the batched update; each stage is a Joseph-form update with Cholesky solves, on 30 and
-        64 rows instead of 94, which is cheaper in the factorisation and the triangular solves.
-
-        Args:
-            sel: (name, residual, R diagonal, measured slice of the error state) per group.
-            dense: (name, residual, R diagonal, full R or None) per group, rows in ``Hd``.
-            Hd: Stacked Jacobian rows of the dense groups (md, n_active).
-            idx: Active error-state indices (x, then the active anchors).
-
-        Returns:
-            The correction of the active error state, or None when nothing was accepted.
-
-        """
-        n = idx.size
-        full = n == self.n
-        P = self.P if full else self.P[np.ix_(idx, idx)]
-        md = Hd.shape[0]
-        gate, stats = self.gate, self.stats
-        kept_sel = []
-        for g in sel:
-            cols, var = g[3], g[2]
-            Sg = P[cols, cols].copy()
-            Sg.reshape(-1)[::var.size + 1] += var
-            if self._gate_group(g[0], g[1], Sg, gate, stats):
-                kept_sel.append(g)
-        if md:
-            PHt = np.empty((n, md), order='F')  # BLAS layout: trsm takes it without a copy
-            np.matmul(P, Hd.T, out=PHt)
-            S = Hd @ PHt
-            var = np.concatenate([g[2] for g in dense])
-            S.reshape(-1)[::md + 1] += var
-            keep = np.ones(md, dtype=bool)
-            Rx = []
-            o = 0
-            for g in dense:
-                e = o + g[1].size
-                if g[3] is not None:
-                    dR = g[3] - np.diag(g[2])
-                    S[o:e, o:e] += dR
-                    Rx.append((o, e, dR))
-                if not self._gate_group(g[0], g[1], S[o:e, o:e], gate, stats):
-                    keep[o:e] = False
-                o = e
-        if not kept_sel and not (md and keep.any()):
-            return None
-        dx = np.zeros(n)
-        if md and keep.any():
-            r = np.concatenate([g[1] for g in dense])
-            if not keep.all():
-                new_pos = np.cumsum(keep) - 1
-                Rx = [(int(new_pos[o]), int(new_pos[o]) + e - o, dR) for o, e, dR in Rx
-                      if keep[o]]
-                PHt, S, r, var, Hd = (np.asfortranarray(PHt[:, keep]), S[np.ix_(keep, keep)],
-                                      r[keep], var[keep], Hd[keep])
-            step = self._joseph(P, PHt, S, r, var, Hd=Hd, Rx=Rx)
-            if step is None:
-                self.stats.rejected['batch'] += 1
-                return None
-            P, dx = step
-        if kept_sel:
-            cols = self._sel_columns(kept_sel, n)
-            r = np.concatenate([g[1] for g in kept_sel]) - dx[cols]
-            var = np.concatenate([g[2] for g in kept_sel])
-            PHt = np.asfortranarray(P[:, cols])
-            S = PHt[cols]
-            S.reshape(-1)[::var.size + 1] += var
-            step = self._joseph(P, PHt, S, r, var, cols=cols)
-            if step is None:
-                self.stats.rejected['batch'] += 1
-                return None
-            P, dx_sel = step
-            dx += dx_sel
-        if full:
-            np.add(P, P.T, out=self.P)
-            self.P *= 0.5
-        else:
-            self.P[np.ix_(idx, idx)] = 0.5 * (P + P.T)
-        return dx
-
-    @staticmethod
-    def _gate_group(name: str, residual: np.ndarray, S: np.ndarray, gate: float,
-                    stats: object) -> bool:
-        """Record a group's NIS under covariance ``S`` and return whether it passes the gate."""
-        Lg, status = dpotrf(S, lower=1)
-        nis = (float(residual @ dpotrs(Lg, residual, lower=1)[0]) if status == 0
-               else math.inf)
-        ok = math.isfinite(nis) and nis <= chi2_gate(gate, residual.size)
-        stats.record(UpdateInfo(name, residual, S, nis, ok))
-        return ok
-
-    def _sel_columns(self, groups: list[tuple[str, np.ndarray, np.ndarray, slice]], n: int
-                     ) -> np.ndarray:
-        """Return the error-state indices measured by selection groups (cached)."""
-        key = tuple((g[3].start, g[3].stop) for g in groups)
-        cols = self._sel_cache.get(key)
-        if cols is None:
-            cols = np.concatenate([np.arange(n)[g[3]] for g in groups])
-            self._sel_cache[key] = cols
-        return cols
-
-    @staticmethod
-    def _joseph(P: np.ndarray, PHt: np.ndarray, S: np.ndarray, r: np.ndarray, var: np.ndarray,
-                cols: np.ndarray | None = None, Hd: np.ndarray | None = None,
-                Rx: list[tuple[int, int, np.ndarray]] = ()
-                ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Return the Joseph-form posterior (not symmetrised) and correction of one update.
-
-        Args:
-            P: Prior covariance (n, n).
-            PHt: P H^T (n, m), Fortran-ordered (overwritten).
-            S: Innovation covariance H P H^T + R (m, m) (lower triangle read).
-            r: Residual (m,).
-            var: Diagonal of R (m,).
-            cols: H as a selection (rows of I at these indices), or None.
-            Hd: H as dense rows (m, n) when ``cols`` is None.
-            Rx: Off-diagonal parts of R: (first row, end row, R block - its diagonal).
-
-        Returns:
-            (P_new, dx), or None when S is not positive definite.
-
-        """
-        # S = L L^T by LAPACK; W = P H^T L^-T and K = W L^-1 by triangular solves (BLAS trsm
-        # from the right: far cheaper than potrs with n right-hand sides at this size).
-        L, status = dpotrf(S, lower=1, clean=1)
-        if status != 0:
-            return None
-        W = dtrsm(1.0, L, PHt, side=1, lower=1, trans_a=1, overwrite_b=1)
-        # Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as A = (I - K H) P
-        # = P - W W^T, then A - (A H^T - K R) K^T: a selection H costs nothing.
-        A = P - W @ W.T
-        K = dtrsm(1.0, L, W, side=1, lower=1, trans_a=0, overwrite_b=1)
-        dx = K @ r
-        left = A[:, cols] if cols is not None else A @ Hd.T
-        left -= K * var
-        for o, e, dR in Rx:
-            left[:, o:e] -= K[:, o:e] @ dR
-        return A - left @ K.T, dx
 
     def _apply(self, dx: np.ndarray, active: list[str]) -> None:
         """Add a correction to the state and the active anchors (reset on non-finite)."""
@@ -1046,22 +1020,56 @@ class DynamicsEstimator(Estimator):
     # --- output ---
 
     def _base_state(self) -> BaseState:
-        robot = self.robot
-        nv = self.nv
-        oMb = robot.base_placement(self.q)
-        bXj = self._bXj
-        twist = bXj @ self.v[:6]
+        oMb = self.robot.base_placement(self.q)
         R = oMb.rotation
+        pose_cov = np.empty((6, 6))
+        twist_cov = np.empty((6, 6))
+        twist = np.empty(6)
         # Root error (local twist) -> base local -> world (position, rotation).
-        W = np.zeros((6, 6))
-        W[:3, :3] = R
-        W[3:, 3:] = R
-        T = W @ bXj
-        pose_cov = T @ self.P[:6, :6] @ T.T
-        twist_cov = bXj @ self.P[nv:nv + 6, nv:nv + 6] @ bXj.T
+        output_covariances(self.P, self.nv, R, self._bXj, self.v, pose_cov, twist_cov, twist)
         return BaseState(self.t, oMb.translation.copy(), pin.Quaternion(R).coeffs().copy(),
-                         twist[:3].copy(), twist[3:].copy(), 0.5 * (pose_cov + pose_cov.T),
-                         0.5 * (twist_cov + twist_cov.T), dict(self.contacts.state))
+                         twist[:3], twist[3:], pose_cov, twist_cov, self.contacts.state)
+
+
+@dataclass
+class _Layout:
+    """Rows and groups of one kind of update (which measurements, stance and anchors).
+
+    Attributes:
+        groups: (name, offset in the residual, offset in the S blocks, rows) per group:
+            the encoder selections first, then the dense groups.
+        m: Rows in all.
+        ms: Rows of the selection groups.
+        ng: Number of groups.
+        s_size: Size of all groups' S blocks together.
+        idx: Active error-state indices.
+        full: Whether every index is active.
+        thr: Chi-square gate per group.
+        sel_start: First error-state column of each selection group.
+        sel_off: Offsets of the selection groups' rows.
+        dense_off: Offsets of the dense groups' rows (from the first dense row).
+        ra_row: First dense row of the accelerometer (full 3x3 R), or -1.
+        stance: Foot indices (FEET order) with a velocity row.
+        pose_feet: Foot indices with a pose row.
+        pose_col: Active-state column of each pose foot's anchor error.
+
+    """
+
+    groups: list[tuple[str, int, int, int]]
+    m: int
+    ms: int
+    ng: int
+    s_size: int
+    idx: np.ndarray
+    full: bool
+    thr: np.ndarray
+    sel_start: np.ndarray
+    sel_off: np.ndarray
+    dense_off: np.ndarray
+    ra_row: int
+    stance: np.ndarray
+    pose_feet: np.ndarray
+    pose_col: np.ndarray
 
 
 def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int = 0,

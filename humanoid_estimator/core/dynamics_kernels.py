@@ -1,0 +1,566 @@
+"""Compiled per-tick kernels of the dynamics EKF (core/dynamics.py): numba + scipy's BLAS/LAPACK.
+
+Called from Python, each of the filter's few dozen small products, factorisations and
+triangular solves costs more in interpreter and wrapper overhead than in arithmetic, so the
+filter's numerical work runs in four ``numba.njit`` kernels, one call each per tick:
+
+- :func:`propagate_covariance`: P <- F P F^T + L Qv L^T by blocks (free-flyer root,
+  one-coordinate joints), with the anchors' random walk;
+- :func:`measure`: the dense measurement rows (gyro, accelerometer, stance-foot velocities and
+  poses) written into one stacked H, their residuals and noise, and the input-noise covariance;
+- :func:`fuse`: per-group gating on the prior marginals and the two-stage Joseph-form update
+  (dense rows, then the encoder selections), with Cholesky factorisations;
+- :func:`output_covariances`: the base pose and twist covariances of the published estimate.
+
+The arithmetic is BLAS's and LAPACK's (core/linalg.py: dgemm on row-contiguous views, dsyrk
+for W W^T, dtrsm for the Cholesky solves, dpotrf); the loops here only copy, scale, gather and
+add. Every kernel takes float64 C arrays and int64 index arrays, so each compiles once (and is
+cached on disk: ``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from humanoid_estimator.core.linalg import (
+    cholesky,
+    gemm,
+    solve_right,
+    symmetrise,
+    symmetrise_lower,
+    syrk_lower,
+)
+
+STATUS_NONE = 0        # no group accepted: nothing changed
+STATUS_UPDATED = 1     # P updated, correction in dx
+STATUS_SINGULAR = -1   # a stage's S was not positive definite: nothing changed
+
+
+@njit(cache=True)
+def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in: np.ndarray,
+                         D0: np.ndarray, B0: np.ndarray, dt: float, model_var: float,
+                         walk: np.ndarray) -> None:
+    """Propagate P through one semi-implicit step by blocks, in place.
+
+    With a free-flyer root and one-coordinate joints, d q+ / d q = diag(D0, I) and
+    d q+ / d v+ = diag(B0, dt I), so F = [[D, 0], [0, 0]] + [B; I] Fv with Fv = [a_dq dt,
+    I + a_dv dt] the v rows: only Fv P and (F P) Fv^T are full products. The v+ noise is
+    Qv = dt^2 q_in + model_var dt I, mapped by L = [B; I].
+
+    Args:
+        P: Error-state covariance (n, n), x = (dq, dv) first (2 nv), then the anchors.
+        a_dq: d a / d q (nv, nv).
+        a_dv: d a / d v (nv, nv).
+        q_in: Acceleration covariance of the input noise [(m/s^2)^2] (nv, nv).
+        D0: d q+ / d q of the root (6, 6) (pin.dIntegrate, ARG0).
+        B0: d q+ / d u of the root (6, 6) (pin.dIntegrate, ARG1; u = v+ dt), scaled by dt
+            here (overwritten).
+        dt: Step [s].
+        model_var: Model noise density of the acceleration [(m/s^2)^2 s].
+        walk: Random-walk density of the anchor errors (n - 2 nv,), zero for inactive ones.
+
+    """
+    nv = a_dq.shape[0]
+    nx = 2 * nv
+    n = P.shape[0]
+    B0 *= dt
+    Fv = np.empty((nv, nx))
+    for i in range(nv):
+        for j in range(nv):
+            Fv[i, j] = a_dq[i, j] * dt
+            Fv[i, nv + j] = a_dv[i, j] * dt
+        Fv[i, nv + i] += 1.0
+    Qv = np.empty((nv, nv))
+    dt2 = dt * dt
+    for i in range(nv):
+        for j in range(nv):
+            Qv[i, j] = dt2 * q_in[i, j]
+        Qv[i, i] += model_var * dt
+    # F P[:nx]: v rows Fv P, q rows D P_q + B (Fv P).
+    FP = np.empty((nx, n))
+    G = FP[nv:]
+    gemm(1.0, Fv, False, P[:nx], False, 0.0, G)
+    gemm(1.0, D0, False, P[:6], False, 0.0, FP[:6])
+    gemm(1.0, B0, False, G[:6], False, 1.0, FP[:6])
+    for i in range(6, nv):
+        for j in range(n):
+            FP[i, j] = dt * G[i, j] + P[i, j]
+    # F Pxx F^T + L Qv L^T = Y E^T + M L^T with Y = (F P)_x, E = diag(D, 0),
+    # M = Y Fv^T + L Qv: v columns M, q columns Y_q D^T + M B^T.
+    Y = FP[:, :nx]
+    Pxx = np.empty((nx, nx))
+    M = Pxx[:, nv:]
+    gemm(1.0, Y, False, Fv, True, 0.0, M)
+    gemm(1.0, B0, False, Qv[:6], False, 1.0, M[:6])
+    for i in range(6, nv):
+        for j in range(nv):
+            M[i, j] += dt * Qv[i, j]
+    for i in range(nv):
+        for j in range(nv):
+            M[nv + i, j] += Qv[i, j]
+    gemm(1.0, Y[:, :6], False, D0, True, 0.0, Pxx[:, :6])
+    Mq = np.empty((nx, 6))
+    Mq[:] = M[:, :6]
+    gemm(1.0, Mq, False, B0, True, 1.0, Pxx[:, :6])
+    for i in range(nx):
+        for j in range(6, nv):
+            Pxx[i, j] = dt * M[i, j] + Y[i, j]
+    for i in range(nx):
+        for j in range(i + 1):
+            s = 0.5 * (Pxx[i, j] + Pxx[j, i])
+            P[i, j] = s
+            P[j, i] = s
+        for j in range(nx, n):
+            P[i, j] = FP[i, j]
+            P[j, i] = FP[i, j]
+    for k in range(n - nx):
+        P[nx + k, nx + k] += walk[k] * dt
+
+
+@njit(cache=True)
+def input_covariance(q_in: np.ndarray, minv: np.ndarray, foot_jacs: np.ndarray,
+                     torque_sigma: float, wrench_sd: np.ndarray) -> None:
+    """Write the acceleration covariance of the input noise into ``q_in``: G G^T, G = M^-1 B.
+
+    B = [torque_sigma S^T, J_1^T W, J_2^T W, ...]: joint-torque noise through the actuated
+    columns, foot-wrench noise through each sole Jacobian (sole frame, W = diag(wrench_sd)).
+
+    Args:
+        q_in: Output (nv, nv) [(m/s^2)^2].
+        minv: M(q)^-1 (nv, nv).
+        foot_jacs: Sole frame Jacobians stacked (6 k, nv).
+        torque_sigma: Joint-torque noise [N m].
+        wrench_sd: Foot-wrench noise (force [N] x 3, torque [N m] x 3) (6,).
+
+    """
+    nv = minv.shape[0]
+    nj = nv - 6
+    kf = foot_jacs.shape[0]
+    B = np.zeros((nv, nj + kf))
+    for i in range(nj):
+        B[6 + i, i] = torque_sigma
+    for r in range(kf):
+        s = wrench_sd[r % 6]
+        for i in range(nv):
+            B[i, nj + r] = foot_jacs[r, i] * s
+    G = np.empty((nv, nj + kf))
+    gemm(1.0, minv, False, B, False, 0.0, G)
+    syrk_lower(1.0, G, 0.0, q_in)
+    symmetrise_lower(q_in)
+
+
+@njit(cache=True)
+def _skew_mul(w: np.ndarray, A: np.ndarray, scale: float, out: np.ndarray) -> None:
+    """Add scale * skew(w) @ A to ``out`` (A, out: (3, k))."""
+    for j in range(A.shape[1]):
+        a0, a1, a2 = A[0, j], A[1, j], A[2, j]
+        out[0, j] += scale * (w[1] * a2 - w[2] * a1)
+        out[1, j] += scale * (w[2] * a0 - w[0] * a2)
+        out[2, j] += scale * (w[0] * a1 - w[1] * a0)
+
+
+@njit(cache=True)
+def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
+            q_in: np.ndarray, has_imu: bool, gyro: np.ndarray, accel: np.ndarray,
+            gyro_var: float, accel_var: float, v: np.ndarray, imu_a: np.ndarray,
+            R_oi: np.ndarray, gravity: np.ndarray, imu_v_dq: np.ndarray,
+            imu_a_dq: np.ndarray, imu_a_dv: np.ndarray, imu_jac: np.ndarray,
+            a_dq: np.ndarray, a_dv: np.ndarray, minv: np.ndarray, foot_v_dq: np.ndarray,
+            foot_jac: np.ndarray, stance: np.ndarray, pose_feet: np.ndarray,
+            pose_col: np.ndarray, pose_h: np.ndarray, pose_Jl: np.ndarray,
+            pose_Ad: np.ndarray, foot_v_var: np.ndarray, foot_pose_var: np.ndarray,
+            torque_sigma: float, wrench_sd: np.ndarray, a_dq_keep: np.ndarray,
+            a_dv_keep: np.ndarray) -> None:
+    """Write the dense measurement rows, residuals and noise of one update.
+
+    Row order: gyro (3) and accelerometer (3) when ``has_imu``, then the velocity of each
+    stance sole (6 each), then the pose of each anchored sole (6 each). Frame quantities are
+    Pinocchio's LOCAL ones; the accelerometer's specific force is f = a_lin + w x v_lin - R^T g
+    with a = ABA(q, v, tau, fext) chained in through d a / d (q, v) (DynamicsModel.accel).
+
+    Args:
+        Hd: Jacobian rows (>= md, >= n_active), zeroed here on the rows written.
+        r: Residuals (measured minus predicted) of the rows (>= md,).
+        var: Diagonal of the noise covariance of the rows (>= md,).
+        Ra: Accelerometer noise covariance (3, 3) (written when ``has_imu``).
+        q_in: Input-noise acceleration covariance (nv, nv) (written when ``has_imu``).
+        has_imu: Whether the gyro and accelerometer rows are present.
+        gyro: Measured angular velocity [rad/s, IMU frame] (3,).
+        accel: Measured specific force [m/s^2, IMU frame] (3,).
+        gyro_var: Gyro noise variance [(rad/s)^2].
+        accel_var: Accelerometer white-noise variance [(m/s^2)^2] (model noise included).
+        v: Generalised velocity (nv,).
+        imu_a: IMU frame spatial acceleration (linear, angular) (6,).
+        R_oi: World-from-IMU rotation (3, 3).
+        gravity: Gravity in the world frame [m/s^2] (3,).
+        imu_v_dq: d imu_v / d q (6, nv).
+        imu_a_dq: d imu_a / d q (6, nv).
+        imu_a_dv: d imu_a / d v (6, nv).
+        imu_jac: IMU frame Jacobian (6, nv).
+        a_dq: d a / d q (nv, nv).
+        a_dv: d a / d v (nv, nv).
+        minv: M(q)^-1 (nv, nv).
+        foot_v_dq: d foot_v / d q of every foot, stacked (6 nfeet, nv).
+        foot_jac: Sole frame Jacobians of every foot, stacked (6 nfeet, nv).
+        stance: Indices of the stance feet (int64).
+        pose_feet: Indices of the feet with a pose row (int64).
+        pose_col: Column of each pose foot's anchor error in the active state (int64).
+        pose_h: log6(anchor^-1 oMf) of each pose foot (k, 6).
+        pose_Jl: Jlog6 of that pose (k, 6, 6).
+        pose_Ad: Action matrix of its inverse (k, 6, 6).
+        foot_v_var: Noise variance of a foot velocity row (6,).
+        foot_pose_var: Noise variance of a foot pose row (6,).
+        torque_sigma: Joint-torque noise [N m].
+        wrench_sd: Foot-wrench noise (6,).
+        a_dq_keep: Output: a copy of ``a_dq`` (for the next propagation).
+        a_dv_keep: Output: a copy of ``a_dv``.
+
+    """
+    nv = v.shape[0]
+    a_dq_keep[:] = a_dq
+    a_dv_keep[:] = a_dv
+    nx = 2 * nv
+    row = 0
+    if has_imu:
+        input_covariance(q_in, minv, foot_jac, torque_sigma, wrench_sd)
+        H = Hd[0:6]
+        H[:] = 0.0
+        vl = np.empty(3)
+        w = np.empty(3)
+        for i in range(3):
+            s = 0.0
+            t = 0.0
+            for j in range(nv):
+                s += imu_jac[i, j] * v[j]
+                t += imu_jac[3 + i, j] * v[j]
+            vl[i] = s
+            w[i] = t
+        g_i = np.empty(3)
+        for i in range(3):
+            g_i[i] = R_oi[0, i] * gravity[0] + R_oi[1, i] * gravity[1] + R_oi[2, i] * gravity[2]
+        for i in range(3):
+            r[i] = gyro[i] - w[i]
+            var[i] = gyro_var
+            for j in range(nv):
+                H[i, j] = imu_v_dq[3 + i, j]
+                H[i, nv + j] = imu_jac[3 + i, j]
+        # f = a_lin + w x v_lin - R^T g.
+        r[3] = accel[0] - (imu_a[0] + w[1] * vl[2] - w[2] * vl[1] - g_i[0])
+        r[4] = accel[1] - (imu_a[1] + w[2] * vl[0] - w[0] * vl[2] - g_i[1])
+        r[5] = accel[2] - (imu_a[2] + w[0] * vl[1] - w[1] * vl[0] - g_i[2])
+        Hq = np.empty((3, nv))
+        Hv = np.empty((3, nv))
+        Hq[:] = imu_a_dq[:3]
+        Hv[:] = imu_a_dv[:3]
+        # Partial derivatives at fixed a, then the chain through a(q, v).
+        _skew_mul(vl, imu_v_dq[3:], -1.0, Hq)
+        _skew_mul(w, imu_v_dq[:3], 1.0, Hq)
+        _skew_mul(g_i, imu_jac[3:], -1.0, Hq)
+        _skew_mul(vl, imu_jac[3:], -1.0, Hv)
+        _skew_mul(w, imu_jac[:3], 1.0, Hv)
+        Ji = imu_jac[:3]
+        gemm(1.0, Ji, False, a_dq, False, 1.0, Hq)
+        gemm(1.0, Ji, False, a_dv, False, 1.0, Hv)
+        H[3:6, :nv] = Hq
+        H[3:6, nv:nx] = Hv
+        # Input noise reaches the predicted specific force through M^-1 (full 3x3).
+        JQ = np.empty((3, nv))
+        gemm(1.0, Ji, False, q_in, False, 0.0, JQ)
+        gemm(1.0, JQ, False, Ji, True, 0.0, Ra)
+        for i in range(3):
+            Ra[i, i] += accel_var
+            var[3 + i] = Ra[i, i]
+        row = 6
+    for k in range(stance.size):
+        f = stance[k]
+        H = Hd[row:row + 6]
+        H[:] = 0.0
+        for i in range(6):
+            s = 0.0
+            for j in range(nv):
+                H[i, j] = foot_v_dq[6 * f + i, j]
+                H[i, nv + j] = foot_jac[6 * f + i, j]
+                s += foot_jac[6 * f + i, j] * v[j]
+            r[row + i] = -s
+            var[row + i] = foot_v_var[i]
+        row += 6
+    for k in range(pose_feet.size):
+        f = pose_feet[k]
+        H = Hd[row:row + 6]
+        H[:] = 0.0
+        gemm(1.0, pose_Jl[k], False, foot_jac[6 * f:6 * f + 6], False, 0.0, H[:, :nv])
+        c = pose_col[k]
+        gemm(-1.0, pose_Jl[k], False, pose_Ad[k], False, 0.0, H[:, c:c + 6])
+        for i in range(6):
+            r[row + i] = -pose_h[k, i]
+            var[row + i] = foot_pose_var[i]
+        row += 6
+
+
+@njit(cache=True)
+def _nis(S: np.ndarray, residual: np.ndarray) -> float:
+    """Return residual^T S^-1 residual by a Cholesky factorisation (inf if S is not PD)."""
+    m = S.shape[0]
+    L = S.copy()
+    if cholesky(L) != 0:
+        return math.inf
+    y = residual.copy().reshape((1, m))
+    solve_right(L, y, True)     # y L^T = r^T: y = (L^-1 r)^T
+    s = 0.0
+    for i in range(m):
+        s += y[0, i] * y[0, i]
+    return s
+
+
+@njit(cache=True)
+def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndarray,
+         thr: np.ndarray, sel_start: np.ndarray, sel_off: np.ndarray, Hd: np.ndarray,
+         dense_off: np.ndarray, Ra: np.ndarray, ra_row: int, dx: np.ndarray, nis: np.ndarray,
+         ok: np.ndarray, S_out: np.ndarray) -> int:
+    """Gate each group on its marginal NIS, then apply the accepted ones in Joseph form.
+
+    Every group is gated on its innovation covariance under the prior. The accepted groups
+    are fused as one linear update in two exact stages: the dense rows ``Hd``, then the
+    encoder groups, which measure contiguous error-state coordinates directly (H = rows of
+    I) and so need only slices of P, with the residual of the first stage's correction. Each
+    stage is S = L L^T (dpotrf), W = P H^T L^-T and K = W L^-1 (dtrsm), A = P - W W^T (dsyrk)
+    and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm).
+
+    Args:
+        P: Error-state covariance (N, N); the posterior is written into it (symmetrised) on
+            success, over the active indices only.
+        idx: Active error-state indices (int64, n), x then the active anchors.
+        full: Whether ``idx`` is every index (then P is used without a gather).
+        r: Residuals: the selection groups' rows, then the dense rows (m,).
+        var: Diagonal of R in the same order (m,).
+        thr: Chi-square gate of each group (selection groups, then dense groups).
+        sel_start: First active-state column of each selection group (int64).
+        sel_off: Offsets of the selection groups in ``r`` (int64, nsel + 1).
+        Hd: Dense Jacobian rows (>= md, >= n), active columns.
+        dense_off: Offsets of the dense groups' rows in ``Hd`` (int64, ndense + 1).
+        Ra: Full noise covariance of the dense rows ra_row:ra_row + 3 (off-diagonal part
+            added to S; its diagonal is in ``var``).
+        ra_row: First dense row of ``Ra``, or -1.
+        dx: Output: correction of the active error state (>= n,).
+        nis: Output: NIS of each group.
+        ok: Output: whether each group passed its gate.
+        S_out: Output: each group's innovation covariance, row-major blocks one after the
+            other (sum of m_g^2).
+
+    Returns:
+        STATUS_UPDATED, STATUS_NONE (nothing accepted) or STATUS_SINGULAR.
+
+    """
+    n = idx.size
+    nsel = sel_start.size
+    ndense = dense_off.size - 1
+    if full:
+        Pa = P
+    else:
+        Pa = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                Pa[i, j] = P[idx[i], idx[j]]
+    ms = sel_off[nsel]
+    so = 0
+    any_sel = False
+    for g in range(nsel):
+        c0 = sel_start[g]
+        o = sel_off[g]
+        m = sel_off[g + 1] - o
+        Sg = S_out[so:so + m * m].reshape((m, m))
+        for i in range(m):
+            for j in range(m):
+                Sg[i, j] = Pa[c0 + i, c0 + j]
+            Sg[i, i] += var[o + i]
+        nis[g] = _nis(Sg, r[o:o + m])
+        ok[g] = math.isfinite(nis[g]) and nis[g] <= thr[g]
+        any_sel = any_sel or ok[g]
+        so += m * m
+    md = dense_off[ndense]
+    mk = 0
+    if md > 0:
+        Hm = Hd[:md, :n]
+        PHt = np.empty((n, md))
+        gemm(1.0, Pa, False, Hm, True, 0.0, PHt)
+        Sd = np.empty((md, md))
+        gemm(1.0, Hm, False, PHt, False, 0.0, Sd)
+        for i in range(md):
+            Sd[i, i] += var[ms + i]
+        if ra_row >= 0:
+            for i in range(3):
+                for j in range(3):
+                    if i != j:
+                        Sd[ra_row + i, ra_row + j] += Ra[i, j]
+        keep = np.empty(md, np.int64)
+        for g in range(ndense):
+            o = dense_off[g]
+            m = dense_off[g + 1] - o
+            Sg = S_out[so:so + m * m].reshape((m, m))
+            Sg[:] = Sd[o:o + m, o:o + m]
+            gi = nsel + g
+            nis[gi] = _nis(Sg, r[ms + o:ms + o + m])
+            ok[gi] = math.isfinite(nis[gi]) and nis[gi] <= thr[gi]
+            if ok[gi]:
+                for i in range(m):
+                    keep[mk] = o + i
+                    mk += 1
+            so += m * m
+    if not any_sel and mk == 0:
+        return STATUS_NONE
+    for i in range(n):
+        dx[i] = 0.0
+    A = np.empty((n, n))
+    if mk > 0:
+        # Stage 1: the accepted dense rows.
+        W = np.empty((n, mk))
+        Sk = np.empty((mk, mk))
+        Hk = np.empty((mk, n))
+        rk = np.empty(mk)
+        vk = np.empty(mk)
+        ra_k = -1
+        for a in range(mk):
+            ka = keep[a]
+            if ka == ra_row:
+                ra_k = a
+            rk[a] = r[ms + ka]
+            vk[a] = var[ms + ka]
+            Hk[a] = Hm[ka]
+            for b in range(mk):
+                Sk[a, b] = Sd[ka, keep[b]]
+        for i in range(n):
+            for a in range(mk):
+                W[i, a] = PHt[i, keep[a]]
+        if cholesky(Sk) != 0:
+            return STATUS_SINGULAR
+        solve_right(Sk, W, True)            # W = P H^T L^-T
+        A[:] = Pa
+        syrk_lower(-1.0, W, 1.0, A)         # A = (I - K H) P = P - W W^T
+        symmetrise_lower(A)
+        solve_right(Sk, W, False)           # K = W L^-1
+        K = W
+        for i in range(n):
+            s = 0.0
+            for a in range(mk):
+                s += K[i, a] * rk[a]
+            dx[i] = s
+        left = np.empty((n, mk))
+        gemm(1.0, A, False, Hk, True, 0.0, left)
+        for i in range(n):
+            for a in range(mk):
+                left[i, a] -= K[i, a] * vk[a]
+            if ra_k >= 0:
+                for a in range(3):
+                    s = 0.0
+                    for b in range(3):
+                        if b != a:
+                            s += K[i, ra_k + b] * Ra[b, a]
+                    left[i, ra_k + a] -= s
+        gemm(-1.0, left, False, K, True, 1.0, A)    # Joseph: A - (A H^T - K R) K^T
+    else:
+        A[:] = Pa
+    if any_sel:
+        # Stage 2: the accepted encoder groups (selections of error-state coordinates).
+        m2 = 0
+        for g in range(nsel):
+            if ok[g]:
+                m2 += sel_off[g + 1] - sel_off[g]
+        cols = np.empty(m2, np.int64)
+        r2 = np.empty(m2)
+        v2 = np.empty(m2)
+        k = 0
+        for g in range(nsel):
+            if ok[g]:
+                for i in range(sel_off[g + 1] - sel_off[g]):
+                    cols[k] = sel_start[g] + i
+                    r2[k] = r[sel_off[g] + i] - dx[sel_start[g] + i]
+                    v2[k] = var[sel_off[g] + i]
+                    k += 1
+        if mk > 0:
+            symmetrise(A)
+        W2 = np.empty((n, m2))
+        for i in range(n):
+            for a in range(m2):
+                W2[i, a] = A[i, cols[a]]
+        S2 = np.empty((m2, m2))
+        for a in range(m2):
+            for b in range(m2):
+                S2[a, b] = W2[cols[a], b]
+            S2[a, a] += v2[a]
+        if cholesky(S2) != 0:
+            return STATUS_SINGULAR
+        solve_right(S2, W2, True)
+        syrk_lower(-1.0, W2, 1.0, A)
+        symmetrise_lower(A)
+        solve_right(S2, W2, False)
+        K2 = W2
+        left2 = np.empty((n, m2))
+        for i in range(n):
+            s = 0.0
+            for a in range(m2):
+                s += K2[i, a] * r2[a]
+                left2[i, a] = A[i, cols[a]] - K2[i, a] * v2[a]
+            dx[i] += s
+        gemm(-1.0, left2, False, K2, True, 1.0, A)
+    if full:
+        for i in range(n):
+            for j in range(i + 1):
+                s = 0.5 * (A[i, j] + A[j, i])
+                P[i, j] = s
+                P[j, i] = s
+    else:
+        for i in range(n):
+            for j in range(i + 1):
+                s = 0.5 * (A[i, j] + A[j, i])
+                P[idx[i], idx[j]] = s
+                P[idx[j], idx[i]] = s
+    return STATUS_UPDATED
+
+
+@njit(cache=True)
+def output_covariances(P: np.ndarray, nv: int, R: np.ndarray, bXj: np.ndarray,
+                       v: np.ndarray, pose_cov: np.ndarray, twist_cov: np.ndarray,
+                       twist: np.ndarray) -> None:
+    """Write the base pose and twist covariances and the base twist of the estimate.
+
+    The root error is a local twist of the root joint: bXj takes it to the base frame, and
+    diag(R, R) to the world axes (position, rotation), as nav_msgs/Odometry's pose.
+
+    Args:
+        P: Error-state covariance (n, n).
+        nv: Velocity dimension.
+        R: World-from-base rotation (3, 3).
+        bXj: Action matrix base-from-root-joint (6, 6).
+        v: Generalised velocity (nv,); the root twist is v[:6].
+        pose_cov: Output (6, 6).
+        twist_cov: Output (6, 6).
+        twist: Output: base twist (linear, angular) in the base frame (6,).
+
+    """
+    T = np.zeros((6, 6))
+    for i in range(3):
+        for j in range(6):
+            for k in range(3):
+                T[i, j] += R[i, k] * bXj[k, j]
+                T[3 + i, j] += R[i, k] * bXj[3 + k, j]
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += bXj[i, j] * v[j]
+        twist[i] = s
+    Pq = np.empty((6, 6))
+    Pv = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            Pq[i, j] = P[i, j]
+            Pv[i, j] = P[nv + i, nv + j]
+    TP = np.empty((6, 6))
+    gemm(1.0, T, False, Pq, False, 0.0, TP)
+    gemm(1.0, TP, False, T, True, 0.0, pose_cov)
+    gemm(1.0, bXj, False, Pv, False, 0.0, TP)
+    gemm(1.0, TP, False, bXj, True, 0.0, twist_cov)
+    symmetrise(pose_cov)
+    symmetrise(twist_cov)
