@@ -479,17 +479,17 @@ class BagWriter:
             log_times: Per message, its log time [ns].
 
         """
-        conns = [self._connection(topic, msgtype) for topic, msgtype in topics]
         writer = self._writer
         storage = writer.storage
         if type(storage) is not storage_mcap.McapWriter or not _MCAP_WRITER_STATE <= set(
                 vars(storage)) or writer.compression_mode == CompressionMode.MESSAGE:
             for k, data, log_time in zip(which, payloads, log_times, strict=True):
-                writer.write(conns[k], log_time, data)
+                self.write_cdr(*topics[k], data, log_time)
             return
-        # What McapWriter.write and Writer.write do per message, with one join per chunk.
-        ids = [c.id for c in conns]
-        counts = dict.fromkeys(ids, 0)
+        # What Writer.write and McapWriter.write do per message, with one join per chunk; a
+        # connection is added at its first message, as writing one by one adds it.
+        ids = [self._conns[t].id if t in self._conns else -1 for t, _ in topics]
+        counts: dict[int, int] = {}
         pack = _MESSAGE_RECORD.pack
         chunk = storage.chunk
         pieces: list[bytes] = []
@@ -498,7 +498,12 @@ class BagWriter:
         msgs = chunk.msgs
         for k, data, log_time in zip(which, payloads, log_times, strict=True):
             cid = ids[k]
-            counts[cid] += 1
+            if cid < 0:
+                chunk.bio.write(b''.join(pieces))
+                pieces = []
+                cid = ids[k] = self._connection(*topics[k]).id
+                pos = chunk.bio.tell()
+            counts[cid] = counts.get(cid, 0) + 1
             lo = min(lo, log_time)
             hi = max(hi, log_time)
             msgs[cid].append((log_time, pos))

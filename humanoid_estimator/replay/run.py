@@ -1041,6 +1041,8 @@ def _decode(batch: bags.RawBatch, topic_roles: list[tuple[int, str]],
 
 def _truth_rows(role: int, count: int, got: np.ndarray, rows: np.ndarray) -> list[Any]:
     """Return the list of ground-truth rows of one topic in a batch (None: not decoded yet)."""
+    if not got.size:
+        return [None] * count
     values = rows.tolist() if role != _CONTACT else list(zip(
         rows[:, 0].tolist(), (rows[:, 1] != 0).tolist(), strict=True))
     if got.size == count:

@@ -129,3 +129,110 @@ def test_rosbags_fallback_gives_the_fast_decoders_output(tmp_path):
     assert _slow_decode(tmp_path, '/c', bags.BOOL, _CONTACT, flag) is True
     with pytest.raises(bags.BagError, match='/imu'):
         _slow_decode(tmp_path, '/imu', bags.IMU, _IMU, b'\x00\x01\x00\x00\x01')
+
+
+def _batch(payloads, pad=3):
+    """Concatenate payloads at unaligned offsets, as in a decompressed MCAP chunk."""
+    buf, start = b'', []
+    for k, p in enumerate(payloads):
+        buf += b'\xee' * (pad + k % 5)
+        start.append(len(buf))
+        buf += p
+    return buf, np.frombuffer(buf, np.uint8), np.array(start), np.array([len(p) for p in
+                                                                          payloads])
+
+
+def _imu_msg(frame, g, a, sec=5, nanosec=123):
+    return T[bags.IMU](header=_header(frame, sec, nanosec),
+                       orientation=T['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0),
+                       orientation_covariance=np.zeros(9), angular_velocity=_v3(g),
+                       angular_velocity_covariance=np.zeros(9), linear_acceleration=_v3(a),
+                       linear_acceleration_covariance=np.zeros(9))
+
+
+@pytest.mark.parametrize('frame', FRAMES)
+def test_bulk_imu_fields_equal_the_per_message_decoder(frame):
+    rng = np.random.default_rng(len(frame) + 20)
+    msgs = [_imu_msg(frame, rng.normal(size=3), rng.normal(size=3), sec=k,
+                     nanosec=int(rng.integers(0, 10**9))) for k in range(12)]
+    msgs[4] = _imu_msg(frame + 'x', [1.0, 2.0, 3.0], [4.0, 5.0, 6.0])   # another frame
+    payloads = [STORE.serialize_cdr(m, bags.IMU) for m in msgs]
+    buf, arr, start, size = _batch(payloads)
+    lay = cdr.imu_layout(payloads[0])
+    assert lay is not None and lay.frame == frame.encode()
+    ok = cdr.matching(buf, arr, start, size, lay)
+    assert ok.tolist() == [k != 4 for k in range(12)]
+    idx = np.flatnonzero(ok)
+    w = cdr.gather_f8(arr, start[idx] + lay.values, np.r_[13:16, 25:28])
+    t = cdr.gather_stamps(arr, start[idx])
+    for row, tk, k in zip(w, t, idx, strict=True):
+        one = cdr.decode_imu(payloads[k])
+        g, a = one.angular_velocity, one.linear_acceleration
+        assert row.tolist() == [g.x, g.y, g.z, a.x, a.y, a.z]
+        assert tk == one.header.stamp.sec + one.header.stamp.nanosec * 1e-9   # bit-identical
+
+
+def test_bulk_wrench_and_odometry_fields_equal_the_per_message_decoders():
+    rng = np.random.default_rng(21)
+    wrenches = [STORE.serialize_cdr(T[bags.WRENCH](
+        header=_header('left_sole_link', k, 1000 * k), wrench=T['geometry_msgs/msg/Wrench'](
+            force=_v3(rng.normal(size=3)), torque=_v3(rng.normal(size=3)))), bags.WRENCH)
+        for k in range(9)]
+    buf, arr, start, size = _batch(wrenches)
+    lay = cdr.wrench_layout(wrenches[0])
+    assert cdr.matching(buf, arr, start, size, lay).all()
+    w = cdr.gather_f8(arr, start + lay.values, np.arange(6))
+    for row, data in zip(w, wrenches, strict=True):
+        m = cdr.decode_wrench(data).wrench
+        assert row.tolist() == [m.force.x, m.force.y, m.force.z, m.torque.x, m.torque.y,
+                                m.torque.z]
+    enc = cdr.OdometryEncoder('world', 'base_link')
+    values = rng.normal(size=(7, 85))
+    odoms = enc.many(np.arange(7), np.arange(7) * 10, values)
+    assert odoms[3] == enc(3, 30, values[3, 0:3], values[3, 3:7], values[3, 7:43],
+                           values[3, 43:46], values[3, 46:49], values[3, 49:85])
+    buf, arr, start, size = _batch(odoms)
+    lay = cdr.odometry_layout(odoms[0])
+    assert cdr.matching(buf, arr, start, size, lay).all()
+    got = cdr.gather_f8(arr, start + lay.values, np.arange(85))
+    assert np.array_equal(got, values)
+    assert np.array_equal(cdr.gather_stamps(arr, start), np.arange(7) + np.arange(7) * 1e-8)
+
+
+@pytest.mark.parametrize('effort', [True, False])
+def test_bulk_joint_state_layout_and_name_check(effort):
+    rng = np.random.default_rng(22)
+    names = [f'joint_{i}' * (i % 3 + 1) for i in range(9)]
+
+    def msg(k, n=names):
+        return STORE.serialize_cdr(T[bags.JOINT_STATE](
+            header=_header('', k, 7), name=list(n), position=rng.normal(size=len(n)),
+            velocity=rng.normal(size=len(n)),
+            effort=rng.normal(size=len(n)) if effort else np.zeros(0)), bags.JOINT_STATE)
+
+    renamed = names[:3] + ['joint_X'] + names[4:]       # same length, one name differs
+    payloads = [msg(k) for k in range(6)] + [msg(6, renamed), msg(7, names[:-1]), msg(8)]
+    buf, arr, start, size = _batch(payloads)
+    lay = cdr.joint_state_layout(payloads[0])
+    assert lay is not None and lay.names == tuple(names)
+    ok = cdr.matching(buf, arr, start, size, lay)
+    assert ok.tolist() == [True] * 6 + [False, False, True]
+    p0, v0, e0, ne = lay.arrays
+    assert ne == (len(names) if effort else 0)
+    index = np.arange(len(names))[::-1].copy()
+    q = cdr.gather_f8(arr, start + lay.values, p0 + index)
+    v = cdr.gather_f8(arr, start + lay.values, v0 + index)
+    dec = cdr.JointStateDecoder()
+    for k in np.flatnonzero(ok):
+        one = dec(payloads[k])
+        assert np.array_equal(q[k], one.position[index])
+        assert np.array_equal(v[k], one.velocity[index])
+        if effort:
+            tau = cdr.gather_f8(arr, start[k:k + 1] + lay.values, e0 + index)[0]
+            assert np.array_equal(tau, one.effort[index])
+    # Arrays that do not match the names have no bulk layout (the per-message path decides).
+    bad = STORE.serialize_cdr(T[bags.JOINT_STATE](
+        header=_header(''), name=names, position=np.zeros(len(names)),
+        velocity=np.zeros(len(names) - 1), effort=np.zeros(0)), bags.JOINT_STATE)
+    assert cdr.joint_state_layout(bad) is None
+    assert cdr.joint_state_layout(payloads[0][:-3]) is None

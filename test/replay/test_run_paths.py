@@ -1,0 +1,145 @@
+"""The replay's fast paths change nothing: bulk decoding and the reader process give the
+per-message result (samples bit for bit, counters, warnings, output bytes, errors)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from humanoid_estimator.core.errors import BagError
+from humanoid_estimator.replay import run
+
+from .doubles import RecordingEstimator
+from .synth import GT_TOPIC, IMU_TOPIC, JOINT_TOPIC, T0, WRENCH_TOPICS, write_standing_bag
+
+
+class ValueRecorder(RecordingEstimator):
+    """Record every sample with its values, as bytes (bit-exact comparison)."""
+
+    def process_imu(self, imu):
+        super().process_imu(imu)
+        self.calls[-1] += (imu.gyro.tobytes(), imu.accel.tobytes())
+
+    def process_joints(self, joints):
+        super().process_joints(joints)
+        tau = None if joints.tau is None else joints.tau.tobytes()
+        self.calls[-1] += (joints.q.tobytes(), joints.v.tobytes(), tau)
+
+    def process_wrench(self, wrench):
+        super().process_wrench(wrench)
+        self.calls[-1] += (wrench.force.tobytes(), wrench.torque.tobytes())
+
+
+def odd_messages(topic, k, msg):
+    """Faults and unusual layouts a bulk decoder must leave to the per-message path."""
+    ns = int(round((T0 + k / 500.0) * 1e9))
+    if topic == IMU_TOPIC:
+        if k % 41 == 3:
+            msg.angular_velocity.z = math.nan
+        elif k % 53 == 5:
+            msg.header.frame_id = 'another_imu'        # warned once, then accepted
+        elif k == 90:
+            return [(msg, ns), (msg, ns)]               # duplicated
+    elif topic == JOINT_TOPIC:
+        if k % 37 == 2:
+            msg.velocity[4] = math.inf
+        elif k % 29 == 1:                               # same joints, another order
+            order = np.arange(len(msg.name))[::-1]
+            msg.name = [msg.name[i] for i in order]
+            msg.position, msg.velocity = msg.position[order], msg.velocity[order]
+            msg.effort = msg.effort[order]
+        elif k % 31 == 4:
+            msg.effort = np.zeros(0)                    # no torques in this one
+        elif k == 120:
+            return [(msg, ns + 40_000_000)]             # out of order
+    elif topic == WRENCH_TOPICS['left']:
+        if k % 23 == 6:
+            msg.header.frame_id = ''                    # empty: the sole frame
+        elif k % 43 == 8:
+            msg.wrench.force.x = 1e7                    # absurd
+    elif topic == WRENCH_TOPICS['right'] and k % 19 == 7:
+        msg.header.frame_id = 'leg_right_6_link'        # another frame of the foot
+    elif topic == GT_TOPIC:
+        if k % 17 == 9:
+            msg.child_frame_id = 'base'                 # another layout
+        elif k % 47 == 10:
+            msg.pose.pose.position.x = math.nan
+    return msg
+
+
+@pytest.fixture(scope='module')
+def odd_bags(tmp_path_factory, talos):
+    root = tmp_path_factory.mktemp('odd')
+    return {storage: write_standing_bag(root / storage, talos, duration=1.0, storage=storage,
+                                        hook=odd_messages, hook_truth=True)
+            for storage in ('mcap', 'sqlite3')}
+
+
+def replay(bag, talos, talos_config, out, **kwargs):
+    est = ValueRecorder(talos, talos_config)
+    events = []
+    result = run.run_bag(bag, talos_config, est, out_bag=out,
+                         on_event=lambda *e: events.append(e), **kwargs)
+    report = result.report()
+    del report['timing'], report['out_bag']
+    files = {p.name: p.read_bytes() for p in out.iterdir()}
+    truth = result.truth
+    return est.calls, events, report, files, (truth.t.tobytes(), truth.position.tobytes(),
+                                              truth.rotation.tobytes())
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_bulk_decoding_and_reader_process_change_nothing(odd_bags, tmp_path, talos,
+                                                         talos_config, monkeypatch, storage):
+    bag = odd_bags[storage]
+    fast = replay(bag, talos, talos_config, tmp_path / 'a' / 'out', reader_process=False)
+    forked = replay(bag, talos, talos_config, tmp_path / 'b' / 'out', reader_process=True)
+    monkeypatch.setattr(run, '_BULK', False)
+    single = replay(bag, talos, talos_config, tmp_path / 'c' / 'out', reader_process=False)
+    assert fast == single
+    assert forked == single
+    calls, events, report, _, _ = single
+    # The faults really are in the bag (and were counted), so the paths were exercised.
+    rejected = report['pipeline']['rejected']
+    assert rejected['imu: NaN/Inf'] > 0 and rejected['joints: NaN/Inf'] > 0
+    assert report['pipeline']['late'] == {'joints': 1}
+    assert report['pipeline']['duplicate'] == {'imu': 1}
+    assert any('another_imu' in msg for _, msg in events)
+    assert any(kind == 'joints' and tau is None for kind, _, _, _, tau in
+               (c for c in calls if c[0] == 'joints'))
+
+
+def test_reader_process_reports_its_time_and_raises_where_the_bag_fails(tmp_path, talos,
+                                                                       talos_config):
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=0.4)
+    result = run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                         reader_process=True)
+    reader = result.timing.summary()['reader_process_s']
+    assert set(reader) == {'cpu_s', 'read_s', 'decode_s'} and reader['cpu_s'] >= 0.0
+    assert run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                       reader_process=False).timing.reader is None
+    # A truncated bag: the same one-line error as without the reader process.
+    mcap = next(bag.glob('*.mcap'))
+    mcap.write_bytes(mcap.read_bytes()[:mcap.stat().st_size // 2])
+    errors = []
+    for forked in (False, True):
+        with pytest.raises(BagError) as err:
+            run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                        out_bag=tmp_path / f'out{forked}', reader_process=forked)
+        errors.append(str(err.value))
+        assert not (tmp_path / f'out{forked}').exists()
+    assert errors[0] == errors[1] and str(bag) in errors[0]
+
+
+def test_reader_process_missing_joint_is_the_same_error(tmp_path, talos, talos_config):
+    names = [n for n in talos.joint_names if n != 'leg_left_4_joint']
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=0.2, joint_names=names)
+    errors = []
+    for forked in (False, True):
+        with pytest.raises(BagError) as err:
+            run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                        reader_process=forked)
+        errors.append(str(err.value))
+    assert errors[0] == errors[1] and 'leg_left_4_joint' in errors[0]
