@@ -16,7 +16,10 @@ For each estimator, on one bag (default: the bundled walk), in one run:
 The per-tick figures and the replay speed come from ``--repeat`` plain replays (no phase timer
 in the way; ticks pooled, speed of the best and the median run), and the harness alone is timed
 with a no-op estimator (:class:`NullEstimator`), so that what the estimator costs and what bag
-I/O, decoding and the pipeline cost are told apart.
+I/O, decoding and the pipeline cost are told apart. The replay speed is always the wall time of
+the whole replay (bag read, decode, estimate, write, score); large bags are read and decoded by a
+second process (``replay.run``), so the CPU time of the process and of that reader, and of the
+replaying thread alone, are shown beside it.
 
 Figures are medians over many ticks; the machine is shared, so compare ratios, not absolutes.
 """
@@ -249,11 +252,19 @@ def _replay_speed(bag: Path, config: Config, make: Any, repeat: int
     from humanoid_estimator.replay.run import run_bag
 
     results = [run_bag(bag, config, make()) for _ in range(repeat)]
-    wall = [r.timing.summary()['realtime_factor'] or 0.0 for r in results]
-    cpu = [r.timing.summary()['realtime_factor_cpu'] or 0.0 for r in results]
+    timings = [r.timing.summary() for r in results]
+    wall = [t['realtime_factor'] or 0.0 for t in timings]
+    cpu = [t['realtime_factor_cpu'] or 0.0 for t in timings]
+    best = timings[int(np.argmax(wall))]
     return results, {'realtime_factor_median': float(np.median(wall)),
                      'realtime_factor_best': float(max(wall)),
                      'realtime_factor_cpu_median': float(np.median(cpu)),
+                     'wall_s_best': float(min(t['wall_s'] for t in timings)),
+                     'wall_s_median': float(np.median([t['wall_s'] for t in timings])),
+                     'cpu_s_median': float(np.median([t['cpu_s'] for t in timings])),
+                     'cpu_main_s_median': float(np.median([t['cpu_main_s'] for t in timings])),
+                     'stages_s_best': best['stages_s'],
+                     'reader_process_s_best': best['reader_process_s'],
                      'runs': repeat}
 
 
@@ -261,7 +272,9 @@ def bench_harness(bag: Path, config: Config, robot: RobotModel, repeat: int = 1
                   ) -> dict[str, float]:
     """Return the replay speed of the harness alone (bag I/O, decoding, pipeline, output).
 
-    The estimator is :class:`NullEstimator`, so the figures are what the harness costs.
+    The estimator is :class:`NullEstimator`, so the figures are what the harness costs: the
+    wall time of the whole replay (bag read, decode, pipeline, output, scoring), the CPU time
+    (this process and the reader process) and the CPU time of the replaying thread alone.
     """
     _, speed = _replay_speed(bag, config, lambda: NullEstimator(robot, config), repeat)
     return speed
@@ -327,8 +340,11 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
                      f"({rp['bag_duration_s']:.1f} s of bag in {rp['wall_s']:.2f} s; best of "
                      f"{rp['runs']}, median {rp['realtime_factor_median']:.2f}x wall, "
                      f"{rp['realtime_factor_cpu_median']:.2f}x CPU)")
+        lines.append(f"  replay CPU [s]       {rp['cpu_s_median']:.2f} (median), of which the "
+                     f"replaying thread {rp['cpu_main_s_median']:.2f}"
+                     + _reader_text(rp['reader_process_s_best']))
         stages = ', '.join(f'{k} {v:.2f}' for k, v in rp['stages_s'].items())
-        lines.append(f'  replay stages [s]    {stages}')
+        lines.append(f'  replay stages [s]    {stages} (main thread wall, best run)')
         lines.append('  tick breakdown [us]  ' + ', '.join(
             f"{p} {v['median']:.1f}" for p, v in r['breakdown'].items())
             + ' (median CPU per call)')
@@ -350,11 +366,25 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
             lines.append('  accuracy             ' + ', '.join(
                 ('{} {:' + unit).format(label, value) for label, value, unit in shown))
     if harness is not None:
+        h = harness
+        stages = ', '.join(f'{k} {v:.2f}' for k, v in h['stages_s_best'].items())
         lines.append(f"== harness alone (no-op estimator) ==\n  replay (with I/O)    "
-                     f"{harness['realtime_factor_best']:.2f}x real time wall (best of "
-                     f"{harness['runs']}, median {harness['realtime_factor_median']:.2f}x), "
-                     f"{harness['realtime_factor_cpu_median']:.2f}x by CPU time")
+                     f"{h['realtime_factor_best']:.2f}x real time wall (best of "
+                     f"{h['runs']}, median {h['realtime_factor_median']:.2f}x), "
+                     f"{h['realtime_factor_cpu_median']:.2f}x by CPU time\n"
+                     f"  wall [s]             best {h['wall_s_best']:.2f}, median "
+                     f"{h['wall_s_median']:.2f}; CPU {h['cpu_s_median']:.2f}, replaying thread "
+                     f"{h['cpu_main_s_median']:.2f} (medians)"
+                     + _reader_text(h['reader_process_s_best'])
+                     + f'\n  stages [s]           {stages} (main thread wall, best run)')
     return '\n'.join(lines)
+
+
+def _reader_text(reader: dict[str, float] | None) -> str:
+    if not reader:
+        return ''
+    return (f"; reader process CPU {reader['cpu_s']:.2f} (read {reader['read_s']:.2f}, "
+            f"decode {reader['decode_s']:.2f} s wall, overlapped)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

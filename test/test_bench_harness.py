@@ -21,3 +21,19 @@ def test_harness_alone_and_repeats(tmp_path, talos_config, talos):
     assert est['replay']['realtime_factor'] == est['replay']['realtime_factor_best']
     text = format_report([est], harness)
     assert 'harness alone' in text and 'best of 2' in text
+
+
+def test_harness_report_shows_wall_cpu_and_the_reader(tmp_path, talos_config, talos):
+    bag = tmp_path / 'head'
+    head_of_bag(BAG_DIR / 'walk', bag, 0.5)
+    harness = bench_harness(bag, talos_config, talos, repeat=1)
+    assert 0 < harness['wall_s_best'] <= harness['wall_s_median']
+    assert harness['cpu_s_median'] > 0 and harness['cpu_main_s_median'] > 0
+    assert set(harness['stages_s_best']) == {'setup', 'read', 'decode', 'convert', 'estimate',
+                                             'write', 'score'}
+    assert harness['reader_process_s_best'] is None          # a small bag is read in-process
+    text = format_report([], harness)
+    assert 'replaying thread' in text and 'stages [s]' in text
+    reader = {'cpu_s': 0.2, 'read_s': 0.1, 'decode_s': 0.1}
+    assert 'reader process CPU 0.20' in format_report([], {**harness,
+                                                            'reader_process_s_best': reader})

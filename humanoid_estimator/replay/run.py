@@ -192,6 +192,8 @@ class Timing:
             estimator), write (estimate log and output bag), score.
         reader: With a reader process: its CPU time, and its wall time reading and decoding
             [s] ('cpu_s', 'read_s', 'decode_s'), overlapped with the stages; else None.
+        cpu_main_s: CPU time of the replaying thread alone [s] (with a reader process, what
+            the replay costs the core it runs on; NaN when not measured).
 
     """
 
@@ -201,6 +203,7 @@ class Timing:
     bag_duration_s: float
     stages: dict[str, float]
     reader: dict[str, float] | None = None
+    cpu_main_s: float = math.nan
 
     def summary(self) -> dict[str, object]:
         """Return median / p99 / max tick time [us] and the speed relative to real time."""
@@ -217,6 +220,7 @@ class Timing:
                                     if self.wall_s > 0 else None),
                 'realtime_factor_cpu': (self.bag_duration_s / self.cpu_s
                                         if self.cpu_s > 0 else None),
+                'cpu_main_s': self.cpu_main_s,
                 'stages_s': dict(self.stages),
                 'reader_process_s': dict(self.reader) if self.reader else None}
 
@@ -1107,6 +1111,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     clock = time.perf_counter
     wall0 = clock()
     cpu0 = time.process_time()
+    thread0 = time.thread_time()
     bag = Path(bag_path)
     events: list[tuple[str, str]] = []
     bars: list[_Progress] = []
@@ -1310,7 +1315,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     reader_stats = source.stats if isinstance(source, _Reader) else None
     timing = Timing(ticks, wall, time.process_time() - cpu0 + (
         reader_stats['cpu_s'] if reader_stats else 0.0), summary.duration_s, stages,
-        reader_stats)
+        reader_stats, time.thread_time() - thread0)
     return ReplayResult(
         bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,
         pipeline=pipeline.stats, estimator_stats=inner.stats, timing=timing,
