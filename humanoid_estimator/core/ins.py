@@ -246,6 +246,7 @@ class InsEstimator(Estimator):
                     if col >= 6:
                         masks[row, col - 6] = 1.0
         self._masks = masks
+        self._cols = np.flatnonzero(masks.any(axis=0)).astype(np.int64)
         # Pinocchio writes computeJointJacobians' data.J and updateFramePlacement's data.oMf[i]
         # in place: these are views of its memory (self.data keeps it alive).
         self._Jw = data.J
@@ -473,8 +474,13 @@ class InsEstimator(Estimator):
             out: Kinematics to overwrite; a new one when None.
 
         """
-        model, data = self.model, self.data
         self._q[7:] = q
+        return self._kinematics(t, np.asarray(v, dtype=float),
+                                Kinematics(self._nj) if out is None else out)
+
+    def _kinematics(self, t: float, v: np.ndarray, kin: Kinematics) -> Kinematics:
+        """Fill ``kin`` from the joint positions already in self._q."""
+        model, data = self.model, self.data
         pin.computeJointJacobians(model, data, self._q)
         # Only the frames used; their placements land in the data.oMf views.
         update = pin.updateFramePlacement
@@ -483,9 +489,8 @@ class InsEstimator(Estimator):
         update(model, data, self._foot_ids[1])
         if self._base_live:
             update(model, data, self._base_id)
-        kin = Kinematics(self._nj) if out is None else out
-        _k.kinematics(self._Jw, *self._frame_arrays, np.asarray(v, dtype=float), self._masks,
-                      self._sqd2, self._rate2, kin.se3, kin.jac, kin.twist, kin.rate)
+        _k.kinematics(self._Jw, *self._frame_arrays, v, self._masks, self._cols, self._sqd2,
+                      self._rate2, kin.se3, kin.jac, kin.twist, kin.rate)
         kin.t = t
         return kin
 
@@ -510,11 +515,11 @@ class InsEstimator(Estimator):
             q = np.asarray(q, dtype=float)
             v = np.asarray(v, dtype=float)
         if (q.shape != self._nj_shape or v.shape != self._nj_shape or not math.isfinite(t)
-                or not math.isfinite(float(q.dot(q) + v.dot(v)))):
+                or not _k.prepare_joints(q, v, self._q)):
             self._reject_input('joints_input', t,
                                f'expected {self._nj} finite positions and velocities')
             return
-        kin = self.kinematics(t, q, v, self._kin_buffer)
+        kin = self._kinematics(t, v, self._kin_buffer)
         self._kin = kin
         if not self.initialised:
             return

@@ -4,8 +4,8 @@ Called by :class:`humanoid_estimator.core.ins.InsEstimator`, once or twice per m
 filter's state is small (15 + 6 per stance foot), so run as numpy and Pinocchio calls from Python
 a tick was ~150 calls, most of its time interpreter and wrapper overhead. Each kernel here does
 one step of the filter in compiled code; the linear algebra goes through
-:mod:`humanoid_estimator.core.linalg` (LAPACK ``dpotrf``, BLAS ``dgemm``/``dtrsm``), 3 x 3
-arithmetic is written out.
+:mod:`humanoid_estimator.core.linalg` (LAPACK ``dpotrf``, BLAS ``dgemm``); 3 x 3
+arithmetic and the triangular solves with the 12 x 12 Cholesky factor are written out.
 
 SO(3) inside the kernels: ``exp3``, ``jexp3``, ``log3`` and ``quaternion`` follow Pinocchio's own
 formulas (``pinocchio/src/spatial/explog.hxx`` and ``log.hxx``, Eigen's matrix-to-quaternion
@@ -36,7 +36,7 @@ import math
 import numpy as np
 from numba import njit
 
-from humanoid_estimator.core.linalg import cholesky, gemm, solve_right, symmetrise
+from humanoid_estimator.core.linalg import cholesky, gemm, symmetrise
 
 IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
 NCORE = 15
@@ -334,6 +334,28 @@ def propagate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, qdiag: np.ndarray,
 # ---------------------------------------------------------------------- kinematics
 
 @njit(**_FAST)
+def prepare_joints(q: np.ndarray, v: np.ndarray, q_full: np.ndarray) -> bool:
+    """Check a joint sample and copy its positions into the configuration for Pinocchio.
+
+    Args:
+        q: Joint positions [rad] (nj,).
+        v: Joint velocities [rad/s] (nj,).
+        q_full: Configuration (7 + nj,): free flyer at the identity, joints written.
+
+    Returns:
+        False (nothing written) when a position or velocity is not finite.
+
+    """
+    nj = q.shape[0]
+    for c in range(nj):
+        if not (math.isfinite(q[c]) and math.isfinite(v[c])):
+            return False
+    for c in range(nj):
+        q_full[7 + c] = q[c]
+    return True
+
+
+@njit(**_FAST)
 def _relative(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray,
               out: np.ndarray) -> None:
     """Write a^-1 b (world-from-a and world-from-b placements) as rows R, t into ``out``."""
@@ -349,9 +371,9 @@ def _relative(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray
 @njit(**_FAST)
 def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndarray,
                t_ob: np.ndarray, R_ol: np.ndarray, t_ol: np.ndarray, R_or: np.ndarray,
-               t_or: np.ndarray, v: np.ndarray, masks: np.ndarray, sqd2: float, rate2: float,
-               kse3: np.ndarray, kjac: np.ndarray, ktwist: np.ndarray,
-               krate: np.ndarray) -> None:
+               t_or: np.ndarray, v: np.ndarray, masks: np.ndarray, cols: np.ndarray,
+               sqd2: float, rate2: float, kse3: np.ndarray, kjac: np.ndarray,
+               ktwist: np.ndarray, krate: np.ndarray) -> None:
     """Form the IMU-relative kinematics of one joint sample from Pinocchio's results.
 
     Inputs are what ``computeJointJacobians`` and ``updateFramePlacement`` left in the data,
@@ -374,6 +396,8 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
         t_or: Right sole origin in the world [m].
         v: Joint velocities [rad/s] (nj,).
         masks: Supporting joints (1.0) of the IMU, left and right sole frames (3, nj).
+        cols: The joints supporting any of the three frames (int64); the Jacobians' other
+            columns are zero and left as they are.
         sqd2: Joint velocity noise variance [rad^2/s^2].
         rate2: Variance of a stance sole's rotation rate [rad^2/s^2]; 0 skips the rates.
         kse3: Placements out (3, 4, 3).
@@ -388,6 +412,7 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
     _relative(R_oi, t_oi, R_or, t_or, kse3[2])
     for c in range(nj):
         kjac[18, c] = v[c]
+    for c in cols:
         col = 6 + c
         mi = masks[0, c]
         lv0, lv1, lv2 = Jw[0, col], Jw[1, col], Jw[2, col]
@@ -441,11 +466,11 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
             o = 9 + 6 * k
             ss = 0.0
             for i in range(3):
-                for c in range(nj):
+                for c in cols:
                     ss += kjac[o + i, c] * kjac[o + i, c]
             g = np.zeros(3)
             for i in range(3):
-                for c in range(nj):
+                for c in cols:
                     g[i] += kjac[o + i, c] * -v[c]
             Rf = kse3[1 + k, :3]
             for i in range(3):
@@ -534,6 +559,32 @@ def apply_correction(rot: np.ndarray, x: np.ndarray, active: np.ndarray, dx: np.
 
 
 @njit(**_FAST)
+def _cholesky_solve_rows(L: np.ndarray, B: np.ndarray) -> None:
+    """Overwrite B (m, n) with S^-1 B, S = L L^T (L lower, m x m): two substitutions.
+
+    Row operations on contiguous rows of B (the right-hand sides are its columns), which
+    vectorise where BLAS's dtrsm pays its set-up cost at these sizes.
+    """
+    m, n = B.shape
+    for j in range(m):
+        for k in range(j):
+            c = L[j, k]
+            for i in range(n):
+                B[j, i] -= c * B[k, i]
+        d = L[j, j]
+        for i in range(n):
+            B[j, i] /= d
+    for j in range(m - 1, -1, -1):
+        for k in range(j + 1, m):
+            c = L[k, j]
+            for i in range(n):
+                B[j, i] -= c * B[k, i]
+        d = L[j, j]
+        for i in range(n):
+            B[j, i] /= d
+
+
+@njit(**_FAST)
 def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
                      stance: np.ndarray, kse3: np.ndarray, kjac: np.ndarray,
                      rdiag: np.ndarray, sq2: float, gates: np.ndarray, r: np.ndarray,
@@ -542,9 +593,10 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
 
     The products run on the active block of P only (the core state and the feet in the
     state). S = H P H^T + R_n with R_n = sq2 J J^T + diag(rdiag) (J: the stance soles'
-    relative Jacobians); L L^T = S by LAPACK; K = P H^T S^-1 by two triangular solves;
-    P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as A + (K R_n - A H^T) K^T with
-    A = P - K H P, then symmetrised; the correction is applied to the state.
+    relative Jacobians); L L^T = S by LAPACK; K^T = S^-1 H P by forward and back
+    substitution with L; P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
+    A + (K R_n - A H^T) K^T with A = P - K H P, then symmetrised; the correction
+    dx = P H^T S^-1 r is applied to the state.
 
     Args:
         rot: Orientations (3, 3, 3), updated when accepted.
@@ -582,34 +634,41 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
             for i in range(6):
                 idx[n] = NCORE + 6 * k + i
                 n += 1
-    Pa = work[o:o + n * n].reshape((n, n))
-    o += n * n
+    # The left foot's slot follows the core: unless the right foot is in the state alone, the
+    # active block is the leading n x n block of P, used in place; otherwise it is gathered.
+    leading = active[0] != 0 or active[1] == 0
+    if leading:
+        Pa = P[:n, :n]
+        Ha = H[:m, :n]
+    else:
+        Pa = work[o:o + n * n].reshape((n, n))
+        Ha = work[o + n * n:o + n * n + m * n].reshape((m, n))
+    o += n * n + m * n
     A = work[o:o + n * n].reshape((n, n))
     o += n * n
-    Ha = work[o:o + m * n].reshape((m, n))
+    HP = work[o:o + m * n].reshape((m, n))
     o += m * n
-    PHt = work[o:o + n * m].reshape((n, m))
-    o += n * m
-    K = work[o:o + n * m].reshape((n, m))
-    o += n * m
-    E = work[o:o + n * m].reshape((n, m))
-    o += n * m
+    Kt = work[o:o + m * n].reshape((m, n))
+    o += m * n
+    Et = work[o:o + m * n].reshape((m, n))
+    o += m * n
     Rn = work[o:o + m * m].reshape((m, m))
     o += m * m
     L = work[o:o + m * m].reshape((m, m))
     o += m * m
-    wr = work[o:o + m].reshape((1, m))
+    wr = work[o:o + m].reshape((m, 1))
     o += m
     dxa = work[o:o + n]
     o += n
     dx = work[o:o + NSTATE]
     o += NSTATE
     rw = work[o:o + 18].reshape((2, 3, 3))
-    for i in range(n):
-        for j in range(n):
-            Pa[i, j] = P[idx[i], idx[j]]
-        for j in range(m):
-            Ha[j, i] = H[j, idx[i]]
+    if not leading:
+        for i in range(n):
+            for j in range(n):
+                Pa[i, j] = P[idx[i], idx[j]]
+            for j in range(m):
+                Ha[j, i] = H[j, idx[i]]
     # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous).
     first = 0 if stance[0] != 0 else 1
     Js = kjac[6 + 6 * first:6 + 6 * first + m]
@@ -618,40 +677,43 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
         for j in range(m):
             Rn[i, j] *= sq2
         Rn[i, i] += rdiag[i]
-    gemm(1.0, Pa, False, Ha, True, 0.0, PHt)
+    gemm(1.0, Ha, False, Pa, False, 0.0, HP)          # H P = (P H^T)^T
     S[:] = Rn
-    gemm(1.0, Ha, False, PHt, False, 1.0, S)
+    gemm(1.0, HP, False, Ha, True, 1.0, S)
     symmetrise(S)
     L[:] = S
     if cholesky(L) != 0:
         return 2, math.inf
     for i in range(m):
-        wr[0, i] = r[i]
-    solve_right(L, wr, True)
-    solve_right(L, wr, False)      # r^T S^-1
+        wr[i, 0] = r[i]
+    _cholesky_solve_rows(L, wr)      # S^-1 r
     nis = 0.0
     for i in range(m):
-        nis += r[i] * wr[0, i]
+        nis += r[i] * wr[i, 0]
     gate = gates[0] if m == 6 else gates[1]
     if not math.isfinite(nis) or nis > gate:
         return 1, nis
-    K[:] = PHt
-    solve_right(L, K, True)
-    solve_right(L, K, False)       # K = P H^T S^-1
+    Kt[:] = HP
+    _cholesky_solve_rows(L, Kt)      # K^T = S^-1 H P
     for i in range(n):
         s = 0.0
         for j in range(m):
-            s += PHt[i, j] * wr[0, j]
+            s += HP[j, i] * wr[j, 0]
         dxa[i] = s
     # Joseph form: A = P - K H P; P <- A + (K R_n - A H^T) K^T.
     A[:] = Pa
-    gemm(-1.0, K, False, PHt, True, 1.0, A)
-    gemm(1.0, K, False, Rn, False, 0.0, E)
-    gemm(-1.0, A, False, Ha, True, 1.0, E)
-    gemm(1.0, E, False, K, True, 1.0, A)
-    for i in range(n):
-        for j in range(n):
-            P[idx[i], idx[j]] = 0.5 * (A[i, j] + A[j, i])
+    gemm(-1.0, Kt, True, HP, False, 1.0, A)
+    gemm(1.0, Rn, False, Kt, False, 0.0, Et)          # (K R_n)^T (R_n symmetric)
+    gemm(-1.0, Ha, False, A, True, 1.0, Et)           # - (A H^T)^T
+    gemm(1.0, Et, True, Kt, False, 1.0, A)
+    if leading:
+        for i in range(n):
+            for j in range(n):
+                P[i, j] = 0.5 * (A[i, j] + A[j, i])
+    else:
+        for i in range(n):
+            for j in range(n):
+                P[idx[i], idx[j]] = 0.5 * (A[i, j] + A[j, i])
     finite = True
     dx[:] = 0.0
     for i in range(n):
