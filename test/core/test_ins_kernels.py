@@ -2,7 +2,8 @@
 
 SO(3) functions against ``pin.exp3``/``Jexp3``/``log3``/``SE3ToXYZQUAT`` (1e-12) on random
 inputs, small and large angles, and rotations near pi; the kinematics kernel against
-Pinocchio's frame placements and ``getFrameJacobian`` (the reference's Kinematics object).
+Pinocchio's frame placements and ``getFrameJacobian`` (the reference's Kinematics object); the
+kinematic update kernel against ``ekf.kalman_update`` for each set of feet in the state.
 """
 
 import numpy as np
@@ -129,3 +130,72 @@ def test_kinematics_views_follow_pinocchio_data(talos, filters):
             M = pin.updateFramePlacement(model, data, fid)
             np.testing.assert_array_equal(R, M.rotation)
             np.testing.assert_array_equal(t, M.translation)
+
+
+def _random_state(est, rng, active):
+    """Put a random state and covariance (feet out of the state: zero rows) into ``est``."""
+    n = 27
+    A = rng.normal(size=(n, n)) * 0.05
+    P = A @ A.T + 1e-4 * np.eye(n)
+    for i, on in enumerate(active):
+        if not on:
+            s = 15 + 6 * i
+            P[s:s + 6] = 0.0
+            P[:, s:s + 6] = 0.0
+    est.P[:] = P
+    est.x[:] = rng.normal(size=n) * 0.1
+    for i in range(3):
+        est._rot[i] = pin.exp3(rng.normal(size=3))
+    est.active = dict(zip(('left', 'right'), active, strict=True))
+
+
+@pytest.mark.parametrize('active', [(True, False), (False, True), (True, True)])
+def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
+    from humanoid_estimator.core.ekf import kalman_update
+    fast, _ = filters
+    rng = np.random.default_rng(8)
+    kin = fast.kinematics(0.0, rng.uniform(-0.3, 0.3, talos.nj), np.zeros(talos.nj))
+    stance = tuple(f for f, on in zip(('left', 'right'), active, strict=True) if on)
+    for case in ('accepted', 'gated', 'indefinite'):
+        _random_state(fast, rng, active)
+        # Measured soles near the predicted ones (accepted) or far away (gated).
+        for i, foot in enumerate(('left', 'right')):
+            if active[i]:
+                R, t = fast.R, kin.se3[1 + i, 3]
+                scale = 1e-3 if case != 'gated' else 1.0
+                fast.foot_p[foot][:] = fast.p + R @ t + rng.normal(size=3) * scale
+                fast.foot_R[foot][:] = R @ kin.se3[1 + i, :3] @ pin.exp3(
+                    rng.normal(size=3) * scale)
+        r_ref, H = fast.kinematic_residual(stance, kin)
+        Rn = fast._foot_noise(stance, kin)
+        rdiag = fast._rdiag[2].copy()
+        if case == 'indefinite':
+            Rn -= 1e3 * np.eye(Rn.shape[0])
+            rdiag -= 1e3
+        P_ref = fast.P.copy()
+        dx, info = kalman_update(P_ref, H, r_ref, Rn, 'kinematics', fast._gate)
+        m = r_ref.size
+        r, S = np.empty(m), np.empty((m, m))
+        x0, rot0 = fast.x.copy(), fast._rot.copy()
+        mask = np.array(active, np.int64)
+        status, nis = k.kinematic_update(fast._rot, fast.x, fast.P, mask, mask, kin.se3,
+                                         kin.jac, rdiag, fast._sq2, fast._gates, r, S,
+                                         fast._work)
+        np.testing.assert_allclose(r, r_ref, atol=TOL)
+        if case == 'indefinite':
+            assert status == 2 and nis == np.inf and dx is None
+            continue
+        np.testing.assert_allclose(S, info.covariance, rtol=1e-12, atol=TOL)
+        assert nis == pytest.approx(info.nis, rel=1e-10)
+        assert (status == 0) == info.accepted == (case == 'accepted')
+        if case == 'gated':
+            assert status == 1
+            np.testing.assert_array_equal(fast.x, x0)
+            continue
+        np.testing.assert_allclose(fast.P, P_ref, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(fast.x, x0 + dx, atol=TOL)
+        np.testing.assert_allclose(fast._rot[0], rot0[0] @ pin.exp3(dx[3:6]), atol=TOL)
+        for i, on in enumerate(active):
+            s = 15 + 6 * i + 3
+            expected = rot0[1 + i] @ pin.exp3(dx[s:s + 3]) if on else rot0[1 + i]
+            np.testing.assert_allclose(fast._rot[1 + i], expected, atol=TOL)
