@@ -172,13 +172,13 @@ _INDEX_ENTRY = np.dtype([('t', '<u8'), ('offset', '<u8')])
 
 
 def read_batches(path: str | Path, topics: Sequence[str],
-                 batch: int = 4096) -> Iterator[RawBatch]:
+                 batch: int = 2048) -> Iterator[RawBatch]:
     """Yield the serialised messages of ``topics`` in batches, in log-time order.
 
     The messages, their order (log time; ties in file order) and the errors are those of
     ``read_messages(path, topics, raw=topics)``. An indexed MCAP file is read a chunk at a time
-    (a batch per chunk, or per run of chunks whose time ranges overlap); other storage in
-    batches of ``batch`` messages through rosbags.
+    (or a run of chunks whose time ranges overlap), other storage through rosbags; batches hold
+    at most ``batch`` messages.
 
     Args:
         path: rosbag2 directory (sqlite3 or MCAP storage) or its single storage file's folder.
@@ -202,9 +202,12 @@ def read_batches(path: str | Path, topics: Sequence[str],
             if storages is not None and reader.compression_mode != 'message' and all(
                     isinstance(s, storage_mcap.McapReader) and s.chunks for s in storages):
                 for storage in storages:
-                    for out in _mcap_batches(storage, _channel_topics(storage, conns, index)):
-                        count += out.topic.size
-                        yield out
+                    for run in _mcap_batches(storage, _channel_topics(storage, conns, index)):
+                        for at in range(0, run.topic.size, batch):
+                            part = run if run.topic.size <= batch else RawBatch(
+                                run.buf, *(a[at:at + batch] for a in run[1:]))
+                            count += part.topic.size
+                            yield part
                 return
             topic_of = {c.id: index[c.topic] for c in conns}
             parts: list[bytes] = []

@@ -2,8 +2,9 @@
 
 For each estimator, on one bag (default: the bundled walk), in one run:
 
-- replay with bag I/O, decoding, conversion, the pipeline and output: per-tick estimator time
-  (median, p90, p99, max) and the speed relative to real time (wall and CPU time);
+- replay with bag I/O, decoding, conversion, the pipeline and the output bag: per-tick
+  estimator time (median, p90, p99, max) and the speed relative to real time (wall and CPU
+  time);
 - a breakdown of a tick: propagation (``process_imu``), the joint update (``process_joints``),
   the wrench/contact step (``process_wrench``) and building the estimate, plus the estimator's
   own phase timings when it keeps them (the dynamics EKF: dynamics derivatives, measurement
@@ -30,6 +31,7 @@ import argparse
 import json
 import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -248,10 +250,15 @@ class NullEstimator(Estimator):
 
 def _replay_speed(bag: Path, config: Config, make: Any, repeat: int
                   ) -> tuple[list[Any], dict[str, float]]:
-    """Replay ``repeat`` times with fresh estimators; return the results and the speeds."""
+    """Replay ``repeat`` times with fresh estimators; return the results and the speeds.
+
+    Each replay writes its output bag (into a temporary directory), as ``replay --out`` does.
+    """
     from humanoid_estimator.replay.run import run_bag
 
-    results = [run_bag(bag, config, make()) for _ in range(repeat)]
+    with tempfile.TemporaryDirectory(prefix='bench-') as tmp:
+        results = [run_bag(bag, config, make(), out_bag=Path(tmp) / f'out{k}')
+                   for k in range(repeat)]
     timings = [r.timing.summary() for r in results]
     wall = [t['realtime_factor'] or 0.0 for t in timings]
     cpu = [t['realtime_factor_cpu'] or 0.0 for t in timings]
@@ -265,6 +272,7 @@ def _replay_speed(bag: Path, config: Config, make: Any, repeat: int
                      'cpu_main_s_median': float(np.median([t['cpu_main_s'] for t in timings])),
                      'stages_s_best': best['stages_s'],
                      'reader_process_s_best': best['reader_process_s'],
+                     'writer_process_cpu_s_best': best['writer_process_cpu_s'],
                      'runs': repeat}
 
 

@@ -32,6 +32,16 @@ Output bag (MCAP, rosbag2 directory; log time = header stamp):
 
 Ground truth (scoring only) is collected in the same pass: ``ground_truth.topic``,
 ``bags.TRUE_CONTACT_TOPIC`` and ``bags.TRUE_IMU_BIAS_TOPIC`` (see ``replay.groundtruth``).
+
+Speed: the bag is read in batches (``bags.read_batches``: an MCAP chunk at a time), and within a
+batch the plain messages of each topic (same byte layout, frame and joint names as the topic's
+first message, values in range) are decoded and converted together with numpy (:class:`_Bulk`,
+``cdr.Layout``); only the others take the per-message path, at their place in the bag order, so
+the samples, counters, warnings and output are those of decoding message by message (a test
+compares both). The estimate log is written to the output bag in blocks. On a large bag with an
+idle core (:func:`_spare_core`), a forked reader process reads and bulk-decodes a few batches
+ahead and a forked writer process writes the output bag, while this process converts, feeds the
+pipeline and scores; ``Timing`` counts their CPU time too.
 """
 
 from __future__ import annotations
@@ -43,9 +53,11 @@ import math
 import multiprocessing
 import os
 import pickle
+import queue
 import shutil
 import struct
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -94,9 +106,9 @@ _IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
 # Decode plain messages a batch at a time (``_Bulk``); False sends every message the
 # per-message way (the tests compare both).
 _BULK = True
-# Bags with at least this many messages are read by a reader process when a core is spare
-# (for small ones, forking costs more than it saves).
-_READER_PROCESS_MESSAGES = 20_000
+# Bags with at least this many messages are read, and their output written, by helper
+# processes when a core is spare (for small ones, forking costs more than it saves).
+_HELPER_MESSAGES = 20_000
 
 
 @dataclass
@@ -181,8 +193,8 @@ class Timing:
             joint and wrench updates applied at that tick, and building the estimate (ticks
             spent initialising, which only accumulate samples, are left out).
         wall_s: Wall time of the whole replay, bag I/O and output included [s].
-        cpu_s: CPU time over the replay [s], of this process and of the reader process when
-            there is one (less sensitive than wall time to other processes sharing the
+        cpu_s: CPU time over the replay [s], of this process and of the helper processes
+            when there are (less sensitive than wall time to other processes sharing the
             machine).
         bag_duration_s: Log-time span of the bag [s].
         stages: Wall time per stage of this (main) thread [s], summing to ``wall_s``: setup
@@ -192,8 +204,9 @@ class Timing:
             estimator), write (estimate log and output bag), score.
         reader: With a reader process: its CPU time, and its wall time reading and decoding
             [s] ('cpu_s', 'read_s', 'decode_s'), overlapped with the stages; else None.
-        cpu_main_s: CPU time of the replaying thread alone [s] (with a reader process, what
+        cpu_main_s: CPU time of the replaying thread alone [s] (with helper processes, what
             the replay costs the core it runs on; NaN when not measured).
+        writer_cpu_s: With a writer process: its CPU time [s], overlapped; else None.
 
     """
 
@@ -204,6 +217,7 @@ class Timing:
     stages: dict[str, float]
     reader: dict[str, float] | None = None
     cpu_main_s: float = math.nan
+    writer_cpu_s: float | None = None
 
     def summary(self) -> dict[str, object]:
         """Return median / p99 / max tick time [us] and the speed relative to real time."""
@@ -222,7 +236,8 @@ class Timing:
                                         if self.cpu_s > 0 else None),
                 'cpu_main_s': self.cpu_main_s,
                 'stages_s': dict(self.stages),
-                'reader_process_s': dict(self.reader) if self.reader else None}
+                'reader_process_s': dict(self.reader) if self.reader else None,
+                'writer_process_cpu_s': self.writer_cpu_s}
 
 
 @dataclass
@@ -462,11 +477,14 @@ class _OutputBag:
 
     def flush(self, log: _EstimateLog, final: bool = False) -> None:
         """Write the logged estimates not written yet (a whole block of them unless final)."""
-        n0, n1 = self.written, log.n
-        if n1 == n0 or (n1 - n0 < self.BLOCK and not final):
-            return
-        self.written = n1
-        rows = log.rows[n0:n1]
+        block = _block(self, log, final)
+        if block is not None:
+            self.write_block(block)
+
+    def write_block(self, block: _Block) -> None:
+        """Write a block of the estimate log."""
+        n0, n1 = block.n0, block.n0 + block.rows.shape[0]
+        rows = block.rows
         m = n1 - n0
         ns = np.rint(rows[:, 0] * 1e9).astype(np.int64)
         sec, nanosec = ns // 1_000_000_000, ns % 1_000_000_000
@@ -479,11 +497,11 @@ class _OutputBag:
         ev_rank = [np.zeros(m, dtype=np.int64)]
         ev_topic = [np.zeros(m, dtype=np.int64)]
         payloads: list[Any] = [odom]
-        starts = [r for r, _ in log.contact_keys]
+        starts = [r for r, _ in block.contact_keys]
         for k, foot in enumerate(FEET):
             present = np.zeros(m, dtype=bool)
             rank = np.zeros(m, dtype=np.int64)
-            for j, (first, keys) in enumerate(log.contact_keys):
+            for j, (first, keys) in enumerate(block.contact_keys):
                 last = starts[j + 1] if j + 1 < len(starts) else n1
                 lo, hi = max(first, n0) - n0, min(last, n1) - n0
                 if hi > lo and foot in keys:
@@ -492,7 +510,7 @@ class _OutputBag:
             idx = np.flatnonzero(present)
             if not idx.size:
                 continue
-            state = log.contacts[n0:n1, k][idx]
+            state = block.contacts[idx, k]
             prev = np.empty(idx.size, dtype=np.int8)
             prev[0] = -1 if foot not in self.contact else int(self.contact[foot])
             prev[1:] = state[:-1]
@@ -501,11 +519,11 @@ class _OutputBag:
             ev_row.append(changed)
             ev_rank.append(rank[changed])
             ev_topic.append(np.full(changed.size, 2 + k, dtype=np.int64))
-            payloads.append([cdr.encode_bool(bool(v)) for v in log.contacts[n0:n1, k][changed]])
+            payloads.append([cdr.encode_bool(bool(v)) for v in block.contacts[changed, k]])
         due = []
         last = self.last_bias_t
         t = rows[:, 0].tolist()
-        for i in np.flatnonzero(log.has_bias[n0:n1]).tolist():
+        for i in np.flatnonzero(block.has_bias).tolist():
             if t[i] - last >= BIAS_PERIOD - 1e-9:
                 last = t[i]
                 due.append(i)
@@ -536,7 +554,143 @@ class _OutputBag:
         return cdr.split_rows(out)
 
     def close(self) -> None:
+        """Finish the bag."""
         self.writer.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        """Close and remove the bag (a replay that failed leaves no half-written bag)."""
+        try:
+            self.close()
+        finally:
+            shutil.rmtree(self.writer.path, ignore_errors=True)
+
+
+class _Block(NamedTuple):
+    """Rows ``n0`` on of the estimate log, to be written (see :class:`_EstimateLog`)."""
+
+    n0: int
+    rows: np.ndarray
+    contacts: np.ndarray
+    has_bias: np.ndarray
+    contact_keys: list[tuple[int, tuple[str, ...]]]
+
+
+def _block(output: Any, log: _EstimateLog, final: bool) -> _Block | None:
+    """Take the rows ``output`` has not written (a whole block unless final), or None."""
+    n0, n1 = output.written, log.n
+    if n1 == n0 or (n1 - n0 < output.BLOCK and not final):
+        return None
+    output.written = n1
+    return _Block(n0, log.rows[n0:n1].copy(), log.contacts[n0:n1].copy(),
+                  log.has_bias[n0:n1].copy(), list(log.contact_keys))
+
+
+class _Writer:
+    """Write the output bag in a forked process; blocks of the estimate log go there by pipe.
+
+    The bag, its messages and bytes are those of :class:`_OutputBag` in this process (it runs
+    there); an error creating or writing the bag is raised by :meth:`close`. ``cpu_s`` is the
+    writer's CPU time.
+
+    Args:
+        path: Output bag directory (must not exist).
+        config: The config (output topic and frames).
+        robot: The robot model (frames).
+
+    Raises:
+        BagError: The bag exists already.
+
+    """
+
+    BLOCK = _OutputBag.BLOCK
+
+    def __init__(self, path: Path, config: Config, robot: RobotModel):
+        if path.exists():     # the writer would say so too, but only once replaying
+            raise BagError(f'output bag {path} exists already')
+        ctx = multiprocessing.get_context('fork')
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_writer_main, args=(child, path, config, robot),
+                                 daemon=True)
+        self._proc.start()
+        child.close()
+        self.path = path
+        self.written = 0
+        self.cpu_s = 0.0
+
+    def _reply(self) -> Any:
+        try:
+            kind, value = self._conn.recv()
+        except (EOFError, OSError) as err:
+            self._proc.join()
+            raise BagError(f'output bag {self.path}: the writer process stopped unexpectedly '
+                           f'(exit code {self._proc.exitcode})') from err
+        if kind == 'error':
+            self._proc.join()
+            raise value
+        return value
+
+    def flush(self, log: _EstimateLog, final: bool = False) -> None:
+        """Send the logged estimates not written yet (a whole block of them unless final)."""
+        block = _block(self, log, final)
+        if block is not None:
+            try:
+                self._conn.send(('block', block))
+            except OSError:     # the writer stopped: close() says why
+                pass
+
+    def close(self) -> None:
+        """Finish the bag; raise what went wrong creating or writing it."""
+        try:
+            self._conn.send(('close', None))
+        except OSError:         # the writer stopped: its reply says why
+            pass
+        self._reply()           # 'ready'
+        self.cpu_s = self._reply()
+        self._conn.close()
+        self._proc.join()
+
+    def abort(self) -> None:
+        """Stop the writer and remove the bag."""
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+        self._conn.close()
+        shutil.rmtree(self.path, ignore_errors=True)
+
+
+def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel) -> None:
+    """Serve :class:`_Writer`: ('ready'|'error'), then blocks until 'close' -> ('done', cpu)."""
+    cpu0 = time.process_time()
+    try:
+        out = _OutputBag(path, config, robot)
+    except BaseException as err:
+        _send_error(conn, err, f'output bag {path}')
+        return
+    try:
+        conn.send(('ready', None))
+        while True:
+            kind, block = conn.recv()
+            if kind == 'close':
+                break
+            out.write_block(block)
+        out.close()
+        conn.send(('done', time.process_time() - cpu0))
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        pass                    # the replay stopped (it failed or was interrupted)
+    except BaseException as err:
+        _send_error(conn, err, f'output bag {path}')
+    finally:
+        conn.close()
+
+
+def _send_error(conn: Any, err: BaseException, where: str) -> None:
+    """Send ('error', err) (a BagError naming ``where`` when err cannot be pickled)."""
+    try:
+        pickle.dumps(err)
+    except Exception:
+        err = BagError(f'{where}: {type(err).__name__}: {err}')
+    with contextlib.suppress(OSError):
+        conn.send(('error', err))
 
 
 class _Progress:
@@ -1080,7 +1234,7 @@ def _roles(config: Config, summary: BagSummary, feet: dict[str, str]
 def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = 'ins', *,
             robot: RobotModel | None = None, out_bag: str | Path | None = None,
             progress: bool = False, on_event: EventSink | None = None,
-            max_truth_gap: float = 0.1, reader_process: bool | None = None) -> ReplayResult:
+            max_truth_gap: float = 0.1, helpers: bool | None = None) -> ReplayResult:
     """Replay a bag through an estimator and score it against the bag's ground truth.
 
     Args:
@@ -1094,9 +1248,10 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         on_event: Called with (level, message) for warnings ('warn') and notes ('info') as they
             happen; they are also collected in ``ReplayResult.warnings``.
         max_truth_gap: Longest ground-truth interval interpolated across [s].
-        reader_process: Read and decode the bag in a second process, overlapped with the
-            estimation; None: when the bag is large (``_READER_PROCESS_MESSAGES``) and the
-            machine has a core to spare. The result is the same either way.
+        helpers: Read and decode the bag, and write the output bag, in two helper processes
+            overlapped with the estimation; None: when the bag is large
+            (``_HELPER_MESSAGES``) and the machine has an idle core (``_spare_core``). The
+            result is the same either way.
 
     Returns:
         The estimates, truth, metrics (None when the bag has no ground truth), counters,
@@ -1141,7 +1296,11 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     truth_rec = _TruthRows()
     gaps = _Gaps(streams, float(config['time.stream_timeout']), emit)
     log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET)
-    output = _OutputBag(Path(out_bag), config, robot) if out_bag is not None else None
+    if helpers is None:
+        helpers = summary.messages >= _HELPER_MESSAGES and _spare_core()
+    output: _OutputBag | _Writer | None = None
+    if out_bag is not None:
+        output = (_Writer if helpers else _OutputBag)(Path(out_bag), config, robot)
     sink = _Sink(log, output)
     bar = _Progress(sum(summary.topics[t][1] for t in roles), progress, f'replay {bag.name}',
                     summary.duration_s)
@@ -1155,13 +1314,11 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     topics = list(roles)
     topic_roles = [roles[t] for t in topics]
     bulk = _Bulk(fast) if _BULK else None
-    if reader_process is None:
-        reader_process = summary.messages >= _READER_PROCESS_MESSAGES and _spare_core()
     t_decode = t_convert = t_estimate = t_write = 0.0
     count = 0
     setup_s = clock() - wall0
     loop0 = clock()
-    source: _Reader | _LocalSource = (_Reader if reader_process else _LocalSource)(
+    source: _Reader | _LocalSource = (_Reader if helpers else _LocalSource)(
         bag, topics, topic_roles, bulk)
     # Everything alive now (model, config, bag index, modules) lasts the whole replay: keep it
     # out of the cyclic collector's scans, which otherwise cost ~30 % of a tick on average.
@@ -1265,11 +1422,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     except BaseException:
         bar.clear()
         if output is not None:
-            # A replay that failed leaves no half-written bag behind (the directory is ours).
-            try:
-                output.close()
-            finally:
-                shutil.rmtree(output.writer.path, ignore_errors=True)
+            output.abort()    # a replay that failed leaves no half-written bag behind
         raise
     finally:
         source.close()
@@ -1280,7 +1433,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     if output is not None:
         c0 = clock()
         output.flush(log, final=True)
-        output.close()
+        if not isinstance(output, _Writer):
+            _close(output)
         t_write += clock() - c0
     loop_s = clock() - loop0
     late = sum(pipeline.stats.late.values())
@@ -1307,15 +1461,22 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                      'not scored')
     if not len(estimates):
         emit('warn', 'the estimator produced no estimate (it never initialised)')
+    t_close = 0.0
+    if isinstance(output, _Writer):
+        # The writer process finishes the bag while this one scored.
+        c0 = clock()
+        _close(output)
+        t_close = clock() - c0
     wall = clock() - wall0
     stages = {'setup': setup_s, 'read': loop_s - t_decode - t_convert - t_estimate - t_write,
-              'decode': t_decode, 'convert': t_convert, 'estimate': t_estimate, 'write': t_write,
-              'score': wall - setup_s - loop_s}
+              'decode': t_decode, 'convert': t_convert, 'estimate': t_estimate,
+              'write': t_write + t_close, 'score': wall - setup_s - loop_s - t_close}
     ticks = np.asarray(timed.ticks, dtype=float)[np.asarray(timed.emitted, dtype=bool)]
     reader_stats = source.stats if isinstance(source, _Reader) else None
+    writer_cpu = output.cpu_s if isinstance(output, _Writer) else None
     timing = Timing(ticks, wall, time.process_time() - cpu0 + (
-        reader_stats['cpu_s'] if reader_stats else 0.0), summary.duration_s, stages,
-        reader_stats, time.thread_time() - thread0)
+        reader_stats['cpu_s'] if reader_stats else 0.0) + (writer_cpu or 0.0),
+        summary.duration_s, stages, reader_stats, time.thread_time() - thread0, writer_cpu)
     return ReplayResult(
         bag=bag, estimator=inner.name, estimates=estimates, truth=truth, metrics=metrics,
         pipeline=pipeline.stats, estimator_stats=inner.stats, timing=timing,
@@ -1355,6 +1516,8 @@ class _Reader:
     ``stats`` holds the reader's CPU, read and decode times once the bag is done.
     """
 
+    AHEAD = 16   # batches received ahead of the replay at most (bounds the memory)
+
     def __init__(self, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
                  bulk: _Bulk | None):
         ctx = multiprocessing.get_context('fork')
@@ -1366,26 +1529,49 @@ class _Reader:
         self.bag = bag
         self.decode_s = 0.0       # decoding in this process: none
         self.stats: dict[str, float] | None = None
+        # A thread receives the batches (waiting on the pipe without the GIL), so the reader
+        # never waits for the replay to ask for the next one.
+        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue(self.AHEAD)
+        self._stop = threading.Event()
+        self._pump = threading.Thread(target=self._receive, name='bag-reader', daemon=True)
+        self._pump.start()
+
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            try:
+                item = self._conn.recv()
+            except (EOFError, OSError):
+                item = ('died', self._proc.exitcode)
+            while not self._stop.is_set():
+                try:
+                    self._queue.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if item[0] != 'batch':
+                return
 
     def __iter__(self) -> Iterator[_Decoded]:
         while True:
-            try:
-                kind, value = self._conn.recv()
-            except EOFError as err:
-                raise BagError(f'bag {self.bag}: the reader process stopped unexpectedly '
-                               f'(exit code {self._proc.exitcode})') from err
+            kind, value = self._queue.get()
             if kind == 'batch':
                 yield value
             elif kind == 'error':
                 raise value
+            elif kind == 'died':
+                self._proc.join()
+                raise BagError(f'bag {self.bag}: the reader process stopped unexpectedly '
+                               f'(exit code {self._proc.exitcode})')
             else:
                 self.stats = value
                 return
 
     def close(self) -> None:
-        self._conn.close()
+        self._stop.set()
         if self._proc.is_alive():
             self._proc.terminate()
+        self._pump.join()
+        self._conn.close()
         self._proc.join()
 
 
@@ -1412,24 +1598,37 @@ def _reader_main(conn: Any, bag: Path, topics: list[str], topic_roles: list[tupl
     except (BrokenPipeError, ConnectionResetError):
         pass                    # the replay stopped reading (it failed or was interrupted)
     except BaseException as err:
-        try:
-            pickle.dumps(err)
-        except Exception:
-            err = BagError(f'bag {bag}: {type(err).__name__}: {err}')
-        with contextlib.suppress(OSError):
-            conn.send(('error', err))
+        _send_error(conn, err, f'bag {bag}')
     finally:
         conn.close()
 
 
 def _spare_core() -> bool:
-    """Return True when a reader process can run beside this one (2+ cores, may fork)."""
+    """Return True when helper processes can run beside this one on an idle core.
+
+    That is: 2+ cores, a 1-minute load average (this process included) below the cores but
+    one (on a machine already busy, helpers only compete for the same cores), and a process
+    that may fork children.
+    """
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:      # not Linux
         cores = os.cpu_count() or 1
-    return (cores > 1 and 'fork' in multiprocessing.get_all_start_methods()
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = 0.0
+    return (cores > 1 and load < cores - 0.5 and 'fork' in multiprocessing.get_all_start_methods()
             and not multiprocessing.current_process().daemon)
+
+
+def _close(output: _OutputBag | _Writer) -> None:
+    """Finish the output bag; remove it when that fails."""
+    try:
+        output.close()
+    except BaseException:
+        output.abort()
+        raise
 
 
 def _truth_row(role: int, msg: Any, log_time: int) -> Any:

@@ -91,13 +91,13 @@ def replay(bag, talos, talos_config, out, **kwargs):
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
-def test_bulk_decoding_and_reader_process_change_nothing(odd_bags, tmp_path, talos,
+def test_bulk_decoding_and_helper_processes_change_nothing(odd_bags, tmp_path, talos,
                                                          talos_config, monkeypatch, storage):
     bag = odd_bags[storage]
-    fast = replay(bag, talos, talos_config, tmp_path / 'a' / 'out', reader_process=False)
-    forked = replay(bag, talos, talos_config, tmp_path / 'b' / 'out', reader_process=True)
+    fast = replay(bag, talos, talos_config, tmp_path / 'a' / 'out', helpers=False)
+    forked = replay(bag, talos, talos_config, tmp_path / 'b' / 'out', helpers=True)
     monkeypatch.setattr(run, '_BULK', False)
-    single = replay(bag, talos, talos_config, tmp_path / 'c' / 'out', reader_process=False)
+    single = replay(bag, talos, talos_config, tmp_path / 'c' / 'out', helpers=False)
     assert fast == single
     assert forked == single
     calls, events, report, _, _ = single
@@ -111,15 +111,26 @@ def test_bulk_decoding_and_reader_process_change_nothing(odd_bags, tmp_path, tal
                (c for c in calls if c[0] == 'joints'))
 
 
-def test_reader_process_reports_its_time_and_raises_where_the_bag_fails(tmp_path, talos,
+def test_helper_processes_report_their_time_and_raise_where_the_bag_fails(tmp_path, talos,
                                                                        talos_config):
     bag = write_standing_bag(tmp_path / 'b', talos, duration=0.4)
     result = run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
-                         reader_process=True)
+                         helpers=True)
     reader = result.timing.summary()['reader_process_s']
     assert set(reader) == {'cpu_s', 'read_s', 'decode_s'} and reader['cpu_s'] >= 0.0
-    assert run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
-                       reader_process=False).timing.reader is None
+    assert result.timing.writer_cpu_s is None          # no output bag, no writer
+    alone = run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                        helpers=False, out_bag=tmp_path / 'alone')
+    assert alone.timing.reader is None and alone.timing.writer_cpu_s is None
+    forked = run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                         helpers=True, out_bag=tmp_path / 'forked')
+    assert forked.timing.writer_cpu_s > 0.0
+    assert forked.timing.cpu_s >= forked.timing.writer_cpu_s + forked.timing.reader['cpu_s']
+    # An output bag that exists already: the same error, raised before the replay starts.
+    for helpers in (False, True):
+        with pytest.raises(BagError, match='exists already'):
+            run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
+                        helpers=helpers, out_bag=tmp_path / 'forked')
     # A truncated bag: the same one-line error as without the reader process.
     mcap = next(bag.glob('*.mcap'))
     mcap.write_bytes(mcap.read_bytes()[:mcap.stat().st_size // 2])
@@ -127,19 +138,19 @@ def test_reader_process_reports_its_time_and_raises_where_the_bag_fails(tmp_path
     for forked in (False, True):
         with pytest.raises(BagError) as err:
             run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
-                        out_bag=tmp_path / f'out{forked}', reader_process=forked)
+                        out_bag=tmp_path / f'out{forked}', helpers=forked)
         errors.append(str(err.value))
         assert not (tmp_path / f'out{forked}').exists()
     assert errors[0] == errors[1] and str(bag) in errors[0]
 
 
-def test_reader_process_missing_joint_is_the_same_error(tmp_path, talos, talos_config):
+def test_helper_processes_missing_joint_is_the_same_error(tmp_path, talos, talos_config):
     names = [n for n in talos.joint_names if n != 'leg_left_4_joint']
     bag = write_standing_bag(tmp_path / 'b', talos, duration=0.2, joint_names=names)
     errors = []
     for forked in (False, True):
         with pytest.raises(BagError) as err:
             run.run_bag(bag, talos_config, RecordingEstimator(talos, talos_config),
-                        reader_process=forked)
+                        helpers=forked)
         errors.append(str(err.value))
     assert errors[0] == errors[1] and 'leg_left_4_joint' in errors[0]
