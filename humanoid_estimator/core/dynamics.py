@@ -34,14 +34,23 @@ forces, computeForwardKinematicsDerivatives, getFrame{Velocity,Acceleration}Deri
 dIntegrate, Jlog6); test/core/test_dynamics_jacobians.py checks each against central finite
 differences.
 
-Speed (structure the filter exploits, identical results): with a free-flyer root and
-one-coordinate joints, dIntegrate is the identity on the joints, so P is propagated by blocks
-(only the nv rows of F that carry the dynamics are full products); the encoder groups are
-selections of error-state coordinates, so their rows of S and columns of P H^T and A H^T are
-slices, never products; the accepted groups are fused in two exact Joseph-form stages (dense
-rows, then the encoder selections), which shrinks the Cholesky factorisations and triangular
-solves. test/core/dynamics_reference.py keeps the straightforward filter, and
-test_dynamics_equivalence.py checks that every output agrees with it within 1e-9.
+Speed (structure the filter exploits, identical results): the per-tick arithmetic runs in four
+compiled kernels (core/dynamics_kernels.py: numba over scipy's BLAS and LAPACK), one call each.
+With a free-flyer root and one-coordinate joints, dIntegrate is the identity on the joints, so
+P is propagated by blocks (only the nv rows of F that carry the dynamics are full products);
+the dense measurement rows (IMU, stance-foot velocities and poses) are written into one stacked
+H; the encoder groups are selections of error-state coordinates, so their S and gains take
+rows of P, never products; the accepted groups are fused in two exact Joseph-form stages
+(dense rows, then the encoder selections), which shrinks the Cholesky factorisations and
+triangular solves, with the n x m factors kept transposed (BLAS's right-side triangular solve
+is the faster one at these sizes). Pinocchio's results are read in place (no copies of its
+derivative matrices), the measured torques and foot wrenches are written into Pinocchio's
+tau and fext as they arrive, and each group's diagnostics (UpdateInfo) are views of the
+kernels' outputs. What is left per tick is mostly Pinocchio (computeABADerivatives, the
+frame-derivative calls, ABA at the corrected state) and BLAS at sizes where it runs well below
+its peak. test/core/dynamics_reference.py keeps the straightforward filter, and
+test_dynamics_equivalence.py checks that every output agrees with it within 1e-9;
+test_dynamics_kernels.py checks each kernel against the numpy and Pinocchio formulas.
 """
 
 from __future__ import annotations
@@ -59,6 +68,7 @@ from humanoid_estimator.core.contact import ContactDetector
 from humanoid_estimator.core.dynamics_kernels import (
     STATUS_SINGULAR,
     STATUS_UPDATED,
+    force_norm,
     fuse,
     input_covariance,
     measure,
@@ -675,9 +685,16 @@ class DynamicsEstimator(Estimator):
 
     def process_wrench(self, wrench: WrenchSample) -> None:
         """Take a foot wrench: dynamics input and contact detection."""
-        w = np.concatenate([np.asarray(wrench.force, float), np.asarray(wrench.torque, float)])
-        if (wrench.foot not in self.wrenches or w.shape != (6,) or not np.isfinite(w).all()
-                or np.linalg.norm(w[:3]) > self.max_force):
+        force, torque = wrench.force, wrench.torque
+        if np.shape(force) != (3,) or np.shape(torque) != (3,):
+            self.stats.rejected['wrench_input'] += 1
+            return
+        w = np.empty(6)
+        w[:3] = force
+        w[3:] = torque
+        # Force norm, NaN when any component is not finite (one compiled call).
+        norm = force_norm(w)
+        if wrench.foot not in self.wrenches or not norm <= self.max_force:
             self.stats.rejected['wrench_input'] += 1
             return
         self.wrenches[wrench.foot] = w
@@ -691,7 +708,7 @@ class DynamicsEstimator(Estimator):
             state = self.contacts.in_contact(wrench.foot)
             self.stats.events.append(
                 (wrench.t, f'{wrench.foot} foot {"touch-down" if state else "lift-off"}'))
-        self.stats.contacts = dict(self.contacts.state)
+            self.stats.contacts = self.contacts.state
 
     def estimate(self) -> BaseState | None:
         """Return the base estimate after fusing the measurements received so far."""
@@ -892,7 +909,7 @@ class DynamicsEstimator(Estimator):
             E = anchors[foot].actInv(ev.oMf[foot])
             self._pose_h[k] = pin.log6(E).vector
             self._pose_Jl[k] = pin.Jlog6(E)
-            self._pose_Ad[k] = E.inverse().toActionMatrix()
+            self._pose_Ad[k] = E.toActionMatrixInverse()
         ms = lay.ms
         if imu is not None:
             rate = 1.0 / self._dt_imu

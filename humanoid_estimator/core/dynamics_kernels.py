@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from humanoid_estimator.core.linalg import (
     cholesky,
@@ -34,9 +34,74 @@ from humanoid_estimator.core.linalg import (
     syrk_lower,
 )
 
+# BLAS entry points that core.linalg registered with the JIT linker (Fortran signatures, every
+# argument by pointer), for the transposed-layout variants below.
+_VP = types.voidptr
+_dtrsm = types.ExternalFunction('humanoid_estimator_dtrsm', types.void(*[_VP] * 11))
+_dsyrk = types.ExternalFunction('humanoid_estimator_dsyrk', types.void(*[_VP] * 10))
+
 STATUS_NONE = 0        # no group accepted: nothing changed
 STATUS_UPDATED = 1     # P updated, correction in dx
 STATUS_SINGULAR = -1   # a stage's S was not positive definite: nothing changed
+
+
+@njit(cache=True)
+def _solve_rows(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
+    """Overwrite BT with (B L^-T)^T (``transpose``) or (B L^-1)^T, given BT = B^T (BLAS dtrsm).
+
+    The transposed twin of core.linalg.solve_right: B (n, m) is stored as its transpose
+    (m, n), row-contiguous, which is B itself in BLAS's column-major view, so the solve is
+    dtrsm from the right (faster than the left-side solve at the filter's sizes).
+
+    Args:
+        L: Lower-triangular factor (m, m), row-contiguous (strict upper triangle ignored).
+        BT: B^T (m, n), row-contiguous; overwritten with the solution's transpose.
+        transpose: Solve X L^T = B when true, X L = B when false.
+
+    """
+    m, n = BT.shape
+    if n == 0 or m == 0:
+        return
+    ints = np.empty(4, np.int32)
+    ints[0] = n
+    ints[1] = m
+    ints[2] = max(L.strides[0] // 8, m)
+    ints[3] = max(BT.strides[0] // 8, n)
+    ch = np.empty(4, np.uint8)
+    # Column-major view: B (n, m), U = L^T upper. X L^T = B  <=>  X U = B; X L = B  <=>  X U^T.
+    ch[0] = ord('R')
+    ch[1] = ord('U')
+    ch[2] = ord('N') if transpose else ord('T')
+    ch[3] = ord('N')
+    one = np.ones(1)
+    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
+           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, BT.ctypes, ints[3:].ctypes)
+
+
+@njit(cache=True)
+def _syrk_t_lower(alpha: float, AT: np.ndarray, C: np.ndarray) -> None:
+    """Add alpha A A^T to the lower triangle of C, given AT = A^T (m, n) (BLAS dsyrk).
+
+    The transposed twin of core.linalg.syrk_lower (beta = 1); the strict upper triangle of C
+    is left untouched.
+    """
+    m, n = AT.shape
+    if n == 0 or m == 0:
+        return
+    ints = np.empty(4, np.int32)
+    ints[0] = n
+    ints[1] = m
+    ints[2] = max(AT.strides[0] // 8, n)
+    ints[3] = max(C.strides[0] // 8, n)
+    ch = np.empty(2, np.uint8)
+    # Column-major view: A (n, m) stored, C = A A^T: trans 'N'; upper of C^T = lower of C.
+    ch[0] = ord('U')
+    ch[1] = ord('N')
+    scal = np.empty(2)
+    scal[0] = alpha
+    scal[1] = 1.0
+    _dsyrk(ch[0:].ctypes, ch[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
+           AT.ctypes, ints[2:].ctypes, scal[1:].ctypes, C.ctypes, ints[3:].ctypes)
 
 
 @njit(cache=True)
@@ -316,6 +381,21 @@ def _nis(S: np.ndarray, residual: np.ndarray) -> float:
 
 
 @njit(cache=True)
+def _sym_scatter(A: np.ndarray, P: np.ndarray, idx: np.ndarray, full: bool) -> None:
+    """Write (A + A^T) / 2 into P over the indices ``idx`` (all of P when ``full``)."""
+    n = A.shape[0]
+    # Tiles keep the transposed reads in cache.
+    for bi in range(0, n, 8):
+        ei = min(bi + 8, n)
+        for bj in range(0, n, 8):
+            ej = min(bj + 8, n)
+            for i in range(bi, ei):
+                pi = i if full else idx[i]
+                for j in range(bj, ej):
+                    P[pi, j if full else idx[j]] = 0.5 * (A[i, j] + A[j, i])
+
+
+@njit(cache=True)
 def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndarray,
          thr: np.ndarray, sel_start: np.ndarray, sel_off: np.ndarray, Hd: np.ndarray,
          dense_off: np.ndarray, Ra: np.ndarray, ra_row: int, dx: np.ndarray, nis: np.ndarray,
@@ -325,9 +405,11 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     Every group is gated on its innovation covariance under the prior. The accepted groups
     are fused as one linear update in two exact stages: the dense rows ``Hd``, then the
     encoder groups, which measure contiguous error-state coordinates directly (H = rows of
-    I) and so need only slices of P, with the residual of the first stage's correction. Each
+    I) and so need only rows of P, with the residual of the first stage's correction. Each
     stage is S = L L^T (dpotrf), W = P H^T L^-T and K = W L^-1 (dtrsm), A = P - W W^T (dsyrk)
-    and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm).
+    and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are kept
+    transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
+    right side, its faster variant at these sizes, and the encoder rows are row gathers.
 
     Args:
         P: Error-state covariance (N, N); the posterior is written into it (symmetrised) on
@@ -357,13 +439,16 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     n = idx.size
     nsel = sel_start.size
     ndense = dense_off.size - 1
+    # A: the prior of the active indices, then each stage's posterior (P is written only at
+    # the end, so that a rejected update leaves it as it was).
+    A = np.empty((n, n))
     if full:
         Pa = P
     else:
-        Pa = np.empty((n, n))
         for i in range(n):
             for j in range(n):
-                Pa[i, j] = P[idx[i], idx[j]]
+                A[i, j] = P[idx[i], idx[j]]
+        Pa = A
     ms = sel_off[nsel]
     so = 0
     any_sel = False
@@ -382,12 +467,13 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         so += m * m
     md = dense_off[ndense]
     mk = 0
+    keep = np.empty(md, np.int64)
+    Hm = Hd[:md, :n]
+    HP = np.empty((md, n))
+    Sd = np.empty((md, md))
     if md > 0:
-        Hm = Hd[:md, :n]
-        PHt = np.empty((n, md))
-        gemm(1.0, Pa, False, Hm, True, 0.0, PHt)
-        Sd = np.empty((md, md))
-        gemm(1.0, Hm, False, PHt, False, 0.0, Sd)
+        gemm(1.0, Hm, False, Pa, False, 0.0, HP)
+        gemm(1.0, HP, False, Hm, True, 0.0, Sd)
         for i in range(md):
             Sd[i, i] += var[ms + i]
         if ra_row >= 0:
@@ -395,7 +481,6 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                 for j in range(3):
                     if i != j:
                         Sd[ra_row + i, ra_row + j] += Ra[i, j]
-        keep = np.empty(md, np.int64)
         for g in range(ndense):
             o = dense_off[g]
             m = dense_off[g + 1] - o
@@ -411,12 +496,12 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             so += m * m
     if not any_sel and mk == 0:
         return STATUS_NONE
-    for i in range(n):
-        dx[i] = 0.0
-    A = np.empty((n, n))
+    dx[:n] = 0.0
+    if full:
+        A[:] = P
     if mk > 0:
         # Stage 1: the accepted dense rows.
-        W = np.empty((n, mk))
+        WT = np.empty((mk, n))
         Sk = np.empty((mk, mk))
         Hk = np.empty((mk, n))
         rk = np.empty(mk)
@@ -429,39 +514,32 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             rk[a] = r[ms + ka]
             vk[a] = var[ms + ka]
             Hk[a] = Hm[ka]
+            WT[a] = HP[ka]
             for b in range(mk):
                 Sk[a, b] = Sd[ka, keep[b]]
-        for i in range(n):
-            for a in range(mk):
-                W[i, a] = PHt[i, keep[a]]
         if cholesky(Sk) != 0:
             return STATUS_SINGULAR
-        solve_right(Sk, W, True)            # W = P H^T L^-T
-        A[:] = Pa
-        syrk_lower(-1.0, W, 1.0, A)         # A = (I - K H) P = P - W W^T
+        _solve_rows(Sk, WT, True)           # W^T = (P H^T L^-T)^T
+        _syrk_t_lower(-1.0, WT, A)          # A = (I - K H) P = P - W W^T
         symmetrise_lower(A)
-        solve_right(Sk, W, False)           # K = W L^-1
-        K = W
-        for i in range(n):
-            s = 0.0
-            for a in range(mk):
-                s += K[i, a] * rk[a]
-            dx[i] = s
-        left = np.empty((n, mk))
-        gemm(1.0, A, False, Hk, True, 0.0, left)
-        for i in range(n):
-            for a in range(mk):
-                left[i, a] -= K[i, a] * vk[a]
-            if ra_k >= 0:
-                for a in range(3):
-                    s = 0.0
-                    for b in range(3):
-                        if b != a:
-                            s += K[i, ra_k + b] * Ra[b, a]
-                    left[i, ra_k + a] -= s
-        gemm(-1.0, left, False, K, True, 1.0, A)    # Joseph: A - (A H^T - K R) K^T
-    else:
-        A[:] = Pa
+        _solve_rows(Sk, WT, False)          # K^T = (W L^-1)^T
+        KT = WT
+        for a in range(mk):
+            for i in range(n):
+                dx[i] += KT[a, i] * rk[a]
+        leftT = np.empty((mk, n))
+        gemm(1.0, Hk, False, A, False, 0.0, leftT)     # (A H^T)^T = H A
+        for a in range(mk):
+            for i in range(n):
+                leftT[a, i] -= vk[a] * KT[a, i]
+        if ra_k >= 0:
+            for a in range(3):
+                for b in range(3):
+                    if b != a:
+                        c = Ra[b, a]
+                        for i in range(n):
+                            leftT[ra_k + a, i] -= c * KT[ra_k + b, i]
+        gemm(-1.0, leftT, True, KT, False, 1.0, A)     # Joseph: A - (A H^T - K R) K^T
     if any_sel:
         # Stage 2: the accepted encoder groups (selections of error-state coordinates).
         m2 = 0
@@ -479,45 +557,39 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                     r2[k] = r[sel_off[g] + i] - dx[sel_start[g] + i]
                     v2[k] = var[sel_off[g] + i]
                     k += 1
-        if mk > 0:
-            symmetrise(A)
-        W2 = np.empty((n, m2))
-        for i in range(n):
-            for a in range(m2):
-                W2[i, a] = A[i, cols[a]]
+        W2T = np.empty((m2, n))
         S2 = np.empty((m2, m2))
         for a in range(m2):
+            W2T[a] = A[cols[a]]
+        for a in range(m2):
             for b in range(m2):
-                S2[a, b] = W2[cols[a], b]
+                S2[a, b] = W2T[a, cols[b]]
             S2[a, a] += v2[a]
         if cholesky(S2) != 0:
             return STATUS_SINGULAR
-        solve_right(S2, W2, True)
-        syrk_lower(-1.0, W2, 1.0, A)
+        _solve_rows(S2, W2T, True)
+        _syrk_t_lower(-1.0, W2T, A)
         symmetrise_lower(A)
-        solve_right(S2, W2, False)
-        K2 = W2
-        left2 = np.empty((n, m2))
-        for i in range(n):
-            s = 0.0
-            for a in range(m2):
-                s += K2[i, a] * r2[a]
-                left2[i, a] = A[i, cols[a]] - K2[i, a] * v2[a]
-            dx[i] += s
-        gemm(-1.0, left2, False, K2, True, 1.0, A)
-    if full:
-        for i in range(n):
-            for j in range(i + 1):
-                s = 0.5 * (A[i, j] + A[j, i])
-                P[i, j] = s
-                P[j, i] = s
-    else:
-        for i in range(n):
-            for j in range(i + 1):
-                s = 0.5 * (A[i, j] + A[j, i])
-                P[idx[i], idx[j]] = s
-                P[idx[j], idx[i]] = s
+        _solve_rows(S2, W2T, False)
+        K2T = W2T
+        left2T = np.empty((m2, n))
+        for a in range(m2):
+            ca = cols[a]
+            for i in range(n):
+                dx[i] += K2T[a, i] * r2[a]
+                left2T[a, i] = A[ca, i] - v2[a] * K2T[a, i]
+        gemm(-1.0, left2T, True, K2T, False, 1.0, A)
+    _sym_scatter(A, P, idx, full)
     return STATUS_UPDATED
+
+
+@njit(cache=True)
+def force_norm(w: np.ndarray) -> float:
+    """Return the norm of w[:3] (a wrench's force [N]), or NaN when any of w is not finite."""
+    for x in w:
+        if not math.isfinite(x):
+            return math.nan
+    return math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
 
 
 @njit(cache=True)
