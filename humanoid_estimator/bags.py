@@ -13,9 +13,12 @@ one record-building pass. Both fall back to rosbags' per-message path for anythi
 
 from __future__ import annotations
 
+import functools
 import struct
+from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
 from functools import lru_cache
+from io import BytesIO
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -166,8 +169,11 @@ _MESSAGE = struct.Struct('<HIQQ')     # channel id, sequence, log time, publish 
 _MESSAGE_AT = 9                       # message fields after opcode and length
 _MESSAGE_HEAD = _MESSAGE.size         # 22 bytes before the payload
 _MESSAGE_RECORD = struct.Struct('<BQHIQQ')   # opcode, length, then the message fields
+_RECORD_DTYPE = np.dtype([('op', 'u1'), ('length', '<u8'), ('channel', '<u2'),
+                          ('sequence', '<u4'), ('log_time', '<u8'), ('publish_time', '<u8')])
 _CHUNK_BYTES = 2**20                  # McapWriter closes a chunk once it holds more
-_MCAP_WRITER_STATE = {'chunk', 'channel_stats', 'message_start_time', 'message_end_time'}
+_MCAP_WRITER_STATE = {'chunk', 'chunks', 'channel_stats', 'message_start_time',
+                      'message_end_time', 'compressor', 'compression', 'bio'}
 _INDEX_ENTRY = np.dtype([('t', '<u8'), ('offset', '<u8')])
 
 
@@ -424,6 +430,41 @@ def _gather_le(buf: np.ndarray, at: np.ndarray, nbytes: int) -> np.ndarray:
     return (b << shifts).sum(axis=1, dtype=np.uint64).astype(np.int64)
 
 
+def _close_chunk(storage: Any) -> None:
+    """Do what McapWriter.close_chunk does, with the message indexes packed by numpy.
+
+    The bytes are rosbags' (a test compares them); rosbags packs each index entry with two
+    Python calls, which cost more than the rest of writing a message.
+    """
+    chunk = storage.chunk
+    size = chunk.bio.tell()
+    compressed = storage.compressor(chunk.bio.getvalue())
+    compression = storage.compression.encode()
+    body = b''.join((struct.pack('<QQQI', chunk.message_start_time, chunk.message_end_time,
+                                 size, 0), _U32.pack(len(compression)), compression,
+                     _U64.pack(len(compressed)), compressed))
+    bio = storage.bio
+    chunk_start = bio.tell()
+    bio.write(_RECORD.pack(0x06, len(body)))
+    bio.write(body)
+    chunk_end = bio.tell()
+    offsets = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, bio.tell()))
+        entries = np.array(msgs, dtype='<u8').tobytes()
+        bio.write(_RECORD.pack(0x07, 6 + len(entries)) + struct.pack('<HI', cid, len(entries))
+                  + entries)
+    index = BytesIO()
+    index.write(struct.pack('<QQQQI', chunk.message_start_time, chunk.message_end_time,
+                            chunk_start, chunk_end - chunk_start, len(offsets) * 10))
+    for cid, offset in offsets:
+        index.write(struct.pack('<HQ', cid, offset))
+    index.write(b''.join((_U64.pack(bio.tell() - chunk_end), _U32.pack(len(compression)),
+                          compression, _U64.pack(len(compressed)), _U64.pack(size))))
+    storage.chunks.append(index)
+    storage.chunk = storage_mcap.PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
 class BagWriter:
     """Write a rosbag2 directory with MCAP storage and zstd-compressed chunks.
 
@@ -451,6 +492,9 @@ class BagWriter:
             self._writer.open()
         except Exception as err:
             raise BagError(f'cannot create bag {self.path}: {err}') from err
+        storage = self._writer.storage
+        if type(storage) is storage_mcap.McapWriter and _MCAP_WRITER_STATE <= set(vars(storage)):
+            storage.close_chunk = functools.partial(_close_chunk, storage)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -482,6 +526,8 @@ class BagWriter:
             log_times: Per message, its log time [ns].
 
         """
+        if not len(payloads):
+            return
         writer = self._writer
         storage = writer.storage
         if type(storage) is not storage_mcap.McapWriter or not _MCAP_WRITER_STATE <= set(
@@ -489,39 +535,23 @@ class BagWriter:
             for k, data, log_time in zip(which, payloads, log_times, strict=True):
                 self.write_cdr(*topics[k], data, log_time)
             return
-        # What Writer.write and McapWriter.write do per message, with one join per chunk; a
+        # What Writer.write and McapWriter.write do per message, with numpy per chunk; a
         # connection is added at its first message, as writing one by one adds it.
-        ids = [self._conns[t].id if t in self._conns else -1 for t, _ in topics]
+        ids = np.array([self._conns[t].id if t in self._conns else -1 for t, _ in topics],
+                       dtype=np.int64)
+        kind = np.asarray(which, dtype=np.int64)
+        times = np.asarray(log_times, dtype=np.int64)
+        sizes = np.fromiter(map(len, payloads), np.int64, len(payloads))
+        kinds, first = np.unique(kind, return_index=True)
+        cuts = sorted(int(f) for k, f in zip(kinds.tolist(), first.tolist(), strict=True)
+                      if ids[k] < 0)
         counts: dict[int, int] = {}
-        pack = _MESSAGE_RECORD.pack
-        chunk = storage.chunk
-        pieces: list[bytes] = []
-        pos = chunk.bio.tell()
-        lo, hi = chunk.message_start_time, chunk.message_end_time
-        msgs = chunk.msgs
-        for k, data, log_time in zip(which, payloads, log_times, strict=True):
-            cid = ids[k]
-            if cid < 0:
-                chunk.bio.write(b''.join(pieces))
-                pieces = []
-                cid = ids[k] = self._connection(*topics[k]).id
-                pos = chunk.bio.tell()
-            counts[cid] = counts.get(cid, 0) + 1
-            lo = min(lo, log_time)
-            hi = max(hi, log_time)
-            msgs[cid].append((log_time, pos))
-            rec = pack(0x05, _MESSAGE_HEAD + len(data), cid, 0, log_time, log_time) + data
-            pieces.append(rec)
-            pos += len(rec)
-            if pos > _CHUNK_BYTES:
-                chunk.bio.write(b''.join(pieces))
-                chunk.message_start_time, chunk.message_end_time = lo, hi
-                storage.close_chunk()
-                chunk = storage.chunk
-                pieces, pos, msgs = [], 0, chunk.msgs
-                lo, hi = chunk.message_start_time, chunk.message_end_time
-        chunk.bio.write(b''.join(pieces))
-        chunk.message_start_time, chunk.message_end_time = lo, hi
+        for a, b in zip([0, *cuts], [*cuts, kind.size], strict=True):
+            if ids[kind[a]] < 0:
+                ids[kind[a]] = self._connection(*topics[kind[a]]).id
+            if b > a:
+                self._write_run(storage, ids[kind[a:b]], times[a:b], sizes[a:b],
+                                payloads[a:b], counts)
         if log_times:
             first, last = min(log_times), max(log_times)
             storage.message_start_time = min(storage.message_start_time, first)
@@ -531,6 +561,45 @@ class BagWriter:
         for cid, n in counts.items():
             storage.channel_stats[cid] += n
             writer.counts[cid] += n
+
+    @staticmethod
+    def _write_run(storage: Any, cid: np.ndarray, times: np.ndarray, sizes: np.ndarray,
+                   payloads: Sequence[bytes], counts: dict[int, int]) -> None:
+        """Append message records to the pending chunks, closing each once over 1 MiB."""
+        records = _MESSAGE_RECORD.size + sizes
+        m = cid.size
+        i = 0
+        while i < m:
+            chunk = storage.chunk
+            ends = chunk.bio.tell() + np.cumsum(records[i:])
+            over = np.flatnonzero(ends > _CHUNK_BYTES)
+            j = i + (int(over[0]) + 1 if over.size else m - i)
+            starts = (ends[:j - i] - records[i:j]).tolist()
+            head = np.empty(j - i, dtype=_RECORD_DTYPE)
+            head['op'] = 0x05
+            head['length'] = _MESSAGE_HEAD + sizes[i:j]
+            head['channel'] = cid[i:j]
+            head['sequence'] = 0
+            head['log_time'] = times[i:j]
+            head['publish_time'] = times[i:j]
+            blob = head.tobytes()
+            w = _MESSAGE_RECORD.size
+            parts: list[bytes] = [b''] * (2 * (j - i))
+            parts[0::2] = [blob[k:k + w] for k in range(0, len(blob), w)]
+            parts[1::2] = payloads[i:j]
+            chunk.bio.write(b''.join(parts))
+            piece, t = cid[i:j], times[i:j]
+            ts = t.tolist()
+            kinds, first = np.unique(piece, return_index=True)
+            for c in kinds[np.argsort(first)].tolist():
+                sel = np.flatnonzero(piece == c).tolist()
+                chunk.msgs[c].extend((ts[k], starts[k]) for k in sel)
+                counts[c] = counts.get(c, 0) + len(sel)
+            chunk.message_start_time = min(chunk.message_start_time, int(t.min()))
+            chunk.message_end_time = max(chunk.message_end_time, int(t.max()))
+            if over.size:
+                storage.close_chunk()
+            i = j
 
     def msg(self, msgtype: str) -> Any:
         """Return the rosbags message class of ``msgtype``."""

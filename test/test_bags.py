@@ -180,3 +180,28 @@ def test_write_cdr_many_writes_the_same_bag_as_one_by_one(tmp_path):
         assert len(r.storage.storages[0].chunks) >= 2
     meta = [(tmp_path / d / 'bag' / 'metadata.yaml').read_text() for d in ('one', 'many')]
     assert meta[0] == meta[1]
+
+
+def test_bag_writer_writes_the_bytes_rosbags_writes(tmp_path):
+    # BagWriter packs the MCAP message indexes itself (faster): the file is rosbags' own.
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+
+    rng = np.random.default_rng(8)
+    msgs = [('/a' if k % 3 else '/b', bytes(rng.integers(0, 256, 300 + k % 7, dtype=np.uint8)),
+             10**9 + k * 10**6) for k in range(8000)]                  # ~2.5 MiB: 3 chunks
+    with BagWriter(tmp_path / 'ours' / 'bag') as w:
+        for topic, data, t in msgs:
+            w.write_cdr(topic, IMU, data, t)
+    raw = Writer(tmp_path / 'theirs' / 'bag', version=9, storage_plugin=StoragePlugin.MCAP)
+    raw.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with raw:
+        conns = {}
+        for topic, data, t in msgs:
+            if topic not in conns:
+                conns[topic] = raw.add_connection(topic, IMU, typestore=bags.typestore())
+            raw.write(conns[topic], t, data)
+    ours, theirs = ((tmp_path / d / 'bag' / 'bag.mcap').read_bytes() for d in ('ours', 'theirs'))
+    assert ours == theirs
+    with Reader(tmp_path / 'ours' / 'bag') as r:
+        assert len(r.storage.storages[0].chunks) >= 3
