@@ -637,8 +637,8 @@ class InsEstimator(Estimator):
         r = np.empty(m)
         S = np.empty((m, m))
         status, nis = _k.kinematic_update(self._rot, self.x, self.P, self._act, stance,
-                                          kin.se3, kin.jac, self._rdiag[2], self._sq2,
-                                          self._gates, r, S, self._work)
+                                          kin.se3, kin.jac, self._cols, self._rdiag[2],
+                                          self._sq2, self._gates, r, S, self._work)
         stats = self.stats
         accepted = status == 0
         (stats.accepted if accepted else stats.rejected)['kinematics'] += 1

@@ -567,28 +567,32 @@ def _cholesky_solve_rows(L: np.ndarray, B: np.ndarray) -> None:
     """
     m, n = B.shape
     for j in range(m):
+        bj = B[j]
         for k in range(j):
             c = L[j, k]
+            bk = B[k]
             for i in range(n):
-                B[j, i] -= c * B[k, i]
-        d = L[j, j]
+                bj[i] -= c * bk[i]
+        inv = 1.0 / L[j, j]     # one division per row: divisions dominate at these sizes
         for i in range(n):
-            B[j, i] /= d
+            bj[i] *= inv
     for j in range(m - 1, -1, -1):
+        bj = B[j]
         for k in range(j + 1, m):
             c = L[k, j]
+            bk = B[k]
             for i in range(n):
-                B[j, i] -= c * B[k, i]
-        d = L[j, j]
+                bj[i] -= c * bk[i]
+        inv = 1.0 / L[j, j]
         for i in range(n):
-            B[j, i] /= d
+            bj[i] *= inv
 
 
 @njit(**_FAST)
 def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
                      stance: np.ndarray, kse3: np.ndarray, kjac: np.ndarray,
-                     rdiag: np.ndarray, sq2: float, gates: np.ndarray, r: np.ndarray,
-                     S: np.ndarray, work: np.ndarray) -> tuple[int, float]:
+                     cols: np.ndarray, rdiag: np.ndarray, sq2: float, gates: np.ndarray,
+                     r: np.ndarray, S: np.ndarray, work: np.ndarray) -> tuple[int, float]:
     """Apply the leg-kinematics update of the stance soles (Joseph form, Cholesky, NIS gate).
 
     The products run on the active block of P only (the core state and the feet in the
@@ -606,6 +610,7 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
         stance: Feet whose kinematics are used, a subset of ``active`` (int64, 2).
         kse3: Placements of the joint sample.
         kjac: Jacobians of the joint sample.
+        cols: The joints whose Jacobian columns can be non-zero (int64).
         rdiag: Diagonal of the kinematic model noise per stance row (12,).
         sq2: Joint position noise variance [rad^2].
         gates: Chi-square gates for 6 and 12 rows (inf: no gate).
@@ -669,13 +674,17 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
                 Pa[i, j] = P[idx[i], idx[j]]
             for j in range(m):
                 Ha[j, i] = H[j, idx[i]]
-    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous).
+    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous),
+    # summed over the joints that move a sole or the IMU (the other columns are zero).
     first = 0 if stance[0] != 0 else 1
     Js = kjac[6 + 6 * first:6 + 6 * first + m]
-    gemm(1.0, Js, False, Js, True, 0.0, Rn)
     for i in range(m):
-        for j in range(m):
-            Rn[i, j] *= sq2
+        for j in range(i + 1):
+            acc = 0.0
+            for c in cols:
+                acc += Js[i, c] * Js[j, c]
+            Rn[i, j] = acc * sq2
+            Rn[j, i] = Rn[i, j]
         Rn[i, i] += rdiag[i]
     gemm(1.0, Ha, False, Pa, False, 0.0, HP)          # H P = (P H^T)^T
     S[:] = Rn

@@ -179,8 +179,8 @@ def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
         x0, rot0 = fast.x.copy(), fast._rot.copy()
         mask = np.array(active, np.int64)
         status, nis = k.kinematic_update(fast._rot, fast.x, fast.P, mask, mask, kin.se3,
-                                         kin.jac, rdiag, fast._sq2, fast._gates, r, S,
-                                         fast._work)
+                                         kin.jac, fast._cols, rdiag, fast._sq2,
+                                         fast._gates, r, S, fast._work)
         np.testing.assert_allclose(r, r_ref, atol=TOL)
         if case == 'indefinite':
             assert status == 2 and nis == np.inf and dx is None
