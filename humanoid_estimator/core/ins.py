@@ -75,6 +75,7 @@ _RATE_GATE = 21.1   # chi-square 99.99 % quantile, 3 dof
 _NDARRAY = np.ndarray
 _F64 = np.dtype(np.float64)
 _SHAPE3 = (3,)
+_STRIDE = (8,)   # a contiguous float64 vector
 
 
 class Kinematics:
@@ -336,10 +337,12 @@ class InsEstimator(Estimator):
         if t.__class__ is not float:
             t = float(t)
         gyro, accel = imu.gyro, imu.accel
+        # Contiguous float64 for the kernels (another layout would compile another version).
         if (gyro.__class__ is not _NDARRAY or accel.__class__ is not _NDARRAY
-                or gyro.dtype is not _F64 or accel.dtype is not _F64):
-            gyro = np.asarray(gyro, dtype=float)
-            accel = np.asarray(accel, dtype=float)
+                or gyro.dtype is not _F64 or accel.dtype is not _F64
+                or gyro.strides != _STRIDE or accel.strides != _STRIDE):
+            gyro = np.ascontiguousarray(gyro, dtype=float)
+            accel = np.ascontiguousarray(accel, dtype=float)
         if not math.isfinite(t) or gyro.shape != _SHAPE3 or accel.shape != _SHAPE3:
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
@@ -369,9 +372,10 @@ class InsEstimator(Estimator):
 
     def _propagate(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
         """Integrate one step of ``dt`` [s] (no sub-steps); the transition is left in _F."""
-        _k.propagate(self._rot, self.x, self.P, self._qdiag, np.asarray(gyro, dtype=float),
-                     np.asarray(accel, dtype=float), self._gravity, float(dt), math.inf,
-                     self._F, self._work)
+        _k.propagate(self._rot, self.x, self.P, self._qdiag,
+                     np.ascontiguousarray(gyro, dtype=float),
+                     np.ascontiguousarray(accel, dtype=float), self._gravity, float(dt),
+                     math.inf, self._F, self._work)
 
     # ------------------------------------------------------------------ initialisation
 
@@ -475,7 +479,7 @@ class InsEstimator(Estimator):
 
         """
         self._q[7:] = q
-        return self._kinematics(t, np.asarray(v, dtype=float),
+        return self._kinematics(t, np.ascontiguousarray(v, dtype=float),
                                 Kinematics(self._nj) if out is None else out)
 
     def _kinematics(self, t: float, v: np.ndarray, kin: Kinematics) -> Kinematics:
@@ -511,9 +515,10 @@ class InsEstimator(Estimator):
             t = float(t)
         q, v = joints.q, joints.v
         if (q.__class__ is not _NDARRAY or v.__class__ is not _NDARRAY
-                or q.dtype is not _F64 or v.dtype is not _F64):
-            q = np.asarray(q, dtype=float)
-            v = np.asarray(v, dtype=float)
+                or q.dtype is not _F64 or v.dtype is not _F64
+                or q.strides != _STRIDE or v.strides != _STRIDE):
+            q = np.ascontiguousarray(q, dtype=float)
+            v = np.ascontiguousarray(v, dtype=float)
         if (q.shape != self._nj_shape or v.shape != self._nj_shape or not math.isfinite(t)
                 or not _k.prepare_joints(q, v, self._q)):
             self._reject_input('joints_input', t,

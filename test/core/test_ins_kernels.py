@@ -199,3 +199,36 @@ def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
             s = 15 + 6 * i + 3
             expected = rot0[1 + i] @ pin.exp3(dx[s:s + 3]) if on else rot0[1 + i]
             np.testing.assert_allclose(fast._rot[1 + i], expected, atol=TOL)
+
+
+def test_strided_or_list_inputs_reuse_the_compiled_kernels(talos, talos_config):
+    # Samples given as lists or strided views are made contiguous float64: same estimates,
+    # and no second compiled version of a kernel (a compile would stall a real-time loop).
+    from humanoid_estimator.core.measurements import ImuSample, JointSample
+
+    def feed(est, strided):
+        rng = np.random.default_rng(9)
+        q0 = rng.uniform(-0.2, 0.2, talos.nj)
+        for i in range(400):
+            t = i * 1e-3
+            gyro = rng.normal(size=3) * 1e-3
+            accel = np.array([0.0, 0.0, talos.gravity]) + rng.normal(size=3) * 1e-2
+            q = q0 + rng.normal(size=talos.nj) * 1e-4
+            v = rng.normal(size=talos.nj) * 1e-3
+            if strided:
+                gyro = np.repeat(gyro, 2)[::2]
+                accel = list(accel)
+                q = np.repeat(q, 2)[::2]
+            est.process_imu(ImuSample(t, gyro, accel))
+            est.process_joints(JointSample(t, q, v, None))
+        return est.estimate()
+
+    cfg = talos_config.replace(**{'init.duration': 0.1})
+    plain = feed(InsEstimator(talos, cfg), False)
+    kernels = (k.propagate, k.prepare_joints, k.kinematics, k.estimate)
+    versions = [len(f.signatures) for f in kernels]
+    strided = feed(InsEstimator(talos, cfg), True)
+    assert [len(f.signatures) for f in kernels] == versions
+    assert plain is not None and strided is not None
+    np.testing.assert_array_equal(strided.position, plain.position)
+    np.testing.assert_array_equal(strided.pose_covariance, plain.pose_covariance)
