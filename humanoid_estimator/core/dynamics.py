@@ -66,6 +66,7 @@ import pinocchio as pin
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector
 from humanoid_estimator.core.dynamics_kernels import (
+    STATUS_NON_FINITE,
     STATUS_SINGULAR,
     STATUS_UPDATED,
     force_norm,
@@ -552,6 +553,7 @@ class DynamicsEstimator(Estimator):
         self._root_model = pin.Model()
         self._root_model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), 'root')
         self._bXj = robot.jMb.inverse().toActionMatrix()  # root-joint twist -> base twist
+        self._root_is_base = robot.jMb.isIdentity(0.0)   # base frame = root joint frame
         # Work buffers of the compiled kernels (core/dynamics_kernels.py), reused every tick.
         nf = len(FEET)
         self._ev = Evaluation(self.dyn.data, nv, nf)
@@ -635,6 +637,8 @@ class DynamicsEstimator(Estimator):
         self._update(phases)
         dt_total = imu.t - self.t
         if dt_total > 0.0:
+            # Whether P's diagonal is finite, when the propagation knows (else None).
+            p_finite: bool | None = None
             steps = max(1, math.ceil(dt_total / self.max_dt - 1e-9))
             if dt_total > self.max_gap:
                 # Torques and wrenches are stale: without them the dynamics of a standing
@@ -647,10 +651,14 @@ class DynamicsEstimator(Estimator):
                 self._q_in = None
             else:
                 self._dt_imu = dt_total
+                p_finite = True
                 for _ in range(steps):
-                    self._propagate(dt_total / steps, phases)
+                    ok = self._propagate(dt_total / steps, phases)
+                    p_finite = None if ok is None or p_finite is None else p_finite and ok
             self.t = imu.t
-            if not (np.isfinite(self.v).all() and np.isfinite(self.P.diagonal()).all()):
+            if p_finite is None:
+                p_finite = bool(np.isfinite(self.P.diagonal()).all())
+            if not (p_finite and np.isfinite(self.v).all()):
                 self.stats.events.append((imu.t, 'non-finite state after propagation: filter '
                                           'reset'))
                 self.reset()
@@ -791,7 +799,8 @@ class DynamicsEstimator(Estimator):
 
     # --- propagation and update ---
 
-    def _propagate(self, dt: float, phases: dict[str, float]) -> None:
+    def _propagate(self, dt: float, phases: dict[str, float]) -> bool | None:
+        """Propagate the state and P by one step; return whether P's diagonal is finite."""
         t0 = self.clock()
         q, v = self.q, self.v
         dyn = self.dyn
@@ -815,10 +824,11 @@ class DynamicsEstimator(Estimator):
         if self._structured:
             root = self._root_model
             mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
-            propagate_covariance(self.P, self._a_dq, self._a_dv, q_in,
-                                 pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG0),
-                                 pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG1),
-                                 dt, self._model_var, self._walk[mask])
+            finite = propagate_covariance(
+                self.P, self._a_dq, self._a_dv, q_in,
+                pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG0),
+                pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG1), dt,
+                self._model_var, self._walk[mask])
         else:
             # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
             Qv = (dt * dt) * q_in
@@ -829,11 +839,13 @@ class DynamicsEstimator(Estimator):
                 if self.anchors[foot] is not None:
                     k = nx + 6 * i
                     P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+            finite = None
         self.q = pin.integrate(dyn.model, q, u)
         self.v = v1
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
+        return finite
 
     def _propagate_dense(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, Qv: np.ndarray,
                          dt: float) -> None:
@@ -943,8 +955,8 @@ class DynamicsEstimator(Estimator):
         if status == STATUS_SINGULAR:
             self.stats.rejected['batch'] += 1
         t3 = self.clock()
-        if status == STATUS_UPDATED:
-            self._apply(dx[:lay.idx.size], active)
+        if status == STATUS_UPDATED or status == STATUS_NON_FINITE:
+            self._apply(dx[:lay.idx.size], active, status == STATUS_UPDATED)
         phases['dynamics_derivatives'] += t1 - t0
         phases['measurement_jacobians'] += t2 - t1
         phases['linear_algebra'] += t3 - t2
@@ -1018,13 +1030,23 @@ class DynamicsEstimator(Estimator):
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
 
-    def _apply(self, dx: np.ndarray, active: list[str]) -> None:
-        """Add a correction to the state and the active anchors (reset on non-finite)."""
+    def _apply(self, dx: np.ndarray, active: list[str], finite: bool | None = None) -> None:
+        """Add a correction to the state and the active anchors (reset on non-finite).
+
+        Args:
+            dx: Correction of the active error state.
+            active: Feet whose anchors are in the active state, in order.
+            finite: Whether dx and P's diagonal are all finite, when the caller knows (then
+                the finite state stays finite); None to check the corrected state and P.
+
+        """
         nv = self.nv
         q = pin.integrate(self.robot.model, self.q, dx[:nv])
         v = self.v + dx[nv:2 * nv]
-        if not (np.isfinite(q).all() and np.isfinite(v).all()
-                and np.isfinite(self.P.diagonal()).all()):
+        if finite is None:
+            finite = bool(np.isfinite(q).all() and np.isfinite(v).all()
+                          and np.isfinite(self.P.diagonal()).all())
+        if not finite:
             self.stats.events.append((self.t, 'non-finite state after update: filter reset'))
             self.reset()
             return
@@ -1037,7 +1059,8 @@ class DynamicsEstimator(Estimator):
     # --- output ---
 
     def _base_state(self) -> BaseState:
-        oMb = self.robot.base_placement(self.q)
+        q = self.q
+        oMb = pin.XYZQUATToSE3(q[:7]) if self._root_is_base else self.robot.base_placement(q)
         R = oMb.rotation
         pose_cov = np.empty((6, 6))
         twist_cov = np.empty((6, 6))

@@ -43,6 +43,7 @@ _dsyrk = types.ExternalFunction('humanoid_estimator_dsyrk', types.void(*[_VP] * 
 STATUS_NONE = 0        # no group accepted: nothing changed
 STATUS_UPDATED = 1     # P updated, correction in dx
 STATUS_SINGULAR = -1   # a stage's S was not positive definite: nothing changed
+STATUS_NON_FINITE = 2  # P updated, correction in dx, but dx or P's diagonal not finite
 
 
 @njit(cache=True)
@@ -107,7 +108,7 @@ def _syrk_t_lower(alpha: float, AT: np.ndarray, C: np.ndarray) -> None:
 @njit(cache=True)
 def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in: np.ndarray,
                          D0: np.ndarray, B0: np.ndarray, dt: float, model_var: float,
-                         walk: np.ndarray) -> None:
+                         walk: np.ndarray) -> bool:
     """Propagate P through one semi-implicit step by blocks, in place.
 
     With a free-flyer root and one-coordinate joints, d q+ / d q = diag(D0, I) and
@@ -126,6 +127,9 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in
         dt: Step [s].
         model_var: Model noise density of the acceleration [(m/s^2)^2 s].
         walk: Random-walk density of the anchor errors (n - 2 nv,), zero for inactive ones.
+
+    Returns:
+        Whether the diagonal of the propagated P is finite.
 
     """
     nv = a_dq.shape[0]
@@ -183,6 +187,16 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in
             P[j, i] = FP[i, j]
     for k in range(n - nx):
         P[nx + k, nx + k] += walk[k] * dt
+    return _diagonal_finite(P)
+
+
+@njit(cache=True)
+def _diagonal_finite(P: np.ndarray) -> bool:
+    """Return whether every diagonal entry of the square matrix P is finite."""
+    for i in range(P.shape[0]):
+        if not math.isfinite(P[i, i]):
+            return False
+    return True
 
 
 @njit(cache=True)
@@ -366,11 +380,47 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
 
 
 @njit(cache=True)
+def _cholesky(S: np.ndarray) -> int:
+    """Factorise S = L L^T in place (lower triangle), by 32-blocks above 32 rows.
+
+    The right-looking blocked Cholesky (LAPACK's dpotrf on the diagonal blocks, dtrsm and
+    dsyrk for the rest): at these sizes it is several times faster than one dpotrf call,
+    which switches to a slower path from 64 rows.
+
+    Returns:
+        0 on success, else the order of the first leading minor that is not positive definite.
+
+    """
+    m = S.shape[0]
+    nb = 32
+    if m <= nb:
+        return cholesky(S)
+    j = 0
+    while j < m:
+        e = min(j + nb, m)
+        info = cholesky(S[j:e, j:e])
+        if info != 0:
+            return info + j
+        if e < m:
+            S21T = np.empty((e - j, m - e))
+            for a in range(e - j):
+                for b in range(m - e):
+                    S21T[a, b] = S[e + b, j + a]
+            _solve_rows(S[j:e, j:e], S21T, True)     # L21 = S21 L11^-T
+            _syrk_t_lower(-1.0, S21T, S[e:, e:])     # S22 - L21 L21^T
+            for a in range(e - j):
+                for b in range(m - e):
+                    S[e + b, j + a] = S21T[a, b]
+        j = e
+    return 0
+
+
+@njit(cache=True)
 def _nis(S: np.ndarray, residual: np.ndarray) -> float:
     """Return residual^T S^-1 residual by a Cholesky factorisation (inf if S is not PD)."""
     m = S.shape[0]
     L = S.copy()
-    if cholesky(L) != 0:
+    if _cholesky(L) != 0:
         return math.inf
     y = residual.copy().reshape((1, m))
     solve_right(L, y, True)     # y L^T = r^T: y = (L^-1 r)^T
@@ -433,7 +483,8 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             other (sum of m_g^2).
 
     Returns:
-        STATUS_UPDATED, STATUS_NONE (nothing accepted) or STATUS_SINGULAR.
+        STATUS_UPDATED, STATUS_NON_FINITE (updated, but dx or P's diagonal is not finite),
+        STATUS_NONE (nothing accepted) or STATUS_SINGULAR.
 
     """
     n = idx.size
@@ -517,7 +568,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             WT[a] = HP[ka]
             for b in range(mk):
                 Sk[a, b] = Sd[ka, keep[b]]
-        if cholesky(Sk) != 0:
+        if _cholesky(Sk) != 0:
             return STATUS_SINGULAR
         _solve_rows(Sk, WT, True)           # W^T = (P H^T L^-T)^T
         _syrk_t_lower(-1.0, WT, A)          # A = (I - K H) P = P - W W^T
@@ -565,7 +616,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             for b in range(m2):
                 S2[a, b] = W2T[a, cols[b]]
             S2[a, a] += v2[a]
-        if cholesky(S2) != 0:
+        if _cholesky(S2) != 0:
             return STATUS_SINGULAR
         _solve_rows(S2, W2T, True)
         _syrk_t_lower(-1.0, W2T, A)
@@ -580,7 +631,10 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                 left2T[a, i] = A[ca, i] - v2[a] * K2T[a, i]
         gemm(-1.0, left2T, True, K2T, False, 1.0, A)
     _sym_scatter(A, P, idx, full)
-    return STATUS_UPDATED
+    for i in range(n):
+        if not math.isfinite(dx[i]):
+            return STATUS_NON_FINITE
+    return STATUS_UPDATED if _diagonal_finite(P) else STATUS_NON_FINITE
 
 
 @njit(cache=True)
