@@ -1608,7 +1608,8 @@ def _spare_core() -> bool:
 
     That is: 2+ cores, a 1-minute load average (this process included) below the cores but
     one (on a machine already busy, helpers only compete for the same cores), and a process
-    that may fork children.
+    that is not itself a worker of a multiprocessing pool (``replay.batch`` already keeps
+    the cores busy with one replay each).
     """
     try:
         cores = len(os.sched_getaffinity(0))
@@ -1619,7 +1620,7 @@ def _spare_core() -> bool:
     except OSError:
         load = 0.0
     return (cores > 1 and load < cores - 0.5 and 'fork' in multiprocessing.get_all_start_methods()
-            and not multiprocessing.current_process().daemon)
+            and multiprocessing.parent_process() is None)
 
 
 def _close(output: _OutputBag | _Writer) -> None:
