@@ -154,3 +154,33 @@ def test_helper_processes_missing_joint_is_the_same_error(tmp_path, talos, talos
                         helpers=forked)
         errors.append(str(err.value))
     assert errors[0] == errors[1] and 'leg_left_4_joint' in errors[0]
+
+
+class Failing(RecordingEstimator):
+    """Raise after ``after`` IMU samples (a bug, or Ctrl-C, in the middle of a replay)."""
+
+    def __init__(self, robot, config, after, error):
+        super().__init__(robot, config)
+        self.after, self.error, self.n = after, error, 0
+
+    def process_imu(self, imu):
+        self.n += 1
+        if self.n == self.after:
+            raise self.error
+        super().process_imu(imu)
+
+
+@pytest.mark.parametrize('error', [KeyboardInterrupt(), RuntimeError('estimator bug')])
+def test_a_replay_stopped_midway_stops_its_helpers_and_leaves_no_output(tmp_path, talos,
+                                                                       talos_config, error,
+                                                                       monkeypatch):
+    import multiprocessing
+
+    monkeypatch.setattr(run._Writer, 'BLOCK', 64)      # blocks in flight when it stops
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=2.0)
+    out = tmp_path / 'out'
+    with pytest.raises(type(error)):
+        run.run_bag(bag, talos_config, Failing(talos, talos_config, 600, error), out_bag=out,
+                    helpers=True)
+    assert not out.exists()
+    assert multiprocessing.active_children() == []
