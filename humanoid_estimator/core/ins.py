@@ -36,8 +36,9 @@ relative sole Jacobians from the ``data.J`` and ``data.oMf`` that Pinocchio's
 ``computeJointJacobians`` and ``updateFramePlacement`` fill, read through views taken once),
 ``kinematic_update`` (residual with log3, H, the encoder noise through the sole Jacobians,
 Cholesky, NIS gate, Joseph form on the active block of P, the correction) and ``estimate``.
-State, covariance, kinematics and work arrays are allocated once and written in place; Python
-validates the inputs, follows the contacts and records the updates. Contact changes (a few per
+State, covariance, kinematics and work arrays are views of two buffers allocated once, which
+the kernels take whole (fewer arguments to dispatch) and write in place; Python validates the
+inputs, follows the contacts and records the updates. Contact changes (a few per
 step) stay in numpy. ``test/core/ins_reference.py`` keeps the straightforward version;
 ``test_ins_equivalence.py`` holds this one to it within 1e-9 on the walk.
 """
@@ -97,12 +98,18 @@ class Kinematics:
 
     __slots__ = ('t', 'se3', 'jac', 'twist', 'rate')
 
-    def __init__(self, nj: int):
+    def __init__(self, nj: int, buf: np.ndarray | None = None):
         self.t = math.nan
-        self.se3 = np.zeros((3, 4, 3))
-        self.jac = np.zeros((19, nj))
-        self.twist = np.zeros((2, 6, 6))
-        self.rate = np.zeros((2, 4))
+        if buf is None:
+            self.se3 = np.zeros((3, 4, 3))
+            self.jac = np.zeros((19, nj))
+            self.twist = np.zeros((2, 6, 6))
+            self.rate = np.zeros((2, 4))
+        else:   # views of an estimator's float buffer (ins_kernels layout)
+            self.se3 = buf[_k.B_SE3:_k.B_SE3 + 36].reshape(3, 4, 3)
+            self.jac = buf[_k.B_JAC:_k.B_JAC + 19 * nj].reshape(19, nj)
+            self.twist = buf[_k.B_TWIST:_k.B_TWIST + 72].reshape(2, 6, 6)
+            self.rate = buf[_k.B_RATE:_k.B_RATE + 8].reshape(2, 4)
 
     @property
     def v(self) -> np.ndarray:
@@ -171,9 +178,7 @@ class InsEstimator(Estimator):
         self.model = robot.model
         self.data = robot.create_data()
         self.contacts = ContactDetector(robot, config)
-        self._gravity = np.array([0.0, 0.0, -robot.gravity])
         self._gate = float(config['filter.nis_gate'])
-        self._gates = np.array([chi2_gate(self._gate, 6), chi2_gate(self._gate, 12)])
         self._max_dt = float(config['time.max_dt'])
         self._sg2 = float(config['imu.gyro_noise']) ** 2
         self._sa2 = float(config['imu.accel_noise']) ** 2
@@ -196,9 +201,16 @@ class InsEstimator(Estimator):
         self._foot_ids = tuple(robot.feet[foot].frame_id for foot in FEET)
         self._nj = robot.nj
         self._nj_shape = (robot.nj,)
+        # State, covariance, parameters, kinematics and work arrays: views of two buffers
+        # allocated once (the kernels take the buffers and write into them in place).
+        nbuf, nibuf = _k.buffer_sizes(self._nj)
+        self._buf = buf = np.zeros(nbuf)
+        self._ibuf = ibuf = np.zeros(nibuf, np.int64)
         self._setup_kinematics()
+        self._gravity = buf[_k.B_GRAVITY:_k.B_GRAVITY + 3]
+        self._gravity[2] = -robot.gravity
         # Continuous-time process noise (diagonal, per second); foot entries set while active.
-        self._qdiag = np.zeros(NSTATE)
+        self._qdiag = buf[_k.B_QDIAG:_k.B_QDIAG + NSTATE]
         self._qdiag[ITH:ITH + 3] = self._sg2
         self._qdiag[IV:IV + 3] = self._sa2
         self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
@@ -208,29 +220,34 @@ class InsEstimator(Estimator):
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
                           [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
         self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
-        # State and work arrays, allocated once: the kernels write into them in place.
-        self._rot = np.zeros((3, 3, 3))          # R, left and right sole orientations
+        buf[_k.B_RDIAG:_k.B_RDIAG + 12] = self._rdiag[2]
+        self._rot = buf[_k.B_ROT:_k.B_ROT + 27].reshape(3, 3, 3)   # R, left and right soles
         self._R = self._rot[0]
         self.foot_R = {foot: self._rot[1 + k] for k, foot in enumerate(FEET)}
-        self.x = np.zeros(NSTATE)
+        self.x = buf[_k.B_X:_k.B_X + NSTATE]
         self.p = self.x[IP:IP + 3]
         self.ba = self.x[IBA:IBA + 3]
         self.v = self.x[IV:IV + 3]
         self.bg = self.x[IBG:IBG + 3]
         self.foot_p = {foot: self.x[slot:slot + 3] for foot, slot in FOOT_SLOT.items()}
-        self.P = np.zeros((NSTATE, NSTATE))
-        self._act = np.zeros(len(FEET), np.int64)    # feet in the state, for the kernels
+        self.P = buf[_k.B_P:_k.B_P + NSTATE * NSTATE].reshape(NSTATE, NSTATE)
+        self._act = ibuf[_k.I_ACT:_k.I_ACT + 2]           # feet in the state, for the kernels
+        self._stance_mask = ibuf[_k.I_STANCE:_k.I_STANCE + 2]   # equal to it between updates
         self._active = [False] * len(FEET)           # the same, for Python
-        self._stance_mask = np.zeros(len(FEET), np.int64)
-        self._F = np.eye(NCORE)                  # core transition (constant entries set)
-        self._G = np.zeros((12, NCORE))          # output Jacobian
-        self._G[0:3, IP:IP + 3] = _I3
-        self._C = np.zeros((12, 39))
-        self._work = np.zeros(_k.work_size(self._nj))
+        self._F = buf[_k.B_F:_k.B_F + NCORE * NCORE].reshape(NCORE, NCORE)
+        self._F[:] = np.eye(NCORE)               # core transition (constant entries set)
+        G = buf[_k.B_G:_k.B_G + 12 * NCORE].reshape(12, NCORE)   # output Jacobian
+        G[0:3, IP:IP + 3] = _I3
+        self._gyro = buf[_k.B_GYRO:_k.B_GYRO + 3]
         self._rw = np.zeros((2, 3, 3))
-        # Output parameters: gyro noise density, last step, sole rate variance, rate gate.
-        self._eparams = np.array([self._sg2, 1e-3, self._rate2, _RATE_GATE])
-        self._kin_buffer = Kinematics(self._nj)
+        self._params = buf[_k.B_PARAMS:_k.B_PARAMS + 8]
+        self._params[_k.P_SG2] = self._sg2
+        self._params[_k.P_RATE2] = self._rate2
+        self._params[_k.P_RATE_GATE] = _RATE_GATE
+        self._params[_k.P_SQ2] = self._sq2
+        self._params[_k.P_GATE6] = chi2_gate(self._gate, 6)
+        self._params[_k.P_GATE12] = chi2_gate(self._gate, 12)
+        self._kin_buffer = Kinematics(self._nj, buf)
         self.reset()
 
     def _setup_kinematics(self) -> None:
@@ -247,7 +264,10 @@ class InsEstimator(Estimator):
                     if col >= 6:
                         masks[row, col - 6] = 1.0
         self._masks = masks
-        self._cols = np.flatnonzero(masks.any(axis=0)).astype(np.int64)
+        cols = np.flatnonzero(masks.any(axis=0))
+        self._ibuf[_k.I_NCOLS] = cols.size
+        self._ibuf[_k.I_COLS:_k.I_COLS + cols.size] = cols
+        self._cols = self._ibuf[_k.I_COLS:_k.I_COLS + cols.size]
         # Pinocchio writes computeJointJacobians' data.J and updateFramePlacement's data.oMf[i]
         # in place: these are views of its memory (self.data keeps it alive).
         self._Jw = data.J
@@ -290,7 +310,7 @@ class InsEstimator(Estimator):
 
     def _set_active(self, k: int, state: bool) -> None:
         self._active[k] = state
-        self._act[k] = 1 if state else 0
+        self._act[k] = self._stance_mask[k] = 1 if state else 0
 
     def reset(self) -> None:
         """Forget the state; the filter re-initialises from the next samples at rest."""
@@ -305,8 +325,8 @@ class InsEstimator(Estimator):
         self.P[:] = 0.0
         self._qdiag[NCORE:] = 0.0
         self._ground_z = 0.0
-        self._gyro = np.zeros(3)
-        self._eparams[1] = 1e-3
+        self._gyro[:] = 0.0
+        self._params[_k.P_LAST_DT] = 1e-3
         self._kin: Kinematics | None = None
         self._init_sum_gyro = np.zeros(3)
         self._init_sum_accel = np.zeros(3)
@@ -350,15 +370,13 @@ class InsEstimator(Estimator):
         if t_prev is None or t <= t_prev or not self.initialised:
             self._imu_before_propagation(t, gyro, accel)
             return
-        # The kernel checks the samples' finiteness before changing anything.
-        dt = _k.propagate(self._rot, self.x, self.P, self._qdiag, gyro, accel, self._gravity,
-                          t - t_prev, self._max_dt, self._F, self._work)
+        # The kernel checks the samples' finiteness before changing anything; it keeps the
+        # gyro sample and the step for the output.
+        dt = _k.propagate(self._buf, gyro, accel, t - t_prev, self._max_dt)
         if dt != dt:
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
         self.t = t
-        self._gyro = gyro
-        self._eparams[1] = dt
 
     def _imu_before_propagation(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Handle a sample that is not propagated: first, out of order, or before init."""
@@ -372,10 +390,8 @@ class InsEstimator(Estimator):
 
     def _propagate(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
         """Integrate one step of ``dt`` [s] (no sub-steps); the transition is left in _F."""
-        _k.propagate(self._rot, self.x, self.P, self._qdiag,
-                     np.ascontiguousarray(gyro, dtype=float),
-                     np.ascontiguousarray(accel, dtype=float), self._gravity, float(dt),
-                     math.inf, self._F, self._work)
+        _k.propagate(self._buf, np.ascontiguousarray(gyro, dtype=float),
+                     np.ascontiguousarray(accel, dtype=float), float(dt), math.inf)
 
     # ------------------------------------------------------------------ initialisation
 
@@ -383,7 +399,7 @@ class InsEstimator(Estimator):
         if self._init_t0 is None:
             self._init_t0 = t
         self.t = t
-        self._gyro = gyro
+        self._gyro[:] = gyro
         self._init_sum_gyro += gyro
         self._init_sum_accel += accel
         self._init_count += 1
@@ -425,7 +441,7 @@ class InsEstimator(Estimator):
         self.p[:] = base - R @ t_ib
         self.bg[:] = self._init_sum_gyro / n
         self.t = t
-        self._eparams[1] = span / max(n - 1, 1)
+        self._params[_k.P_LAST_DT] = span / max(n - 1, 1)
 
         # Covariance: independent initial uncertainties mapped into the error state.
         # At rest the mean specific force is f = R^T g_up + ba, so with a zero bias guess
@@ -531,22 +547,26 @@ class InsEstimator(Estimator):
         active = self._active
         in_contact = self.contacts.in_contact
         if in_contact('left') == active[0] and in_contact('right') == active[1]:
-            # No contact change: every foot in the state is in stance.
+            # No contact change: every foot in the state is in stance (the stance mask).
             if active[0] or active[1]:
-                self._kinematic_update(self._act, kin)
+                self._kinematic_update(6 * (active[0] + active[1]), kin)
             return
-        stance = self._stance_mask
-        stance[:] = 0
+        stance = []
         for k, foot in enumerate(FEET):
             if in_contact(foot):
                 if active[k]:
-                    stance[k] = 1
+                    stance.append(k)
                 else:
                     self._add_foot(foot, kin)
             elif active[k]:
                 self._remove_foot(foot)
-        if stance.any():
-            self._kinematic_update(stance, kin)
+        if stance:
+            # Feet added by this sample are in the state but not in this update.
+            mask = self._stance_mask
+            mask[:] = 0
+            mask[stance] = 1
+            self._kinematic_update(6 * len(stance), kin)
+            mask[:] = self._act
 
     def _foot_noise(self, stance: tuple[str, ...], kin: Kinematics) -> np.ndarray:
         """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
@@ -636,14 +656,11 @@ class InsEstimator(Estimator):
         m = _k.kinematic_residual(self._rot, self.x, mask, kin.se3, r, H)
         return r[:m], H[:m]
 
-    def _kinematic_update(self, stance: np.ndarray, kin: Kinematics) -> None:
-        """Run the update kernel on the stance feet (mask) and record it."""
-        m = 6 * int(stance[0] + stance[1])
+    def _kinematic_update(self, m: int, kin: Kinematics) -> None:
+        """Run the update kernel on the stance mask's feet (m rows) and record it."""
         r = np.empty(m)
         S = np.empty((m, m))
-        status, nis = _k.kinematic_update(self._rot, self.x, self.P, self._act, stance,
-                                          kin.se3, kin.jac, self._cols, self._rdiag[2],
-                                          self._sq2, self._gates, r, S, self._work)
+        status, nis = _k.kinematic_update(self._buf, self._ibuf, r, S)
         stats = self.stats
         accepted = status == 0
         (stats.accepted if accepted else stats.rejected)['kinematics'] += 1
@@ -651,7 +668,8 @@ class InsEstimator(Estimator):
         if accepted:
             self._rejected_since = None
         else:
-            self._handle_rejection(tuple(f for k, f in enumerate(FEET) if stance[k]), kin)
+            mask = self._stance_mask
+            self._handle_rejection(tuple(f for k, f in enumerate(FEET) if mask[k]), kin)
 
     def _handle_rejection(self, stance: tuple[str, ...], kin: Kinematics) -> None:
         """Re-anchor the stance feet after rejected updates lasting contact.slip_timeout."""
@@ -722,8 +740,7 @@ class InsEstimator(Estimator):
         if not self.initialised or kin is None:
             return None
         out = np.empty(_k.NOUT)
-        if not _k.estimate(self._rot, self.x, self.P, self._act, kin.se3, kin.jac, kin.twist,
-                           kin.rate, self._gyro, self._eparams, self._G, self._C, out):
+        if not _k.estimate(self._buf, self._ibuf, out):
             self.stats.events.append((float(self.t), 'state not finite: filter reset'))
             self.stats.rejected['state'] += 1
             self.reset()

@@ -14,9 +14,17 @@ conversion for ``SE3ToXYZQUAT``), including its Taylor thresholds and the renorm
 ``pin.log3`` and ``pin.SE3ToXYZQUAT`` within 1e-12 on random inputs. Doing them in the kernels
 saves the per-tick round trips to Python that calling Pinocchio would need between the steps.
 
-Layouts (the module docstring of ``ins`` has the error state):
+Layouts (the module docstring of ``ins`` has the error state). The per-tick kernels
+(``propagate``, ``kinematic_update``, ``estimate``) take an estimator's two buffers rather than
+a dozen arrays, as each array argument costs ~0.07 us of dispatch: a float64 buffer holding,
+at the ``B_*`` offsets, the state, P, the process noise, the transition and output Jacobians'
+constant entries, the parameters (``P_*``), the last gyro sample, the kinematics of the last
+joint sample and the scratch space, and an int64 buffer (``I_*``) with the feet in the state,
+the feet whose kinematics an update uses and the supporting joint columns. ``InsEstimator``
+keeps named views of both. ``kinematics`` takes Pinocchio's arrays and its outputs explicitly
+(the estimator passes views of its buffer).
 
-- ``rot`` (3, 3, 3): IMU orientation R (world-from-IMU), then the left and right sole
+- rotations (3, 3, 3): IMU orientation R (world-from-IMU), then the left and right sole
   orientations (world-from-sole).
 - ``kse3`` (3, 4, 3): from one joint sample, IMU-from-base, IMU-from-left-sole and
   IMU-from-right-sole; rows 0-2 the rotation, row 3 the translation [m].
@@ -49,6 +57,42 @@ _PREC3 = _EPS ** (1.0 / 4.0)    # precision<3>()
 _PI = math.pi
 
 _FAST = {'cache': True, 'error_model': 'numpy', 'nogil': True}
+
+
+def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
+    """Return the offset of each named part laid end to end, and the total size."""
+    offsets, o = {}, 0
+    for name, size in parts:
+        offsets[name] = o
+        o += size
+    return offsets, o
+
+
+# Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...
+WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 2 * 12 * 12 + 12 + 2 * NSTATE + 18
+# One float64 buffer per estimator holds its state, covariance, parameters, the last joint
+# sample's kinematics and the scratch space, and one int64 buffer its feet and joint columns:
+# the per-tick kernels take these two instead of a dozen arrays (each array argument costs
+# ~0.07 us of dispatch). The joint Jacobians come last (their size depends on the robot).
+_B, B_JAC = _layout((('rot', 27), ('x', NSTATE), ('P', NSTATE * NSTATE), ('qdiag', NSTATE),
+                     ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 8),
+                     ('rdiag', 12), ('gravity', 3), ('gyro', 3), ('se3', 36), ('twist', 72),
+                     ('rate', 8), ('work', WORK)))
+B_ROT, B_X, B_P, B_QDIAG, B_F = _B['rot'], _B['x'], _B['P'], _B['qdiag'], _B['F']
+B_G, B_C, B_PARAMS, B_RDIAG = _B['G'], _B['C'], _B['params'], _B['rdiag']
+B_GRAVITY, B_GYRO, B_SE3, B_TWIST = _B['gravity'], _B['gyro'], _B['se3'], _B['twist']
+B_RATE, B_WORK = _B['rate'], _B['work']
+# params: gyro noise density^2 [rad^2/s], last step [s], sole rate variance [rad^2/s^2],
+# rate gate, joint position noise^2 [rad^2], kinematic gates for 6 and 12 rows.
+P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12 = range(7)
+# Int buffer: feet in the state (2), feet whose kinematics are used (2), the number of
+# supporting joint columns, the columns.
+I_ACT, I_STANCE, I_NCOLS, I_COLS = 0, 2, 4, 5
+
+
+def buffer_sizes(nj: int) -> tuple[int, int]:
+    """Return the sizes of the float and int buffers for a robot with ``nj`` joints."""
+    return B_JAC + 19 * nj, I_COLS + nj
 
 
 # ---------------------------------------------------------------------- SO(3)
@@ -246,9 +290,8 @@ def _rotate_right(R: np.ndarray, phi: np.ndarray, work: np.ndarray) -> None:
 # ---------------------------------------------------------------------- propagation
 
 @njit(**_FAST)
-def propagate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, qdiag: np.ndarray,
-              gyro: np.ndarray, accel: np.ndarray, gravity: np.ndarray, dt_total: float,
-              max_dt: float, F: np.ndarray, work: np.ndarray) -> float:
+def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt_total: float,
+              max_dt: float) -> float:
     """Integrate one IMU sample held over ``dt_total``; propagate P with the transition.
 
     Intervals longer than ``max_dt`` are integrated in equal steps no longer than it. For each
@@ -258,17 +301,13 @@ def propagate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, qdiag: np.ndarray,
     identity rows left out of the products.
 
     Args:
-        rot: Orientations (3, 3, 3); rot[0] updated.
-        x: Vector parts of the state (27,); p and v updated.
-        P: Error-state covariance (27, 27), updated.
-        qdiag: Continuous-time process noise densities (27,) [per s].
+        buf: The estimator's float buffer: R, p and v, P updated (with the process noise
+            densities, gravity and the transition's constant entries read), the gyro sample
+            and the step length stored for the output.
         gyro: Angular rate [rad/s, IMU frame] (3,).
         accel: Specific force [m/s^2, IMU frame] (3,).
-        gravity: Gravity [m/s^2, world] (3,).
         dt_total: Time since the previous sample [s].
         max_dt: Longest integration step [s].
-        F: Core transition (15, 15): constant entries set by the caller, the rest written.
-        work: Scratch, at least 15 * 27 + 36 + 18 floats.
 
     Returns:
         The step length [s], or NaN (nothing changed) when an input is not finite.
@@ -277,6 +316,13 @@ def propagate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, qdiag: np.ndarray,
     for i in range(3):
         if not (math.isfinite(gyro[i]) and math.isfinite(accel[i])):
             return math.nan
+    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
+    qdiag = buf[B_QDIAG:B_QDIAG + NSTATE]
+    F = buf[B_F:B_F + NCORE * NCORE].reshape((NCORE, NCORE))
+    gravity = buf[B_GRAVITY:B_GRAVITY + 3]
+    work = buf[B_WORK:B_WORK + WORK]
     steps = max(1, math.ceil(dt_total / max_dt - 1e-9))
     dt = dt_total / steps
     hdt2 = 0.5 * dt * dt
@@ -328,6 +374,9 @@ def propagate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, qdiag: np.ndarray,
                 P[j, i] = T[i, j]
         for i in range(NSTATE):
             P[i, i] += qdiag[i] * dt
+    for i in range(3):
+        buf[B_GYRO + i] = gyro[i]
+    buf[B_PARAMS + P_LAST_DT] = dt
     return dt
 
 
@@ -589,10 +638,8 @@ def _cholesky_solve_rows(L: np.ndarray, B: np.ndarray) -> None:
 
 
 @njit(**_FAST)
-def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
-                     stance: np.ndarray, kse3: np.ndarray, kjac: np.ndarray,
-                     cols: np.ndarray, rdiag: np.ndarray, sq2: float, gates: np.ndarray,
-                     r: np.ndarray, S: np.ndarray, work: np.ndarray) -> tuple[int, float]:
+def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
+                     S: np.ndarray) -> tuple[int, float]:
     """Apply the leg-kinematics update of the stance soles (Joseph form, Cholesky, NIS gate).
 
     The products run on the active block of P only (the core state and the feet in the
@@ -603,20 +650,14 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
     dx = P H^T S^-1 r is applied to the state.
 
     Args:
-        rot: Orientations (3, 3, 3), updated when accepted.
-        x: Vector parts of the state (27,), updated when accepted.
-        P: Error-state covariance (27, 27), updated when the gate passes.
-        active: Feet whose pose is in the state (int64, 2).
-        stance: Feet whose kinematics are used, a subset of ``active`` (int64, 2).
-        kse3: Placements of the joint sample.
-        kjac: Jacobians of the joint sample.
-        cols: The joints whose Jacobian columns can be non-zero (int64).
-        rdiag: Diagonal of the kinematic model noise per stance row (12,).
-        sq2: Joint position noise variance [rad^2].
-        gates: Chi-square gates for 6 and 12 rows (inf: no gate).
+        buf: The estimator's float buffer: the state (updated when accepted) and P (updated
+            when the gate passes), the joint sample's kinematics, the kinematic model noise
+            per stance row, the joint position noise variance and the chi-square gates for
+            6 and 12 rows read, scratch.
+        ibuf: The estimator's int buffer: feet in the state, feet whose kinematics are used
+            (a subset), the joints whose Jacobian columns can be non-zero.
         r: Innovation out (m,), m = 6 per stance foot.
         S: Innovation covariance out (m, m).
-        work: Scratch (see ``work_size``).
 
     Returns:
         (status, NIS): status 0 accepted, 1 gated (NIS above the gate or not finite),
@@ -624,6 +665,18 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
         correction (P already updated, the state not).
 
     """
+    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
+    kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
+    nj = (buf.shape[0] - B_JAC) // 19
+    kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
+    rdiag = buf[B_RDIAG:B_RDIAG + 12]
+    sq2 = buf[B_PARAMS + P_SQ2]
+    work = buf[B_WORK:B_WORK + WORK]
+    active = ibuf[I_ACT:I_ACT + 2]
+    stance = ibuf[I_STANCE:I_STANCE + 2]
+    cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
     m = r.shape[0]
     o = 0
     H = work[o:o + 12 * NSTATE].reshape((12, NSTATE))
@@ -699,7 +752,7 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
     nis = 0.0
     for i in range(m):
         nis += r[i] * wr[i, 0]
-    gate = gates[0] if m == 6 else gates[1]
+    gate = buf[B_PARAMS + P_GATE6] if m == 6 else buf[B_PARAMS + P_GATE12]
     if not math.isfinite(nis) or nis > gate:
         return 1, nis
     Kt[:] = HP
@@ -734,19 +787,10 @@ def kinematic_update(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.n
     return 0, nis
 
 
-def work_size(nj: int) -> int:
-    """Return the scratch size [floats] the kernels need (for ``nj`` joints)."""
-    n, m = NSTATE, 12
-    return 12 * NSTATE + 2 * n * n + 4 * n * m + 2 * m * m + m + n + NSTATE + 18 + 6 * nj
-
-
 # ---------------------------------------------------------------------- output
 
 @njit(**_FAST)
-def estimate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
-             kse3: np.ndarray, kjac: np.ndarray, ktwist: np.ndarray, krate: np.ndarray,
-             gyro: np.ndarray, params: np.ndarray, G: np.ndarray, C: np.ndarray,
-             out: np.ndarray) -> bool:
+def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     """Write the base estimate and its covariances into ``out`` (NOUT floats).
 
     The IMU angular rate is the gyro fused with the rate implied by the stance soles (when
@@ -755,19 +799,10 @@ def estimate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
     base, moved to the base frame. Covariances through one 12 x 15 output Jacobian G.
 
     Args:
-        rot: Orientations (3, 3, 3).
-        x: Vector parts of the state (27,).
-        P: Error-state covariance (27, 27).
-        active: Feet whose pose is in the state (int64, 2).
-        kse3: Placements of the last joint sample.
-        kjac: Jacobians and joint velocities of the last joint sample.
-        ktwist: Twist transform and noise of the last joint sample.
-        krate: Sole rates and weights of the last joint sample.
-        gyro: Last gyro sample [rad/s, IMU frame].
-        params: (gyro noise density^2 [rad^2/s], last step [s], sole rate variance
-            [rad^2/s^2], rate gate).
-        G: Output Jacobian (12, 15): constant entries set by the caller, the rest written.
-        C: Scratch (12, 12 + 15 + 6 + 6).
+        buf: The estimator's float buffer: state, P, the last joint sample's kinematics, the
+            last gyro sample and step, the noise parameters; the output Jacobian (constant
+            entries set at construction) and scratch written.
+        ibuf: The estimator's int buffer (feet in the state).
         out: position [m, odom] 0:3, quaternion (x, y, z, w) 3:7, base linear velocity
             [m/s] 7:10 and angular velocity [rad/s] 10:13 (base frame), pose covariance
             13:49, twist covariance 49:85, gyro bias 85:88, accel bias 88:91.
@@ -776,10 +811,24 @@ def estimate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
         False when any output is not finite.
 
     """
-    R = rot[0]
+    R = buf[B_ROT:B_ROT + 9].reshape((3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
+    kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
+    nj = (buf.shape[0] - B_JAC) // 19
+    kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
+    ktwist = buf[B_TWIST:B_TWIST + 72].reshape((2, 6, 6))
+    krate = buf[B_RATE:B_RATE + 8].reshape((2, 4))
+    gyro = buf[B_GYRO:B_GYRO + 3]
+    G = buf[B_G:B_G + 12 * NCORE].reshape((12, NCORE))
+    C = buf[B_C:B_C + 12 * 39].reshape((12, 39))
+    active = ibuf[I_ACT:I_ACT + 2]
     Rb = kse3[0, :3]
     tb = kse3[0, 3]
-    sg2, last_dt, rate2, rate_gate = params[0], params[1], params[2], params[3]
+    sg2 = buf[B_PARAMS + P_SG2]
+    last_dt = buf[B_PARAMS + P_LAST_DT]
+    rate2 = buf[B_PARAMS + P_RATE2]
+    rate_gate = buf[B_PARAMS + P_RATE_GATE]
     omega = np.empty(3)
     for i in range(3):
         omega[i] = gyro[i] - x[IBG + i]
@@ -822,7 +871,6 @@ def estimate(rot: np.ndarray, x: np.ndarray, P: np.ndarray, active: np.ndarray,
         Rt_v[i] = R[0, i] * x[IV] + R[1, i] * x[IV + 1] + R[2, i] * x[IV + 2]
         nu[i] = Rt_v[i]
         nu[3 + i] = omega[i]
-    nj = kjac.shape[1]
     for i in range(6):
         s = 0.0
         for c in range(nj):

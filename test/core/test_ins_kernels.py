@@ -154,7 +154,9 @@ def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
     from humanoid_estimator.core.ekf import kalman_update
     fast, _ = filters
     rng = np.random.default_rng(8)
-    kin = fast.kinematics(0.0, rng.uniform(-0.3, 0.3, talos.nj), np.zeros(talos.nj))
+    # Into the estimator's own kinematics (the kernel reads them from its buffer).
+    kin = fast.kinematics(0.0, rng.uniform(-0.3, 0.3, talos.nj), np.zeros(talos.nj),
+                          fast._kin_buffer)
     stance = tuple(f for f, on in zip(('left', 'right'), active, strict=True) if on)
     for case in ('accepted', 'gated', 'indefinite'):
         _random_state(fast, rng, active)
@@ -168,7 +170,8 @@ def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
                     rng.normal(size=3) * scale)
         r_ref, H = fast.kinematic_residual(stance, kin)
         Rn = fast._foot_noise(stance, kin)
-        rdiag = fast._rdiag[2].copy()
+        rdiag = fast._buf[k.B_RDIAG:k.B_RDIAG + 12]
+        saved = rdiag.copy()
         if case == 'indefinite':
             Rn -= 1e3 * np.eye(Rn.shape[0])
             rdiag -= 1e3
@@ -177,10 +180,8 @@ def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
         m = r_ref.size
         r, S = np.empty(m), np.empty((m, m))
         x0, rot0 = fast.x.copy(), fast._rot.copy()
-        mask = np.array(active, np.int64)
-        status, nis = k.kinematic_update(fast._rot, fast.x, fast.P, mask, mask, kin.se3,
-                                         kin.jac, fast._cols, rdiag, fast._sq2,
-                                         fast._gates, r, S, fast._work)
+        status, nis = k.kinematic_update(fast._buf, fast._ibuf, r, S)
+        rdiag[:] = saved
         np.testing.assert_allclose(r, r_ref, atol=TOL)
         if case == 'indefinite':
             assert status == 2 and nis == np.inf and dx is None
