@@ -1488,9 +1488,11 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
 class _LocalSource:
     """Read and decode the bag batch by batch in this thread (see :class:`_Reader`)."""
 
+    BATCH = 8192    # messages per batch at most (fewer numpy calls per message than smaller)
+
     def __init__(self, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
                  bulk: _Bulk | None):
-        self._batches = bags.read_batches(bag, topics)
+        self._batches = bags.read_batches(bag, topics, self.BATCH)
         self.topic_roles = topic_roles
         self.bulk = bulk
         self.decode_s = 0.0       # [s] spent decoding (the rest of the wait is reading)
@@ -1582,7 +1584,8 @@ def _reader_main(conn: Any, bag: Path, topics: list[str], topic_roles: list[tupl
     cpu0 = time.process_time()
     read_s = decode_s = 0.0
     try:
-        batches = bags.read_batches(bag, topics)
+        # Small batches: the replay starts on the first one sooner.
+        batches = bags.read_batches(bag, topics, 2048)
         while True:
             c0 = clock()
             batch = next(batches, None)
