@@ -1017,7 +1017,6 @@ _NONE: tuple[np.ndarray, tuple[np.ndarray, ...]] = (np.zeros(0, dtype=np.int64),
 # float64 words after the header: Imu angular_velocity, linear_acceleration (both, for the
 # ground-truth bias); WrenchStamped force and torque; Odometry pose and twist (no covariance).
 _WORDS = np.arange(6)
-_IMU_GYRO, _IMU_ACCEL = np.arange(13, 16), np.arange(25, 28)
 _IMU_RATES_WORDS = np.r_[13:16, 25:28]
 _ODOM_TRUTH = np.r_[0:7, 43:49]
 
@@ -1065,14 +1064,13 @@ class _Bulk:
         if lay is None or lay.frame not in fast.imu_frames:
             return _NONE
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
-        at = start[idx] + lay.values
-        g = cdr.gather_f8(arr, at, _IMU_GYRO)
-        a = cdr.gather_f8(arr, at, _IMU_ACCEL)
+        w = cdr.gather_f8(arr, start[idx] + lay.values, _IMU_RATES_WORDS)
         # NaN and Inf fail these comparisons: those messages go the general way.
-        good = (np.abs(g) < fast.sat_gyro).all(axis=1) & (np.abs(a) < fast.sat_accel).all(axis=1)
+        good = ((np.abs(w[:, :3]) < fast.sat_gyro).all(axis=1)
+                & (np.abs(w[:, 3:]) < fast.sat_accel).all(axis=1))
         if not good.all():
-            idx, g, a = idx[good], g[good], a[good]
-        return idx, (cdr.gather_stamps(arr, start[idx]), g, a)
+            idx, w = idx[good], w[good]
+        return idx, (cdr.gather_stamps(arr, start[idx]), w[:, :3], w[:, 3:])
 
     def _wrench(self, first: bytes, foot: str, buf: bytes, arr: np.ndarray, start: np.ndarray,
                 size: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
@@ -1081,16 +1079,14 @@ class _Bulk:
         if lay is None or lay.frame not in frames:
             return _NONE
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
-        at = start[idx] + lay.values
-        f = cdr.gather_f8(arr, at, _WORDS[0:3])
-        tq = cdr.gather_f8(arr, at, _WORDS[3:6])
-        fx, fy, fz = f.T
+        w = cdr.gather_f8(arr, start[idx] + lay.values, _WORDS)
+        fx, fy, fz, tx, ty, tz = w.T
         # The fast path's own tests: a finite sum, the force below max_force.
-        good = np.isfinite(fx + fy + fz + tq[:, 0] + tq[:, 1] + tq[:, 2]) & (
-            fx * fx + fy * fy + fz * fz < max_force2)
+        good = np.isfinite(fx + fy + fz + tx + ty + tz) & (fx * fx + fy * fy + fz * fz
+                                                          < max_force2)
         if not good.all():
-            idx, f, tq = idx[good], f[good], tq[good]
-        return idx, (cdr.gather_stamps(arr, start[idx]), f, tq)
+            idx, w = idx[good], w[good]
+        return idx, (cdr.gather_stamps(arr, start[idx]), w[:, :3], w[:, 3:])
 
     def _joints(self, first: bytes, buf: bytes, arr: np.ndarray, start: np.ndarray,
                 size: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
@@ -1104,14 +1100,15 @@ class _Bulk:
         idx = np.flatnonzero(cdr.matching(buf, arr, start, size, lay))
         at = start[idx] + lay.values
         p0, v0, e0, ne = lay.arrays
-        q, v = cdr.gather_f8(arr, at, p0 + index), cdr.gather_f8(arr, at, v0 + index)
-        good = np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1)
-        tau = cdr.gather_f8(arr, at, e0 + index) if ne else None
-        if tau is not None:
-            good &= np.isfinite(tau).all(axis=1)
+        nj = index.size
+        # One gather of q, v (and tau) side by side; each sample's arrays are row slices.
+        w = cdr.gather_f8(arr, at, np.concatenate((p0 + index, v0 + index, e0 + index) if ne
+                                                  else (p0 + index, v0 + index)))
+        good = np.isfinite(w).all(axis=1)
         if not good.all():
-            idx, q, v = idx[good], q[good], v[good]
-            tau = tau[good] if tau is not None else None
+            idx, w = idx[good], w[good]
+        q, v = w[:, :nj], w[:, nj:2 * nj]
+        tau = w[:, 2 * nj:] if ne else None
         t = cdr.gather_stamps(arr, start[idx])
         return idx, (t, q, v) if tau is None else (t, q, v, tau)
 
