@@ -925,7 +925,9 @@ class DynamicsEstimator(Estimator):
         ms = lay.ms
         if imu is not None:
             rate = 1.0 / self._dt_imu
-            gyro, accel = imu.gyro, imu.accel
+            # One compiled version of the kernel: float64, contiguous.
+            gyro = np.ascontiguousarray(imu.gyro, dtype=float)
+            accel = np.ascontiguousarray(imu.accel, dtype=float)
             gyro_var = self.gyro_density ** 2 * rate + self.gyro_floor ** 2
             accel_var = self.accel_density ** 2 * rate + self.accel_model ** 2
         else:

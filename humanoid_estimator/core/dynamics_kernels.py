@@ -218,15 +218,17 @@ def input_covariance(q_in: np.ndarray, minv: np.ndarray, foot_jacs: np.ndarray,
     nv = minv.shape[0]
     nj = nv - 6
     kf = foot_jacs.shape[0]
-    B = np.zeros((nv, nj + kf))
-    for i in range(nj):
-        B[6 + i, i] = torque_sigma
+    # G = M^-1 B: the torque columns are scaled columns of M^-1 (S^T selects them).
+    G = np.empty((nv, nj + kf))
+    for i in range(nv):
+        for j in range(nj):
+            G[i, j] = torque_sigma * minv[i, 6 + j]
+    B = np.empty((nv, kf))
     for r in range(kf):
         s = wrench_sd[r % 6]
         for i in range(nv):
-            B[i, nj + r] = foot_jacs[r, i] * s
-    G = np.empty((nv, nj + kf))
-    gemm(1.0, minv, False, B, False, 0.0, G)
+            B[i, r] = foot_jacs[r, i] * s
+    gemm(1.0, minv, False, B, False, 0.0, G[:, nj:])
     syrk_lower(1.0, G, 0.0, q_in)
     symmetrise_lower(q_in)
 
