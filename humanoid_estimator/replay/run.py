@@ -982,7 +982,7 @@ class _FastInputs:
 class _Sink:
     """Keep the estimates (and write them to the output bag); drop (and count) non-finite ones."""
 
-    def __init__(self, log: _EstimateLog, output: _OutputBag | None):
+    def __init__(self, log: _EstimateLog, output: _OutputBag | _Writer | None):
         self.log = log
         self.output = output
         self.non_finite = 0
