@@ -90,9 +90,12 @@ P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12 = range(7)
 I_ACT, I_STANCE, I_NCOLS, I_COLS = 0, 2, 4, 5
 
 
+_NJ_ROWS = 19        # per joint: the kinematics' Jacobian column
+
+
 def buffer_sizes(nj: int) -> tuple[int, int]:
     """Return the sizes of the float and int buffers for a robot with ``nj`` joints."""
-    return B_JAC + 19 * nj, I_COLS + nj
+    return B_JAC + _NJ_ROWS * nj, I_COLS + nj
 
 
 # ---------------------------------------------------------------------- SO(3)
@@ -655,7 +658,7 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
             per stance row, the joint position noise variance and the chi-square gates for
             6 and 12 rows read, scratch.
         ibuf: The estimator's int buffer: feet in the state, feet whose kinematics are used
-            (a subset), the joints whose Jacobian columns can be non-zero.
+            (a subset).
         r: Innovation out (m,), m = 6 per stance foot.
         S: Innovation covariance out (m, m).
 
@@ -669,14 +672,13 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
     x = buf[B_X:B_X + NSTATE]
     P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
     kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
-    nj = (buf.shape[0] - B_JAC) // 19
+    nj = (buf.shape[0] - B_JAC) // _NJ_ROWS
     kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
     rdiag = buf[B_RDIAG:B_RDIAG + 12]
     sq2 = buf[B_PARAMS + P_SQ2]
     work = buf[B_WORK:B_WORK + WORK]
     active = ibuf[I_ACT:I_ACT + 2]
     stance = ibuf[I_STANCE:I_STANCE + 2]
-    cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
     m = r.shape[0]
     o = 0
     H = work[o:o + 12 * NSTATE].reshape((12, NSTATE))
@@ -727,17 +729,13 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
                 Pa[i, j] = P[idx[i], idx[j]]
             for j in range(m):
                 Ha[j, i] = H[j, idx[i]]
-    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous),
-    # summed over the joints that move a sole or the IMU (the other columns are zero).
+    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous).
     first = 0 if stance[0] != 0 else 1
     Js = kjac[6 + 6 * first:6 + 6 * first + m]
+    gemm(1.0, Js, False, Js, True, 0.0, Rn)
     for i in range(m):
-        for j in range(i + 1):
-            acc = 0.0
-            for c in cols:
-                acc += Js[i, c] * Js[j, c]
-            Rn[i, j] = acc * sq2
-            Rn[j, i] = Rn[i, j]
+        for j in range(m):
+            Rn[i, j] *= sq2
         Rn[i, i] += rdiag[i]
     gemm(1.0, Ha, False, Pa, False, 0.0, HP)          # H P = (P H^T)^T
     S[:] = Rn
@@ -757,11 +755,11 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
         return 1, nis
     Kt[:] = HP
     _cholesky_solve_rows(L, Kt)      # K^T = S^-1 H P
-    for i in range(n):
-        s = 0.0
-        for j in range(m):
-            s += HP[j, i] * wr[j, 0]
-        dxa[i] = s
+    dxa[:] = 0.0
+    for j in range(m):      # dx = P H^T S^-1 r, accumulated over rows j (vectorises over i)
+        w = wr[j, 0]
+        for i in range(n):
+            dxa[i] += HP[j, i] * w
     # Joseph form: A = P - K H P; P <- A + (K R_n - A H^T) K^T.
     A[:] = Pa
     gemm(-1.0, Kt, True, HP, False, 1.0, A)
@@ -815,7 +813,7 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     x = buf[B_X:B_X + NSTATE]
     P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
     kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
-    nj = (buf.shape[0] - B_JAC) // 19
+    nj = (buf.shape[0] - B_JAC) // _NJ_ROWS
     kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
     ktwist = buf[B_TWIST:B_TWIST + 72].reshape((2, 6, 6))
     krate = buf[B_RATE:B_RATE + 8].reshape((2, 4))
