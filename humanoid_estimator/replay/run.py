@@ -1315,8 +1315,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     count = 0
     setup_s = clock() - wall0
     loop0 = clock()
-    source: _Reader | _LocalSource = (_Reader if helpers else _LocalSource)(
-        bag, topics, topic_roles, bulk)
+    source: _Reader | _LocalSource | None = None
     # Everything alive now (model, config, bag index, modules) lasts the whole replay: keep it
     # out of the cyclic collector's scans, which otherwise cost ~30 % of a tick on average.
     # (A caller that froze objects itself keeps them frozen.)
@@ -1326,6 +1325,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     see = gaps.see
     kinds = {_IMU: ImuSample, _JOINTS: JointSample, _WRENCH: WrenchSample}
     try:
+        source = (_Reader if helpers else _LocalSource)(bag, topics, topic_roles, bulk)
         for dec in source:
             c0 = clock()
             n = dec.which.size
@@ -1422,7 +1422,8 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
             output.abort()    # a replay that failed leaves no half-written bag behind
         raise
     finally:
-        source.close()
+        if source is not None:
+            source.close()
         if thaw:
             gc.unfreeze()
     bar.clear()
