@@ -172,3 +172,36 @@ def test_sensor_gap_is_bridged(talos, config):
     assert np.linalg.norm(after.linear_velocity) < 0.01
     # The first update after the gap may gate one group; the filter must recover at once.
     assert sum(est.stats.rejected.values()) <= 2
+
+
+def test_dense_propagation_agrees_with_the_block_propagation(talos, config):
+    """The dense transition (any joint types) and the free-flyer block structure agree."""
+    runs = []
+    for structured in (True, False):
+        est = DynamicsEstimator(talos, config)
+        est._structured = structured
+        sim = Standing(talos, config, seed=6)
+        for k in range(320):
+            state = sim.feed(est, k)
+        runs.append((state, est.P.copy()))
+    (a, Pa), (b, Pb) = runs
+    np.testing.assert_allclose(Pa, Pb, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(a.position, b.position, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(a.linear_velocity, b.linear_velocity, rtol=0.0, atol=1e-12)
+
+
+def test_dynamics_inputs_follow_the_samples(talos, config):
+    """The torques and foot forces kept for Pinocchio are those of the last valid samples."""
+    est = DynamicsEstimator(talos, config)
+    sim = Standing(talos, config, seed=7)
+    for k in range(50):
+        sim.feed(est, k)
+    est.process_wrench(WrenchSample(0.05, 'left', np.array([np.nan, 0.0, 0.0]), np.zeros(3)))
+    dyn = DynamicsModel(talos)
+    tau, fext = dyn._inputs(est.tau, est.wrenches)
+    np.testing.assert_array_equal(est._tau_in, tau)
+    for mine, expect in zip(est._fext, fext, strict=True):
+        np.testing.assert_allclose(mine.vector, expect.vector, rtol=1e-15, atol=1e-12)
+    est.reset()
+    assert not est._tau_in.any()
+    assert not any(f.vector.any() for f in est._fext)
