@@ -29,17 +29,18 @@ The output base twist uses the gyro fused with the angular rate implied by the s
 gyro's white noise from the angular velocity and from the lever-arm term of the linear velocity.
 
 Speed (issue 7): the state is small, so run as numpy calls a tick was ~150 calls of
-interpreter overhead. The arithmetic now runs in four compiled kernels
-(:mod:`humanoid_estimator.core.ins_kernels`, numba): ``propagate`` (strapdown with exp3, the
-transition, P = F P F^T + Q without the feet's identity rows), ``kinematics`` (placements and
+interpreter overhead. The arithmetic now runs in compiled kernels
+(:mod:`humanoid_estimator.core.ins_kernels`, numba), five calls a tick: ``propagate``
+(strapdown with exp3, the transition, P = F P F^T + Q without the feet's identity rows),
+``prepare_joints`` (checks, configuration for Pinocchio), ``kinematics`` (placements and
 relative sole Jacobians from the ``data.J`` and ``data.oMf`` that Pinocchio's
 ``computeJointJacobians`` and ``updateFramePlacement`` fill, read through views taken once),
 ``kinematic_update`` (residual with log3, H, the encoder noise through the sole Jacobians,
 Cholesky, NIS gate, Joseph form on the active block of P, the correction) and ``estimate``.
 State, covariance, kinematics and work arrays are views of two buffers allocated once, which
 the kernels take whole (fewer arguments to dispatch) and write in place; Python validates the
-inputs, follows the contacts and records the updates. Contact changes (a few per
-step) stay in numpy. ``test/core/ins_reference.py`` keeps the straightforward version;
+inputs, follows the contacts and records the updates. Contact changes (a few per step) stay
+in numpy. ``test/core/ins_reference.py`` keeps the straightforward version;
 ``test_ins_equivalence.py`` holds this one to it within 1e-9 on the walk.
 """
 
