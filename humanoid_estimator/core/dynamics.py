@@ -90,6 +90,7 @@ from humanoid_estimator.core.robot import FEET, RobotModel
 GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
 TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
 _LOCAL = pin.ReferenceFrame.LOCAL
+_ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -209,6 +210,7 @@ class DynamicsModel:
         self._fext.extend(self._zero_forces)
         self._foot_joints = {foot: f.joint_id for foot, f in robot.feet.items()}
         self._noise_input: np.ndarray | None = None
+        self._ddq = self.data.ddq    # a view of Pinocchio's result (its Data never reallocates)
 
     def generalised_torque(self, tau_joints: np.ndarray) -> np.ndarray:
         """Return tau (nv,) from joint torques (nj,): zero on the six base coordinates."""
@@ -312,7 +314,7 @@ class DynamicsModel:
         """
         model, data = self.model, self.data
         pin.computeABADerivatives(model, data, q, v, tau, fext)
-        pin.computeForwardKinematicsDerivatives(model, data, q, v, data.ddq)
+        pin.computeForwardKinematicsDerivatives(model, data, q, v, self._ddq)
         iid = self.robot.imu_frame_id
         ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac = pin.getFrameAccelerationDerivatives(
             model, data, iid, _LOCAL)
@@ -824,11 +826,11 @@ class DynamicsEstimator(Estimator):
         if self._structured:
             root = self._root_model
             mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
+            q_root, u_root = q[:7], u[:6]
             finite = propagate_covariance(
-                self.P, self._a_dq, self._a_dv, q_in,
-                pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG0),
-                pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG1), dt,
-                self._model_var, self._walk[mask])
+                self.P, self._a_dq, self._a_dv, q_in, pin.dIntegrate(root, q_root, u_root, _ARG0),
+                pin.dIntegrate(root, q_root, u_root, _ARG1), dt, self._model_var,
+                self._walk[mask])
         else:
             # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
             Qv = (dt * dt) * q_in
@@ -949,11 +951,14 @@ class DynamicsEstimator(Estimator):
         ok = np.empty(lay.ng, dtype=np.bool_)
         status = fuse(self.P, lay.idx, lay.full, r, var, lay.thr, lay.sel_start, lay.sel_off,
                       self._Hd, lay.dense_off, self._Ra, lay.ra_row, dx, nis, ok, S_out)
-        record = self.stats.record
+        stats = self.stats
+        accepted, rejected, last = stats.accepted, stats.rejected, stats.last
+        # EstimatorStats.record, inlined: a Counter and the group's last update.
         for (name, ro, so, m), g_nis, g_ok in zip(lay.groups, nis.tolist(), ok.tolist(),
                                                   strict=True):
-            record(UpdateInfo(name, r[ro:ro + m], S_out[so:so + m * m].reshape(m, m), g_nis,
-                              g_ok))
+            (accepted if g_ok else rejected)[name] += 1
+            last[name] = UpdateInfo(name, r[ro:ro + m], S_out[so:so + m * m].reshape(m, m),
+                                    g_nis, g_ok)
         if status == STATUS_SINGULAR:
             self.stats.rejected['batch'] += 1
         t3 = self.clock()
