@@ -11,8 +11,11 @@ SO(3) inside the kernels: ``exp3``, ``jexp3``, ``log3`` and ``quaternion`` follo
 formulas (``pinocchio/src/spatial/explog.hxx`` and ``log.hxx``, Eigen's matrix-to-quaternion
 conversion for ``SE3ToXYZQUAT``), including its Taylor thresholds and the renormalisation in
 ``log3``; ``test/core/test_ins_kernels.py`` holds them to ``pin.exp3``, ``pin.Jexp3``,
-``pin.log3`` and ``pin.SE3ToXYZQUAT`` within 1e-12 on random inputs. Doing them in the kernels
-saves the per-tick round trips to Python that calling Pinocchio would need between the steps.
+``pin.log3`` and ``pin.SE3ToXYZQUAT`` within 1e-12 on random inputs (``log3`` within 1e-12 up
+to 3 rad, and within a bound scaled by its conditioning closer to pi). Doing them in the
+kernels saves the round trips to Python that calling Pinocchio would need between the steps
+(~8 us a tick: the rotation vector, exp3 and Jexp3 of a step, a log3 per stance sole, the
+exp3 of each correction, the base quaternion).
 
 Layouts (the module docstring of ``ins`` has the error state). The per-tick kernels
 (``propagate``, ``kinematic_update``, ``estimate``) take an estimator's two buffers rather than

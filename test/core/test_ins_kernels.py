@@ -45,12 +45,14 @@ def test_exp3_and_its_jacobian_match_pinocchio(rng):
 
 
 def log3_tolerance(v):
-    """Return 1e-12, times the conditioning of log3 near pi (~1 / (pi - angle)).
+    """Return 1e-12, scaled up near pi where log3 is ill-conditioned.
 
-    Near pi one rounding of the matrix moves the logarithm by ~1e-16 / (pi - angle): there
-    the kernel and Pinocchio agree to the last bits of what the input determines.
+    Near pi the logarithm's sensitivity to its input grows as 1 / (pi - angle) (in the acos
+    branch as its square, down to pi - 3.5e-3): a last-bit difference in an intermediate
+    (Eigen and numba sum some products in another order) moves the result by up to ~1e-13 /
+    (pi - angle) (measured on 40000 rotations). Up to pi - 0.25 the tolerance is 1e-12 flat.
     """
-    return TOL * max(1.0, 0.1 / max(np.pi - np.linalg.norm(v), 1e-12))
+    return TOL * max(1.0, 0.25 / max(np.pi - np.linalg.norm(v), 1e-12))
 
 
 def test_log3_matches_pinocchio(rng):
@@ -59,7 +61,7 @@ def test_log3_matches_pinocchio(rng):
         R = pin.exp3(v)
         k.log3(R, out)
         np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=log3_tolerance(v))
-    # Angles up to pi - 0.1, the filter's residuals (milliradians) included: 1e-12 flat.
+    # Angles up to 3 rad, the filter's residuals (milliradians) included: 1e-12 flat.
     for v in rotation_vectors(rng, 400)[:300]:
         R = pin.exp3(v)
         k.log3(R, out)
