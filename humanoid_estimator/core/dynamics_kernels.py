@@ -455,12 +455,12 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     """Gate each group on its marginal NIS, then apply the accepted ones in Joseph form.
 
     Every group is gated on its innovation covariance under the prior. The accepted groups
-    are fused as one linear update in exact sequential stages: the dense rows ``Hd``, then
-    each encoder group, which measures contiguous error-state coordinates directly (H = rows
-    of I) and so needs only rows of P, with the residual of the previous stages' correction.
-    Each stage is S = L L^T (dpotrf), W = P H^T L^-T and K = W L^-1 (dtrsm), A = P - W W^T
-    (dsyrk) and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are
-    kept transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
+    are fused as one linear update in two exact stages: the dense rows ``Hd``, then the
+    encoder groups, which measure contiguous error-state coordinates directly (H = rows of
+    I) and so need only rows of P, with the residual of the first stage's correction. Each
+    stage is S = L L^T (dpotrf), W = P H^T L^-T and K = W L^-1 (dtrsm), A = P - W W^T (dsyrk)
+    and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are kept
+    transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
     right side, its faster variant at these sizes, and the encoder rows are row gathers.
 
     Args:
@@ -593,25 +593,31 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                         for i in range(n):
                             leftT[ra_k + a, i] -= c * KT[ra_k + b, i]
         gemm(-1.0, leftT, True, KT, False, 1.0, A)     # Joseph: A - (A H^T - K R) K^T
-    # Stage 2: each accepted encoder group in turn (a selection of contiguous error-state
-    # coordinates). Sequential updates with independent noise are the batched update, and
-    # two solves of 32 rows cost less than one of 64 at these sizes.
-    for g in range(nsel):
-        if not ok[g]:
-            continue
-        c0 = sel_start[g]
-        o = sel_off[g]
-        m2 = sel_off[g + 1] - o
+    if any_sel:
+        # Stage 2: the accepted encoder groups (selections of error-state coordinates).
+        m2 = 0
+        for g in range(nsel):
+            if ok[g]:
+                m2 += sel_off[g + 1] - sel_off[g]
+        cols = np.empty(m2, np.int64)
         r2 = np.empty(m2)
-        for a in range(m2):
-            r2[a] = r[o + a] - dx[c0 + a]
+        v2 = np.empty(m2)
+        k = 0
+        for g in range(nsel):
+            if ok[g]:
+                for i in range(sel_off[g + 1] - sel_off[g]):
+                    cols[k] = sel_start[g] + i
+                    r2[k] = r[sel_off[g] + i] - dx[sel_start[g] + i]
+                    v2[k] = var[sel_off[g] + i]
+                    k += 1
         W2T = np.empty((m2, n))
         S2 = np.empty((m2, m2))
-        W2T[:] = A[c0:c0 + m2]
+        for a in range(m2):
+            W2T[a] = A[cols[a]]
         for a in range(m2):
             for b in range(m2):
-                S2[a, b] = W2T[a, c0 + b]
-            S2[a, a] += var[o + a]
+                S2[a, b] = W2T[a, cols[b]]
+            S2[a, a] += v2[a]
         if _cholesky(S2) != 0:
             return STATUS_SINGULAR
         _solve_rows(S2, W2T, True)
@@ -621,10 +627,10 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         K2T = W2T
         left2T = np.empty((m2, n))
         for a in range(m2):
-            va = var[o + a]
+            ca = cols[a]
             for i in range(n):
                 dx[i] += K2T[a, i] * r2[a]
-                left2T[a, i] = A[c0 + a, i] - va * K2T[a, i]
+                left2T[a, i] = A[ca, i] - v2[a] * K2T[a, i]
         gemm(-1.0, left2T, True, K2T, False, 1.0, A)
     _sym_scatter(A, P, idx, full)
     for i in range(n):
