@@ -73,6 +73,10 @@ NSTATE = _k.NSTATE
 _I3 = np.eye(3)
 _EZ = np.array([0.0, 0.0, 1.0])
 _skew = pin.skew
+_exp3 = pin.exp3
+_jexp3 = pin.Jexp3
+_log3 = pin.log3
+_se3_to_xyzquat = pin.SE3ToXYZQUAT
 _RATE_GATE = 21.1   # chi-square 99.99 % quantile, 3 dof
 _NDARRAY = np.ndarray
 _F64 = np.dtype(np.float64)
@@ -240,7 +244,15 @@ class InsEstimator(Estimator):
         G = buf[_k.B_G:_k.B_G + 12 * NCORE].reshape(12, NCORE)   # output Jacobian
         G[0:3, IP:IP + 3] = _I3
         self._gyro = buf[_k.B_GYRO:_k.B_GYRO + 3]
-        self._rw = np.zeros((2, 3, 3))
+        # Pinocchio's SO(3) functions run between the kernels on these views of the buffer:
+        # the stance soles' rotation errors (log3), the correction's rotation parts (exp3),
+        # and the base rotation, copied into an SE3 for its quaternion.
+        self._err = buf[_k.B_ERR:_k.B_ERR + 18].reshape(2, 3, 3)
+        self._dx = buf[_k.B_DX:_k.B_DX + NSTATE]
+        self._dx_th = self._dx[ITH:ITH + 3]
+        self._dx_feet = tuple(self._dx[slot + 3:slot + 6] for slot in FOOT_SLOT.values())
+        self._Rob = buf[_k.B_ROB:_k.B_ROB + 9].reshape(3, 3)
+        self._oMb = pin.SE3.Identity()
         self._params = buf[_k.B_PARAMS:_k.B_PARAMS + 8]
         self._params[_k.P_SG2] = self._sg2
         self._params[_k.P_RATE2] = self._rate2
@@ -371,13 +383,29 @@ class InsEstimator(Estimator):
         if t_prev is None or t <= t_prev or not self.initialised:
             self._imu_before_propagation(t, gyro, accel)
             return
-        # The kernel checks the samples' finiteness before changing anything; it keeps the
-        # gyro sample and the step for the output.
-        dt = _k.propagate(self._buf, gyro, accel, t - t_prev, self._max_dt)
-        if dt != dt:
+        if not self._step(gyro, accel, t - t_prev, self._max_dt):
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
         self.t = t
+
+    def _step(self, gyro: np.ndarray, accel: np.ndarray, dt_total: float,
+              max_dt: float) -> bool:
+        """Propagate over ``dt_total`` [s] in equal steps no longer than ``max_dt`` [s].
+
+        Returns:
+            False (nothing changed) when a sample is not finite.
+
+        """
+        if dt_total <= max_dt:
+            steps, dt = 1, dt_total
+        else:
+            steps = max(1, math.ceil(dt_total / max_dt - 1e-9))
+            dt = dt_total / steps
+        # The bias is constant over the steps: one rotation vector, its exp3 and Jexp3. The
+        # kernel checks the samples' finiteness before changing anything; it keeps the gyro
+        # sample and the step for the output.
+        w = (gyro - self.bg) * dt
+        return _k.propagate(self._buf, gyro, accel, dt, steps, _exp3(w), _jexp3(w))
 
     def _imu_before_propagation(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Handle a sample that is not propagated: first, out of order, or before init."""
@@ -391,8 +419,8 @@ class InsEstimator(Estimator):
 
     def _propagate(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
         """Integrate one step of ``dt`` [s] (no sub-steps); the transition is left in _F."""
-        _k.propagate(self._buf, np.ascontiguousarray(gyro, dtype=float),
-                     np.ascontiguousarray(accel, dtype=float), float(dt), math.inf)
+        self._step(np.ascontiguousarray(gyro, dtype=float),
+                   np.ascontiguousarray(accel, dtype=float), float(dt), math.inf)
 
     # ------------------------------------------------------------------ initialisation
 
@@ -654,14 +682,35 @@ class InsEstimator(Estimator):
         mask = np.array([foot in stance for foot in FEET], np.int64)
         r = np.empty(12)
         H = np.empty((12, NSTATE))
-        m = _k.kinematic_residual(self._rot, self.x, mask, kin.se3, r, H)
+        E = np.empty((2, 3, 3))
+        m = _k.kinematic_residual(self._rot, self.x, mask, kin.se3, r, H, E)
+        for o in range(0, m, 6):
+            r[o + 3:o + 6] = _log3(E[o // 6])
         return r[:m], H[:m]
 
-    def _kinematic_update(self, m: int, kin: Kinematics) -> None:
-        """Run the update kernel on the stance mask's feet (m rows) and record it."""
+    def _kinematic_step(self, m: int) -> tuple[int, float, np.ndarray, np.ndarray]:
+        """Run the kinematic update of the stance mask's feet (m rows) on the last sample.
+
+        Returns:
+            The status and NIS of ``ins_kernels.kinematic_update``, the innovation (m,) and
+            its covariance (m, m).
+
+        """
         r = np.empty(m)
         S = np.empty((m, m))
+        _k.stance_residual(self._buf, self._ibuf, r)
+        err = self._err
+        r[3:6] = _log3(err[0])
+        if m == 12:
+            r[9:12] = _log3(err[1])
         status, nis = _k.kinematic_update(self._buf, self._ibuf, r, S)
+        if status == 0:
+            self._correct()
+        return status, nis, r, S
+
+    def _kinematic_update(self, m: int, kin: Kinematics) -> None:
+        """Run the kinematic update on the stance mask's feet (m rows) and record it."""
+        status, nis, r, S = self._kinematic_step(m)
         stats = self.stats
         accepted = status == 0
         (stats.accepted if accepted else stats.rejected)['kinematics'] += 1
@@ -689,8 +738,16 @@ class InsEstimator(Estimator):
 
     def _apply(self, dx: np.ndarray) -> None:
         """Add an error-state correction (27,) to the state."""
-        _k.apply_correction(self._rot, self.x, self._act,
-                            np.ascontiguousarray(dx, dtype=float), self._rw)
+        self._dx[:] = dx
+        self._correct()
+
+    def _correct(self) -> None:
+        """Add the correction in the buffer's dx to the state (Pinocchio's exp3 per rotation)."""
+        left, right = self._dx_feet
+        active = self._active
+        _k.apply_correction(self._buf, self._ibuf, _exp3(self._dx_th),
+                            _exp3(left) if active[0] else _I3,
+                            _exp3(right) if active[1] else _I3)
 
     # ------------------------------------------------------------------ wrenches
 
@@ -746,6 +803,9 @@ class InsEstimator(Estimator):
             self.stats.rejected['state'] += 1
             self.reset()
             return None
+        oMb = self._oMb
+        oMb.rotation = self._Rob
+        out[3:7] = _se3_to_xyzquat(oMb)[3:]
         # The fields are views of one fresh array (the estimate owns it).
         return BaseState(self.t, out[0:3], out[3:7], out[7:10], out[10:13],
                          out[13:49].reshape(6, 6), out[49:85].reshape(6, 6),

@@ -1,21 +1,21 @@
 """Compiled kernels of the ``ins`` EKF: strapdown propagation, kinematics, update and output.
 
-Called by :class:`humanoid_estimator.core.ins.InsEstimator`, once or twice per measurement: the
+Called by :class:`humanoid_estimator.core.ins.InsEstimator` between its Pinocchio calls: the
 filter's state is small (15 + 6 per stance foot), so run as numpy and Pinocchio calls from Python
-a tick was ~150 calls, most of its time interpreter and wrapper overhead. Each kernel here does
-one step of the filter in compiled code; the linear algebra goes through
-:mod:`humanoid_estimator.core.linalg` (LAPACK ``dpotrf``, BLAS ``dgemm``); 3 x 3
-arithmetic and the triangular solves with the 12 x 12 Cholesky factor are written out.
+a tick was ~150 calls, most of its time interpreter and wrapper overhead. The kernels do the
+filter's arithmetic in compiled code; the library work stays with the libraries:
 
-SO(3) inside the kernels: ``exp3``, ``jexp3``, ``log3`` and ``quaternion`` follow Pinocchio's own
-formulas (``pinocchio/src/spatial/explog.hxx`` and ``log.hxx``, Eigen's matrix-to-quaternion
-conversion for ``SE3ToXYZQUAT``), including its Taylor thresholds and the renormalisation in
-``log3``; ``test/core/test_ins_kernels.py`` holds them to ``pin.exp3``, ``pin.Jexp3``,
-``pin.log3`` and ``pin.SE3ToXYZQUAT`` within 1e-12 on random inputs (``log3`` within 1e-12 up
-to 3 rad, and within a bound scaled by its conditioning closer to pi). Doing them in the
-kernels saves the round trips to Python that calling Pinocchio would need between the steps
-(~8 us a tick: the rotation vector, exp3 and Jexp3 of a step, a log3 per stance sole, the
-exp3 of each correction, the base quaternion).
+- Linear algebra through :mod:`humanoid_estimator.core.linalg` (scipy's LAPACK/BLAS bound for
+  numba): ``dpotrf`` for the Cholesky factor of S, ``dtrsm`` (``solve_right``) for every solve
+  with it (NIS and gain), ``dgemm`` for the products; never an inverse of S. Only 3 x 3
+  products, skews, copies and scalings are written out.
+- SO(3) by Pinocchio, called by the estimator between the kernels and passed in as arrays:
+  ``pin.exp3``/``pin.Jexp3`` of the strapdown step (``propagate`` takes them), ``pin.log3`` of
+  the stance soles' rotation errors (``stance_residual`` writes the errors, the estimator puts
+  their log3 into the residual for ``kinematic_update``), ``pin.exp3`` of the correction's
+  rotation parts (``apply_correction``) and ``pin.SE3ToXYZQUAT`` for the base quaternion
+  (``estimate`` writes the base rotation). Each such call costs ~0.15-0.3 us, the extra kernel
+  calls the splits need ~0.3-0.5 us each.
 
 Layouts (the module docstring of ``ins`` has the error state). The per-tick kernels
 (``propagate``, ``kinematic_update``, ``estimate``) take an estimator's two buffers rather than
@@ -47,17 +47,12 @@ import math
 import numpy as np
 from numba import njit
 
-from humanoid_estimator.core.linalg import cholesky, gemm, symmetrise
+from humanoid_estimator.core.linalg import cholesky, gemm, solve_right, symmetrise
 
 IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
 NCORE = 15
 NSTATE = 27
 NOUT = 91   # estimate(): position 3, quaternion 4, twist 6, two 6x6 covariances, biases 6
-
-_EPS = float(np.finfo(np.float64).eps)
-_PREC2 = _EPS ** (1.0 / 3.0)    # Pinocchio's TaylorSeriesExpansion::precision<2>()
-_PREC3 = _EPS ** (1.0 / 4.0)    # precision<3>()
-_PI = math.pi
 
 _FAST = {'cache': True, 'error_model': 'numpy', 'nogil': True}
 
@@ -72,7 +67,7 @@ def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
 
 
 # Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...
-WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 2 * 12 * 12 + 12 + 2 * NSTATE + 18
+WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 2 * 12 * 12 + 12 + NSTATE
 # One float64 buffer per estimator holds its state, covariance, parameters, the last joint
 # sample's kinematics and the scratch space, and one int64 buffer its feet and joint columns:
 # the per-tick kernels take these two instead of a dozen arrays (each array argument costs
@@ -80,11 +75,12 @@ WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 2 * 12 * 12 + 12 + 
 _B, B_JAC = _layout((('rot', 27), ('x', NSTATE), ('P', NSTATE * NSTATE), ('qdiag', NSTATE),
                      ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 8),
                      ('rdiag', 12), ('gravity', 3), ('gyro', 3), ('se3', 36), ('twist', 72),
-                     ('rate', 8), ('work', WORK)))
+                     ('rate', 8), ('err', 18), ('dx', NSTATE), ('rob', 9),
+                     ('work', WORK)))
 B_ROT, B_X, B_P, B_QDIAG, B_F = _B['rot'], _B['x'], _B['P'], _B['qdiag'], _B['F']
 B_G, B_C, B_PARAMS, B_RDIAG = _B['G'], _B['C'], _B['params'], _B['rdiag']
 B_GRAVITY, B_GYRO, B_SE3, B_TWIST = _B['gravity'], _B['gyro'], _B['se3'], _B['twist']
-B_RATE, B_WORK = _B['rate'], _B['work']
+B_RATE, B_ERR, B_DX, B_ROB, B_WORK = _B['rate'], _B['err'], _B['dx'], _B['rob'], _B['work']
 # params: gyro noise density^2 [rad^2/s], last step [s], sole rate variance [rad^2/s^2],
 # rate gate, joint position noise^2 [rad^2], kinematic gates for 6 and 12 rows.
 P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12 = range(7)
@@ -101,181 +97,7 @@ def buffer_sizes(nj: int) -> tuple[int, int]:
     return B_JAC + _NJ_ROWS * nj, I_COLS + nj
 
 
-# ---------------------------------------------------------------------- SO(3)
-
-@njit(**_FAST)
-def exp3(v: np.ndarray, out: np.ndarray) -> None:
-    """Write exp([v]x) into the 3 x 3 ``out`` (Pinocchio's ``exp3``, same thresholds).
-
-    Args:
-        v: Rotation vector [rad] (3,).
-        out: Rotation matrix (3, 3), overwritten.
-
-    """
-    v0, v1, v2 = v[0], v[1], v[2]
-    t2 = v0 * v0 + v1 * v1 + v2 * v2 + _EPS * _EPS
-    t = math.sqrt(t2)
-    st = math.sin(t)
-    ct = math.cos(t)
-    if t > _PREC3:
-        a2 = (1.0 - ct) / t2
-        a1 = st / t
-    else:
-        a2 = 0.5 - t2 / 24.0
-        a1 = 1.0 - t2 / 6.0
-        ct = 1.0 - t2 / 2.0
-    for i in range(3):
-        ai = a2 * v[i]
-        for j in range(3):
-            out[i, j] = ai * v[j]
-    out[0, 1] -= a1 * v2
-    out[1, 0] += a1 * v2
-    out[0, 2] += a1 * v1
-    out[2, 0] -= a1 * v1
-    out[1, 2] -= a1 * v0
-    out[2, 1] += a1 * v0
-    out[0, 0] += ct
-    out[1, 1] += ct
-    out[2, 2] += ct
-
-
-@njit(**_FAST)
-def jexp3(r: np.ndarray, out: np.ndarray) -> None:
-    """Write the right Jacobian of exp3 at ``r`` into ``out`` (Pinocchio's ``Jexp3``).
-
-    Args:
-        r: Rotation vector [rad] (3,).
-        out: Jacobian (3, 3), overwritten.
-
-    """
-    n2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-    n = math.sqrt(n2)
-    if n < _PREC3:
-        a = 1.0 - n2 / 6.0
-        b = -0.5 - n2 / 24.0
-        c = 1.0 / 6.0 - n2 / 120.0
-    else:
-        n_inv = 1.0 / n
-        n2_inv = n_inv * n_inv
-        sn = math.sin(n)
-        cn = math.cos(n)
-        a = sn * n_inv
-        b = -(1.0 - cn) * n2_inv
-        c = n2_inv * (1.0 - a)
-    for i in range(3):
-        ci = c * r[i]
-        for j in range(3):
-            out[i, j] = ci * r[j]
-    out[0, 0] += a
-    out[1, 1] += a
-    out[2, 2] += a
-    out[0, 1] += -b * r[2]
-    out[1, 0] += b * r[2]
-    out[0, 2] += b * r[1]
-    out[2, 0] += -b * r[1]
-    out[1, 2] += -b * r[0]
-    out[2, 1] += b * r[0]
-
-
-@njit(**_FAST)
-def _theta_axis(i0: int, val: float, R: np.ndarray, axis: np.ndarray) -> float:
-    """Return the angle and write the axis of a rotation near pi from diagonal entry i0."""
-    i1 = (i0 + 1) % 3
-    i2 = (i0 + 2) % 3
-    s = math.sqrt(val + _EPS + _EPS * _EPS) * (1.0 if R[i2, i1] >= R[i1, i2] else -1.0)
-    axis[i0] = s / 2.0
-    axis[i1] = 1.0 / (2.0 * s) * (R[i1, i0] + R[i0, i1])
-    axis[i2] = 1.0 / (2.0 * s) * (R[i2, i0] + R[i0, i2])
-    w = 1.0 / (2.0 * s) * (R[i2, i1] - R[i1, i2])
-    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
-    angle = 2.0 * math.atan2(norm, w)
-    for k in range(3):
-        axis[k] /= norm
-    return angle
-
-
-@njit(**_FAST)
-def log3(R: np.ndarray, out: np.ndarray) -> None:
-    """Write log(R) into ``out`` (Pinocchio's ``log3``: R renormalised, same branches).
-
-    Args:
-        R: Rotation matrix (3, 3).
-        out: Rotation vector [rad] (3,), |out| <= pi, overwritten.
-
-    """
-    Rn = np.empty((3, 3))
-    n0 = math.sqrt(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0])
-    n1 = math.sqrt(R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1])
-    for i in range(3):
-        Rn[i, 0] = R[i, 0] / n0
-        Rn[i, 1] = R[i, 1] / n1
-    Rn[0, 2] = Rn[1, 0] * Rn[2, 1] - Rn[2, 0] * Rn[1, 1]
-    Rn[1, 2] = Rn[2, 0] * Rn[0, 1] - Rn[0, 0] * Rn[2, 1]
-    Rn[2, 2] = Rn[0, 0] * Rn[1, 1] - Rn[1, 0] * Rn[0, 1]
-    Rn[0, 0] = Rn[1, 1] * Rn[2, 2] - Rn[2, 1] * Rn[1, 2]
-    Rn[1, 0] = Rn[2, 1] * Rn[0, 2] - Rn[0, 1] * Rn[2, 2]
-    Rn[2, 0] = Rn[0, 1] * Rn[1, 2] - Rn[1, 1] * Rn[0, 2]
-    tr = Rn[0, 0] + Rn[1, 1] + Rn[2, 2]
-    cos_value = (tr - 1.0) / 2.0
-    if cos_value < -1.0 + _PREC2:
-        # Near pi: the axis from the largest diagonal entry.
-        best = 0
-        vals = np.empty(3)
-        for i in range(3):
-            vals[i] = 2.0 * Rn[i, i] - tr + 1.0
-        if vals[0] >= vals[1]:
-            best = 0 if vals[0] >= vals[2] else 2
-        else:
-            best = 1 if vals[1] >= vals[2] else 2
-        axis = np.empty(3)
-        theta = _theta_axis(best, vals[best], Rn, axis)
-        for k in range(3):
-            out[k] = theta * axis[k]
-        return
-    acos_expansion = math.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
-    if tr <= 3.0 - _PREC2:
-        theta = math.acos(cos_value) if tr >= -1.0 + _PREC2 else _PI - acos_expansion
-    else:
-        theta = acos_expansion
-    a0 = 0.5 * (Rn[2, 1] - Rn[1, 2])
-    a1 = 0.5 * (Rn[0, 2] - Rn[2, 0])
-    a2 = 0.5 * (Rn[1, 0] - Rn[0, 1])
-    if theta >= _PREC2:
-        t = theta / math.sin(theta)
-    else:
-        n2 = a0 * a0 + a1 * a1 + a2 * a2
-        t = 1.0 + n2 / 6.0 + n2 * n2 * 3.0 / 40.0
-    out[0] = t * a0
-    out[1] = t * a1
-    out[2] = t * a2
-
-
-@njit(**_FAST)
-def quaternion(R: np.ndarray, out: np.ndarray) -> None:
-    """Write the unit quaternion (x, y, z, w) of R into ``out`` (Eigen's conversion)."""
-    t = R[0, 0] + R[1, 1] + R[2, 2]
-    if t > 0.0:
-        t = math.sqrt(t + 1.0)
-        out[3] = 0.5 * t
-        t = 0.5 / t
-        out[0] = (R[2, 1] - R[1, 2]) * t
-        out[1] = (R[0, 2] - R[2, 0]) * t
-        out[2] = (R[1, 0] - R[0, 1]) * t
-        return
-    i = 0
-    if R[1, 1] > R[0, 0]:
-        i = 1
-    if R[2, 2] > R[i, i]:
-        i = 2
-    j = (i + 1) % 3
-    k = (j + 1) % 3
-    t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
-    out[i] = 0.5 * t
-    t = 0.5 / t
-    out[3] = (R[k, j] - R[j, k]) * t
-    out[j] = (R[j, i] + R[i, j]) * t
-    out[k] = (R[k, i] + R[i, k]) * t
-
+# ---------------------------------------------------------------------- 3 x 3 arithmetic
 
 @njit(**_FAST)
 def _matmul3(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
@@ -285,26 +107,19 @@ def _matmul3(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
 
 
-@njit(**_FAST)
-def _rotate_right(R: np.ndarray, phi: np.ndarray, work: np.ndarray) -> None:
-    """Replace R with R exp3(phi) (work: (2, 3, 3) scratch)."""
-    exp3(phi, work[0])
-    _matmul3(R, work[0], work[1])
-    R[:] = work[1]
-
-
 # ---------------------------------------------------------------------- propagation
 
 @njit(**_FAST)
-def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt_total: float,
-              max_dt: float) -> float:
-    """Integrate one IMU sample held over ``dt_total``; propagate P with the transition.
+def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt: float, steps: int,
+              dR: np.ndarray, J: np.ndarray) -> bool:
+    """Integrate one IMU sample over ``steps`` equal steps of ``dt``; propagate P.
 
-    Intervals longer than ``max_dt`` are integrated in equal steps no longer than it. For each
-    step: strapdown on SO(3) (R <- R exp3((gyro - bg) dt)), position and velocity with the
-    world acceleration R (accel - ba) + gravity, the error-state transition F (right
-    perturbation of R, at the prior R) and P <- F P F^T + diag(qdiag) dt, with the feet's
-    identity rows left out of the products.
+    For each step: strapdown on SO(3) (R <- R dR, dR = exp3((gyro - bg) dt)), position and
+    velocity with the world acceleration R (accel - ba) + gravity, the error-state transition
+    F (right perturbation of R, at the prior R) and P <- F P F^T + diag(qdiag) dt, with the
+    feet's identity rows left out of the products. The rotation vector is the same in every
+    step (the bias does not change during propagation), so the caller evaluates its
+    exponential and right Jacobian once, with Pinocchio.
 
     Args:
         buf: The estimator's float buffer: R, p and v, P updated (with the process noise
@@ -312,16 +127,18 @@ def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt_total: fl
             and the step length stored for the output.
         gyro: Angular rate [rad/s, IMU frame] (3,).
         accel: Specific force [m/s^2, IMU frame] (3,).
-        dt_total: Time since the previous sample [s].
-        max_dt: Longest integration step [s].
+        dt: Length of one step [s].
+        steps: Number of steps (>= 1).
+        dR: ``pin.exp3((gyro - bg) dt)`` (3, 3).
+        J: ``pin.Jexp3((gyro - bg) dt)`` (3, 3).
 
     Returns:
-        The step length [s], or NaN (nothing changed) when an input is not finite.
+        False (nothing changed) when an input is not finite.
 
     """
     for i in range(3):
         if not (math.isfinite(gyro[i]) and math.isfinite(accel[i])):
-            return math.nan
+            return False
     rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
     x = buf[B_X:B_X + NSTATE]
     P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
@@ -329,25 +146,20 @@ def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt_total: fl
     F = buf[B_F:B_F + NCORE * NCORE].reshape((NCORE, NCORE))
     gravity = buf[B_GRAVITY:B_GRAVITY + 3]
     work = buf[B_WORK:B_WORK + WORK]
-    steps = max(1, math.ceil(dt_total / max_dt - 1e-9))
-    dt = dt_total / steps
     hdt2 = 0.5 * dt * dt
     T = work[:NCORE * NSTATE].reshape((NCORE, NSTATE))
-    m3 = work[NCORE * NSTATE:NCORE * NSTATE + 36].reshape((4, 3, 3))
-    vec = work[NCORE * NSTATE + 36:NCORE * NSTATE + 54].reshape((6, 3))
-    a, wdt, acc = vec[0], vec[1], vec[2]
+    R1 = work[NCORE * NSTATE:NCORE * NSTATE + 9].reshape((3, 3))
+    vec = work[NCORE * NSTATE + 9:NCORE * NSTATE + 15].reshape((2, 3))
+    a, acc = vec[0], vec[1]
     R = rot[0]
     for _ in range(steps):
         for i in range(3):
             a[i] = accel[i] - x[IBA + i]
-            wdt[i] = (gyro[i] - x[IBG + i]) * dt
         for i in range(3):
             acc[i] = R[i, 0] * a[0] + R[i, 1] * a[1] + R[i, 2] * a[2] + gravity[i]
         for i in range(3):
             x[IP + i] += (x[IV + i] + acc[i] * (0.5 * dt)) * dt
             x[IV + i] += acc[i] * dt
-        dR = m3[0]
-        exp3(wdt, dR)
         # [R [a]x | R]: sensitivity of the acceleration to (dtheta, dba), negated.
         for i in range(3):
             s0 = R[i, 1] * a[2] - R[i, 2] * a[1]
@@ -364,13 +176,10 @@ def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt_total: fl
                 F[IV + i, IBA + j] = R[i, j] * -dt
                 F[ITH + i, ITH + j] = dR[j, i]
             F[IP + i, IV + i] = dt
-        J = m3[1]
-        jexp3(wdt, J)
-        for i in range(3):
             for j in range(3):
                 F[ITH + i, IBG + j] = J[i, j] * -dt
-        _matmul3(R, dR, m3[2])
-        R[:] = m3[2]
+        _matmul3(R, dR, R1)
+        R[:] = R1
         # P <- F P F^T with F = diag(F_core, I): core rows, then the core block's columns.
         gemm(1.0, F, False, P[:NCORE], False, 0.0, T)
         gemm(1.0, T[:, :NCORE], False, F, True, 0.0, P[:NCORE, :NCORE])
@@ -383,7 +192,7 @@ def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt_total: fl
     for i in range(3):
         buf[B_GYRO + i] = gyro[i]
     buf[B_PARAMS + P_LAST_DT] = dt
-    return dt
+    return True
 
 
 # ---------------------------------------------------------------------- kinematics
@@ -537,8 +346,11 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
 
 @njit(**_FAST)
 def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3: np.ndarray,
-                       r: np.ndarray, H: np.ndarray) -> int:
+                       r: np.ndarray, H: np.ndarray, E: np.ndarray) -> int:
     """Write the residual and Jacobian of the stance-sole poses relative to the IMU.
+
+    The rotation rows of the residual are log3 of the rotation errors written to ``E``; the
+    caller fills them with ``pin.log3``.
 
     Args:
         rot: Orientations (3, 3, 3).
@@ -546,8 +358,11 @@ def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3:
         stance: Per foot (left, right), 1 when its kinematics are used (int64, 2).
         kse3: Placements of the joint sample.
         r: Residual out (>= 12): per stance foot, position [m, IMU frame] then rotation
-            [rad, local to the sole], measured minus predicted.
+            [rad, local to the sole], measured minus predicted; the rotation rows are left
+            for the caller (log3 of E).
         H: Jacobian out (>= 12, 27) w.r.t. the error state; rows past the stance zeroed.
+        E: Rotation errors out (2, 3, 3): per stance foot in order, predicted-sole-from-
+            measured-sole rotation (the residual's rotation rows are its log3).
 
     Returns:
         The number of residual rows (6 per stance foot).
@@ -555,7 +370,6 @@ def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3:
     """
     R = rot[0]
     MhT = np.empty((3, 3))
-    M = np.empty((3, 3))
     y = np.empty(3)
     H[:] = 0.0
     o = 0
@@ -571,10 +385,9 @@ def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3:
         for i in range(3):
             for j in range(3):
                 MhT[i, j] = Rf[0, i] * R[0, j] + Rf[1, i] * R[1, j] + Rf[2, i] * R[2, j]
-        _matmul3(MhT, meas[:3], M)
+        _matmul3(MhT, meas[:3], E[o // 6])
         for i in range(3):
             r[o + i] = meas[3, i] - y[i]
-        log3(M, r[o + 3:o + 6])
         for i in range(3):
             for j in range(3):
                 H[o + i, IP + j] = -R[j, i]
@@ -592,55 +405,54 @@ def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3:
 
 
 @njit(**_FAST)
-def apply_correction(rot: np.ndarray, x: np.ndarray, active: np.ndarray, dx: np.ndarray,
-                     work: np.ndarray) -> None:
-    """Add an error-state correction dx (27,) to the state (rotations on the right).
+def stance_residual(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray) -> int:
+    """Run ``kinematic_residual`` on the estimator's buffers (first half of the update).
 
     Args:
-        rot: Orientations (3, 3, 3), updated for the IMU and the active feet.
-        x: Vector parts (27,), dx added (rotation entries included; they are unused).
-        active: Per foot (left, right), 1 when its pose is in the state (int64, 2).
-        dx: Correction in the error-state layout.
-        work: Scratch (2, 3, 3).
+        buf: The estimator's float buffer: state and joint-sample kinematics read; H written
+            to the scratch space for ``kinematic_update``, the rotation errors at ``B_ERR``.
+        ibuf: The estimator's int buffer (feet whose kinematics are used).
+        r: Residual out (m,); the rotation rows are left for ``pin.log3`` of the errors.
+
+    Returns:
+        The number of residual rows.
 
     """
-    for i in range(NSTATE):
-        x[i] += dx[i]
-    _rotate_right(rot[0], dx[ITH:ITH + 3], work)
-    for k in range(2):
-        if active[k] != 0:
-            s = NCORE + 6 * k + 3
-            _rotate_right(rot[1 + k], dx[s:s + 3], work)
+    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
+    H = buf[B_WORK:B_WORK + 12 * NSTATE].reshape((12, NSTATE))
+    E = buf[B_ERR:B_ERR + 18].reshape((2, 3, 3))
+    return kinematic_residual(rot, x, ibuf[I_STANCE:I_STANCE + 2], kse3, r, H, E)
 
 
 @njit(**_FAST)
-def _cholesky_solve_rows(L: np.ndarray, B: np.ndarray) -> None:
-    """Overwrite B (m, n) with S^-1 B, S = L L^T (L lower, m x m): two substitutions.
+def apply_correction(buf: np.ndarray, ibuf: np.ndarray, dR: np.ndarray, dR_left: np.ndarray,
+                     dR_right: np.ndarray) -> None:
+    """Add the error-state correction at ``B_DX`` to the state (rotations on the right).
 
-    Row operations on contiguous rows of B (the right-hand sides are its columns), which
-    vectorise where BLAS's dtrsm pays its set-up cost at these sizes.
+    Args:
+        buf: The estimator's float buffer: the correction (27,) read, the vector parts (dx
+            added, rotation entries included; they are unused) and orientations updated.
+        ibuf: The estimator's int buffer: feet whose pose is in the state.
+        dR: ``pin.exp3`` of the IMU rotation correction (3, 3).
+        dR_left: ``pin.exp3`` of the left sole's rotation correction (3, 3); read only when
+            the foot is in the state.
+        dR_right: The same for the right sole.
+
     """
-    m, n = B.shape
-    for j in range(m):
-        bj = B[j]
-        for k in range(j):
-            c = L[j, k]
-            bk = B[k]
-            for i in range(n):
-                bj[i] -= c * bk[i]
-        inv = 1.0 / L[j, j]     # one division per row: divisions dominate at these sizes
-        for i in range(n):
-            bj[i] *= inv
-    for j in range(m - 1, -1, -1):
-        bj = B[j]
-        for k in range(j + 1, m):
-            c = L[k, j]
-            bk = B[k]
-            for i in range(n):
-                bj[i] -= c * bk[i]
-        inv = 1.0 / L[j, j]
-        for i in range(n):
-            bj[i] *= inv
+    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    dx = buf[B_DX:B_DX + NSTATE]
+    tmp = np.empty((3, 3))
+    for i in range(NSTATE):
+        x[i] += dx[i]
+    _matmul3(rot[0], dR, tmp)
+    rot[0] = tmp
+    for k in range(2):
+        if ibuf[I_ACT + k] != 0:
+            _matmul3(rot[1 + k], dR_left if k == 0 else dR_right, tmp)
+            rot[1 + k] = tmp
 
 
 @njit(**_FAST)
@@ -648,45 +460,45 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
                      S: np.ndarray) -> tuple[int, float]:
     """Apply the leg-kinematics update of the stance soles (Joseph form, Cholesky, NIS gate).
 
-    The products run on the active block of P only (the core state and the feet in the
-    state). S = H P H^T + R_n with R_n = sq2 J J^T + diag(rdiag) (J: the stance soles'
-    relative Jacobians); L L^T = S by LAPACK; K^T = S^-1 H P by forward and back
-    substitution with L; P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
-    A + (K R_n - A H^T) K^T with A = P - K H P, then symmetrised; the correction
-    dx = P H^T S^-1 r is applied to the state.
+    Takes the residual ``r`` and H that ``stance_residual`` (and ``pin.log3`` for the rotation
+    rows) left. The products run on the active block of P only (the core state and the feet
+    in the state). S = H P H^T + R_n with R_n = sq2 J J^T + diag(rdiag) (J: the stance soles'
+    relative Jacobians); L L^T = S by LAPACK ``dpotrf``; NIS = |L^-1 r|^2 and the gain
+    K = P H^T S^-1 by BLAS ``dtrsm`` with L (``linalg.solve_right``, the rows of P H^T as
+    right-hand sides); P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
+    A + (K R_n - A H^T) K^T with A = P - K H P, then symmetrised. The correction
+    dx = P H^T S^-1 r is written to ``B_DX`` for ``apply_correction`` (which needs
+    ``pin.exp3`` of its rotation parts).
 
     Args:
-        buf: The estimator's float buffer: the state (updated when accepted) and P (updated
-            when the gate passes), the joint sample's kinematics, the kinematic model noise
-            per stance row, the joint position noise variance and the chi-square gates for
-            6 and 12 rows read, scratch.
+        buf: The estimator's float buffer: H (scratch), P (updated when the gate passes),
+            the joint sample's kinematics, the kinematic model noise per stance row, the joint
+            position noise variance and the chi-square gates for 6 and 12 rows read; the
+            correction written (status 0), scratch.
         ibuf: The estimator's int buffer: feet in the state, feet whose kinematics are used
             (a subset).
-        r: Innovation out (m,), m = 6 per stance foot.
+        r: Innovation (m,), m = 6 per stance foot.
         S: Innovation covariance out (m, m).
 
     Returns:
-        (status, NIS): status 0 accepted, 1 gated (NIS above the gate or not finite),
-        2 S not positive definite (NIS inf), 3 accepted by the gate but a non-finite
-        correction (P already updated, the state not).
+        (status, NIS): status 0 accepted (correction at ``B_DX``), 1 gated (NIS above the
+        gate or not finite), 2 S not positive definite (NIS inf), 3 accepted by the gate but
+        a non-finite correction (P already updated).
 
     """
-    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
-    x = buf[B_X:B_X + NSTATE]
     P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
-    kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
     nj = (buf.shape[0] - B_JAC) // _NJ_ROWS
     kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
     rdiag = buf[B_RDIAG:B_RDIAG + 12]
     sq2 = buf[B_PARAMS + P_SQ2]
     work = buf[B_WORK:B_WORK + WORK]
+    dx = buf[B_DX:B_DX + NSTATE]
     active = ibuf[I_ACT:I_ACT + 2]
     stance = ibuf[I_STANCE:I_STANCE + 2]
     m = r.shape[0]
     o = 0
-    H = work[o:o + 12 * NSTATE].reshape((12, NSTATE))
+    H = work[o:o + 12 * NSTATE].reshape((12, NSTATE))     # from stance_residual
     o += 12 * NSTATE
-    kinematic_residual(rot, x, stance, kse3, r, H)
     idx = np.empty(NSTATE, np.int64)
     n = 0
     for i in range(NCORE):
@@ -711,21 +523,17 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
     o += n * n
     HP = work[o:o + m * n].reshape((m, n))
     o += m * n
-    Kt = work[o:o + m * n].reshape((m, n))
-    o += m * n
-    Et = work[o:o + m * n].reshape((m, n))
-    o += m * n
+    K = work[o:o + n * m].reshape((n, m))
+    o += n * m
+    E = work[o:o + n * m].reshape((n, m))
+    o += n * m
     Rn = work[o:o + m * m].reshape((m, m))
     o += m * m
     L = work[o:o + m * m].reshape((m, m))
     o += m * m
-    wr = work[o:o + m].reshape((m, 1))
+    y = work[o:o + m].reshape((1, m))
     o += m
     dxa = work[o:o + n]
-    o += n
-    dx = work[o:o + NSTATE]
-    o += NSTATE
-    rw = work[o:o + 18].reshape((2, 3, 3))
     if not leading:
         for i in range(n):
             for j in range(n):
@@ -748,27 +556,31 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
     if cholesky(L) != 0:
         return 2, math.inf
     for i in range(m):
-        wr[i, 0] = r[i]
-    _cholesky_solve_rows(L, wr)      # S^-1 r
+        y[0, i] = r[i]
+    solve_right(L, y, True)           # y = r^T L^-T = (L^-1 r)^T
     nis = 0.0
     for i in range(m):
-        nis += r[i] * wr[i, 0]
+        nis += y[0, i] * y[0, i]
     gate = buf[B_PARAMS + P_GATE6] if m == 6 else buf[B_PARAMS + P_GATE12]
     if not math.isfinite(nis) or nis > gate:
         return 1, nis
-    Kt[:] = HP
-    _cholesky_solve_rows(L, Kt)      # K^T = S^-1 H P
+    solve_right(L, y, False)          # y = r^T S^-1
+    for i in range(n):
+        for j in range(m):
+            K[i, j] = HP[j, i]
+    solve_right(L, K, True)
+    solve_right(L, K, False)          # K = P H^T S^-1
     dxa[:] = 0.0
     for j in range(m):      # dx = P H^T S^-1 r, accumulated over rows j (vectorises over i)
-        w = wr[j, 0]
+        w = y[0, j]
         for i in range(n):
             dxa[i] += HP[j, i] * w
     # Joseph form: A = P - K H P; P <- A + (K R_n - A H^T) K^T.
     A[:] = Pa
-    gemm(-1.0, Kt, True, HP, False, 1.0, A)
-    gemm(1.0, Rn, False, Kt, False, 0.0, Et)          # (K R_n)^T (R_n symmetric)
-    gemm(-1.0, Ha, False, A, True, 1.0, Et)           # - (A H^T)^T
-    gemm(1.0, Et, True, Kt, False, 1.0, A)
+    gemm(-1.0, K, False, HP, False, 1.0, A)
+    gemm(1.0, K, False, Rn, False, 0.0, E)
+    gemm(-1.0, A, False, Ha, True, 1.0, E)
+    gemm(1.0, E, False, K, True, 1.0, A)
     if leading:
         for i in range(n):
             for j in range(n):
@@ -782,10 +594,7 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
     for i in range(n):
         dx[idx[i]] = dxa[i]
         finite = finite and math.isfinite(dxa[i])
-    if not finite:
-        return 3, nis
-    apply_correction(rot, x, active, dx, rw)
-    return 0, nis
+    return (0 if finite else 3), nis
 
 
 # ---------------------------------------------------------------------- output
@@ -804,12 +613,13 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
             last gyro sample and step, the noise parameters; the output Jacobian (constant
             entries set at construction) and scratch written.
         ibuf: The estimator's int buffer (feet in the state).
-        out: position [m, odom] 0:3, quaternion (x, y, z, w) 3:7, base linear velocity
-            [m/s] 7:10 and angular velocity [rad/s] 10:13 (base frame), pose covariance
-            13:49, twist covariance 49:85, gyro bias 85:88, accel bias 88:91.
+        out: position [m, odom] 0:3, base linear velocity [m/s] 7:10 and angular velocity
+            [rad/s] 10:13 (base frame), pose covariance 13:49, twist covariance 49:85, gyro
+            bias 85:88, accel bias 88:91; the quaternion slots 3:7 are left for the caller
+            (``pin.SE3ToXYZQUAT`` of the base rotation, written to ``B_ROB``).
 
     Returns:
-        False when any output is not finite.
+        False when any output (or the base rotation) is not finite.
 
     """
     R = buf[B_ROT:B_ROT + 9].reshape((3, 3))
@@ -860,11 +670,10 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
                 omega[i] = rate[i] + d[i] * w_gyro
             var_w = w_gyro * var_g
     # Base pose: (R, p) * iMb.
-    Rob = np.empty((3, 3))
+    Rob = buf[B_ROB:B_ROB + 9].reshape((3, 3))
     _matmul3(R, Rb, Rob)
     for i in range(3):
         out[i] = R[i, 0] * tb[0] + R[i, 1] * tb[1] + R[i, 2] * tb[2] + x[IP + i]
-    quaternion(Rob, out[3:7])
     # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
     nu = np.empty(6)
     Rt_v = np.empty(3)
@@ -922,6 +731,11 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     for i in range(3):
         out[85 + i] = x[IBG + i]
         out[88 + i] = x[IBA + i]
-    for i in range(13):
+    for i in range(3):
         total_sum += out[i]
+    for i in range(7, 13):
+        total_sum += out[i]
+    for i in range(3):
+        for j in range(3):
+            total_sum += Rob[i, j]
     return math.isfinite(total_sum)

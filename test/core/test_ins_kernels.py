@@ -1,9 +1,10 @@
 """The compiled kernels of the ins EKF against Pinocchio and the straightforward formulas.
 
-SO(3) functions against ``pin.exp3``/``Jexp3``/``log3``/``SE3ToXYZQUAT`` (1e-12) on random
-inputs, small and large angles, and rotations near pi; the kinematics kernel against
-Pinocchio's frame placements and ``getFrameJacobian`` (the reference's Kinematics object); the
-kinematic update kernel against ``ekf.kalman_update`` for each set of feet in the state.
+The kinematics kernel against Pinocchio's frame placements and ``getFrameJacobian`` (the
+reference's Kinematics object); the kinematic update (residual kernel, ``pin.log3``, update
+kernel, ``pin.exp3`` and the correction kernel) against ``ekf.kalman_update`` for each set of
+feet in the state; the strapdown step against ``pin.exp3``; one compiled version per kernel
+with Pinocchio's arrays and the estimator's buffers as inputs.
 """
 
 import numpy as np
@@ -16,70 +17,6 @@ from humanoid_estimator.core.ins import InsEstimator
 from .ins_reference import ReferenceInsEstimator
 
 TOL = 1e-12
-
-
-def rotation_vectors(rng, n):
-    """Return random rotation vectors: tiny, small, moderate angles and angles near pi."""
-    axes = rng.normal(size=(n, 3))
-    axes /= np.linalg.norm(axes, axis=1)[:, None]
-    angles = np.concatenate([
-        10.0 ** rng.uniform(-12, -6, n // 4), 10.0 ** rng.uniform(-6, -1, n // 4),
-        rng.uniform(0.1, 3.0, n // 4), np.pi - 10.0 ** rng.uniform(-9, -2, n - 3 * (n // 4))])
-    return axes * angles[:, None]
-
-
-@pytest.fixture
-def rng():
-    return np.random.default_rng(11)
-
-
-def test_exp3_and_its_jacobian_match_pinocchio(rng):
-    out = np.empty((3, 3))
-    for v in rotation_vectors(rng, 400):
-        k.exp3(v, out)
-        np.testing.assert_allclose(out, pin.exp3(v), rtol=0.0, atol=TOL)
-        k.jexp3(v, out)
-        np.testing.assert_allclose(out, pin.Jexp3(v), rtol=0.0, atol=TOL)
-    k.exp3(np.zeros(3), out)
-    np.testing.assert_array_equal(out, np.eye(3))
-
-
-def log3_tolerance(v):
-    """Return 1e-12, scaled up near pi where log3 is ill-conditioned.
-
-    Near pi the logarithm's sensitivity to its input grows as 1 / (pi - angle) (in the acos
-    branch as its square, down to pi - 3.5e-3): a last-bit difference in an intermediate
-    (Eigen and numba sum some products in another order) moves the result by up to ~1e-13 /
-    (pi - angle) (measured on 40000 rotations). Up to pi - 0.25 the tolerance is 1e-12 flat.
-    """
-    return TOL * max(1.0, 0.25 / max(np.pi - np.linalg.norm(v), 1e-12))
-
-
-def test_log3_matches_pinocchio(rng):
-    out = np.empty(3)
-    for v in rotation_vectors(rng, 400):
-        R = pin.exp3(v)
-        k.log3(R, out)
-        np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=log3_tolerance(v))
-    # Angles up to 3 rad, the filter's residuals (milliradians) included: 1e-12 flat.
-    for v in rotation_vectors(rng, 400)[:300]:
-        R = pin.exp3(v)
-        k.log3(R, out)
-        np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=TOL)
-    # Slightly non-orthonormal input (accumulated products): renormalised as Pinocchio does.
-    for v in rotation_vectors(rng, 40):
-        R = pin.exp3(v) + rng.normal(size=(3, 3)) * 1e-9
-        k.log3(R, out)
-        np.testing.assert_allclose(out, pin.log3(R), rtol=0.0, atol=log3_tolerance(v))
-
-
-def test_quaternion_matches_se3_to_xyzquat(rng):
-    out = np.empty(4)
-    for v in rotation_vectors(rng, 400):
-        R = pin.exp3(v)
-        k.quaternion(R, out)
-        expected = pin.SE3ToXYZQUAT(pin.SE3(R, np.zeros(3)))[3:]
-        np.testing.assert_allclose(out, expected, rtol=0.0, atol=TOL)
 
 
 @pytest.fixture(scope='module')
@@ -152,7 +89,7 @@ def _random_state(est, rng, active):
 
 
 @pytest.mark.parametrize('active', [(True, False), (False, True), (True, True)])
-def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
+def test_kinematic_update_matches_kalman_update(talos, filters, active):
     from humanoid_estimator.core.ekf import kalman_update
     fast, _ = filters
     rng = np.random.default_rng(8)
@@ -180,11 +117,19 @@ def test_kinematic_update_kernel_matches_kalman_update(talos, filters, active):
         P_ref = fast.P.copy()
         dx, info = kalman_update(P_ref, H, r_ref, Rn, 'kinematics', fast._gate)
         m = r_ref.size
-        r, S = np.empty(m), np.empty((m, m))
         x0, rot0 = fast.x.copy(), fast._rot.copy()
-        status, nis = k.kinematic_update(fast._buf, fast._ibuf, r, S)
+        status, nis, r, S = fast._kinematic_step(m)
         rdiag[:] = saved
         np.testing.assert_allclose(r, r_ref, atol=TOL)
+        o = 0
+        for i in range(2):
+            if active[i]:   # measured minus predicted sole pose, relative to the IMU
+                R0, t_if, R_if = rot0[0], kin.se3[1 + i, 3], kin.se3[1 + i, :3]
+                np.testing.assert_allclose(r[o:o + 3], t_if - R0.T @ (x0[15 + 6 * i:18 + 6 * i]
+                                                                      - x0[:3]), atol=TOL)
+                np.testing.assert_allclose(r[o + 3:o + 6],
+                                           pin.log3(rot0[1 + i].T @ R0 @ R_if), atol=TOL)
+                o += 6
         if case == 'indefinite':
             assert status == 2 and nis == np.inf and dx is None
             continue
@@ -228,10 +173,40 @@ def test_strided_or_list_inputs_reuse_the_compiled_kernels(talos, talos_config):
 
     cfg = talos_config.replace(**{'init.duration': 0.1})
     plain = feed(InsEstimator(talos, cfg), False)
-    kernels = (k.propagate, k.prepare_joints, k.kinematics, k.estimate)
-    versions = [len(f.signatures) for f in kernels]
+    # Pinocchio's exp3/Jexp3 results and the buffer's views go straight into the kernels:
+    # one compiled version each (a read-only or Fortran-ordered array would add another).
+    kernels = (k.propagate, k.prepare_joints, k.kinematics, k.stance_residual,
+               k.kinematic_update, k.apply_correction, k.estimate)
+    assert [len(f.signatures) for f in kernels] == [1] * len(kernels)
     strided = feed(InsEstimator(talos, cfg), True)
-    assert [len(f.signatures) for f in kernels] == versions
+    assert [len(f.signatures) for f in kernels] == [1] * len(kernels)
     assert plain is not None and strided is not None
     np.testing.assert_array_equal(strided.position, plain.position)
     np.testing.assert_array_equal(strided.pose_covariance, plain.pose_covariance)
+
+
+def test_propagation_steps_use_pinocchio_exp3(talos, talos_config):
+    # One step: R <- R exp3((gyro - bg) dt); an interval over time.max_dt is split in equal
+    # steps, each the same as a single step of that length.
+    rng = np.random.default_rng(12)
+    ests = [InsEstimator(talos, talos_config) for _ in range(2)]
+    R0, bg = pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 1e-2
+    for est in ests:
+        est.R = R0
+        est.bg[:] = bg
+        est.P[:15, :15] = np.eye(15) * 1e-3
+    gyro, accel = np.array([0.4, -0.3, 0.2]), np.array([0.3, -0.2, 9.7])
+    dt = 4e-3
+    assert ests[0]._step(gyro, accel, dt, 1e-3)
+    np.testing.assert_allclose(ests[0].R, R0 @ np.linalg.matrix_power(
+        pin.exp3((gyro - bg) * dt / 4), 4), atol=TOL)
+    for _ in range(4):
+        assert ests[1]._step(gyro, accel, dt / 4, 1.0)
+    np.testing.assert_allclose(ests[0].R, ests[1].R, atol=TOL)
+    np.testing.assert_allclose(ests[0].x, ests[1].x, atol=TOL)
+    np.testing.assert_allclose(ests[0].P, ests[1].P, atol=TOL)
+    # A non-finite sample changes nothing.
+    x, P = ests[0].x.copy(), ests[0].P.copy()
+    assert not ests[0]._step(np.array([np.nan, 0.0, 0.0]), accel, dt, 1e-3)
+    np.testing.assert_array_equal(ests[0].x, x)
+    np.testing.assert_array_equal(ests[0].P, P)
