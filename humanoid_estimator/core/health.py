@@ -17,6 +17,14 @@ samples until the robot is at rest (IMU rate, specific force and joint velocitie
 again whenever the rest ends before it has initialised). Every divergence and
 re-initialisation is a logged event and a counter. The odom frame restarts at ``init.position``
 and ``init.yaw`` after a re-initialisation, as after a clock jump.
+
+Speed: the checks run on every emitted estimate, so their common outcome (healthy) is decided
+by two compiled kernels that only ever confirm it: :func:`_bounded` (every entry of the state
+vectors and of the covariance diagonals below 1e150 in magnitude, so the finiteness sum cannot
+overflow) and :func:`_valid` (finite, symmetric within the tolerance, and a successful LAPACK
+Cholesky factorisation, which puts the smallest eigenvalue far above the definiteness
+tolerance). Whenever a kernel cannot confirm it, or an array is not a C-ordered float64 one,
+the plain numpy checks decide, so the verdicts and messages are theirs in every case.
 """
 
 from __future__ import annotations
@@ -26,7 +34,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
+from humanoid_estimator.core import linalg
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.estimator import EstimatorStats
 from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample
@@ -36,6 +46,10 @@ CHECK_EVERY = 10
 _SYM_TOL = 1e-6     # relative asymmetry of a covariance that counts as not symmetric
 _PSD_TOL = 1e-9     # relative negative eigenvalue that counts as loss of definiteness
 _MIN_UPDATES = 10   # updates in the NIS window needed to judge the gated fraction
+# Entries below this in magnitude (at most _MAX_ENTRIES of them) cannot make the finiteness sum
+# of HealthMonitor.check overflow: squares < 1e300 each.
+_BOUND = 1e150
+_MAX_ENTRIES = 1_000_000
 
 
 @dataclass
@@ -64,6 +78,65 @@ class HealthStats:
                 'events': [[t, text] for t, text in self.events[:50]]}
 
 
+_VEC = 'float64[::1]'
+_MAT = 'float64[:, ::1]'
+
+
+@njit(f'boolean({_VEC}, {_VEC}, {_VEC}, {_VEC}, {_MAT}, {_MAT})', cache=True)
+def _bounded(p: np.ndarray, q: np.ndarray, v: np.ndarray, w: np.ndarray, Cp: np.ndarray,
+             Ct: np.ndarray) -> bool:
+    """Return True when every entry of p, q, v, w and of the diagonals of Cp, Ct is below _BOUND.
+
+    Then the sum of squares and traces that HealthMonitor.check tests is finite (NaN and Inf
+    fail the comparison); False says nothing, the numpy test decides.
+    """
+    if p.size + q.size + v.size + w.size + Cp.shape[0] + Ct.shape[0] > _MAX_ENTRIES:
+        return False
+    for x in (p, q, v, w):
+        for i in range(x.size):
+            if not abs(x[i]) < _BOUND:
+                return False
+    for C in (Cp, Ct):
+        for i in range(min(C.shape[0], C.shape[1])):
+            if not abs(C[i, i]) < _BOUND:
+                return False
+    return True
+
+
+@njit(f'boolean({_MAT})', cache=True)
+def _valid(C: np.ndarray) -> bool:
+    """Return True when :func:`covariance_problem` finds nothing wrong with C; False: not sure.
+
+    True means: square and non-empty, every entry finite, the asymmetry within _SYM_TOL (the
+    same floating-point operations as the numpy test), and LAPACK's Cholesky factorisation of
+    the lower triangle (the one ``eigvalsh`` reads) succeeds. A successful factorisation means
+    the matrix is within a backward error of about 1e-14 x scale of a positive definite one,
+    so its smallest eigenvalue (as ``eigvalsh`` computes it) is far above -_PSD_TOL x scale. A
+    positive semi-definite but singular C fails the factorisation: numpy then decides.
+    """
+    n = C.shape[0]
+    if n == 0 or C.shape[1] != n:
+        return False
+    scale = 1.0
+    for i in range(n):
+        for j in range(n):
+            if not np.isfinite(C[i, j]):
+                return False
+        a = abs(C[i, i])
+        if a > scale:
+            scale = a
+    tol = _SYM_TOL * scale
+    for i in range(n):
+        for j in range(n):
+            if abs(C[i, j] - C[j, i]) > tol:
+                return False
+    L = np.empty((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            L[i, j] = C[i, j]
+    return linalg.cholesky(L) == 0
+
+
 def covariance_problem(name: str, C: np.ndarray) -> str | None:
     """Return why ``C`` is not a valid covariance (non-finite, asymmetric, indefinite), or None.
 
@@ -72,6 +145,11 @@ def covariance_problem(name: str, C: np.ndarray) -> str | None:
         C: Square covariance matrix.
 
     """
+    try:
+        if _valid(C):
+            return None
+    except TypeError:       # not a C-ordered float64 matrix: the numpy test below decides
+        pass
     if not np.isfinite(C).all():
         return f'{name} covariance holds NaN or Inf'
     scale = max(1.0, float(np.abs(np.diag(C)).max()))
@@ -199,9 +277,13 @@ class HealthMonitor:
         self.running = True
         p, v = state.position, state.linear_velocity
         Cp, Ct = state.pose_covariance, state.twist_covariance
-        if not math.isfinite(float(p @ p + v @ v + state.quaternion @ state.quaternion
-                                   + state.angular_velocity @ state.angular_velocity
-                                   + Cp.trace() + Ct.trace())):
+        try:
+            bounded = _bounded(p, state.quaternion, v, state.angular_velocity, Cp, Ct)
+        except TypeError:   # not C-ordered float64 arrays: the numpy test decides
+            bounded = False
+        if not bounded and not math.isfinite(float(
+                p @ p + v @ v + state.quaternion @ state.quaternion
+                + state.angular_velocity @ state.angular_velocity + Cp.trace() + Ct.trace())):
             return 'non-finite state or covariance'
         self._tick += 1
         if self._tick % CHECK_EVERY:

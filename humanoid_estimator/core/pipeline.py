@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import operator
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -119,7 +120,7 @@ class Pipeline:
         self.estimator = estimator
         self.tolerance = float(config['time.tolerance'])
         self.jump_back = float(config['time.jump_back_reset'])
-        self.streams = tuple(streams)
+        self.streams = streams
         self.on_event = on_event or (lambda level, msg: None)
         self.max_future = float(config['time.max_future'])
         self.stuck_timeout = float(config['time.stuck_timeout'])
@@ -134,9 +135,20 @@ class Pipeline:
         self._last_imu_t = float('-inf')
         self._latest = float('-inf')
 
+    @property
+    def streams(self) -> tuple[str, ...]:
+        """Return the streams that hold back the release of samples."""
+        return self._streams
+
+    @streams.setter
+    def streams(self, streams: tuple[str, ...]) -> None:
+        self._streams = tuple(streams)
+        # The newest stamps of two or more streams in one C call (KeyError: one has none yet).
+        self._newest_of = operator.itemgetter(*self._streams) if len(self._streams) > 1 else None
+
     def set_streams(self, streams: tuple[str, ...]) -> None:
         """Change the streams that hold back release (drop a stopped one, re-add it later)."""
-        self.streams = tuple(streams)
+        self.streams = streams
 
     def count_rejection(self, stream: str, reason: str) -> None:
         """Count a message of ``stream`` that could not be converted (NaN, bad names...)."""
@@ -178,8 +190,21 @@ class Pipeline:
             stats.newest[stream] = t
             if t > self._latest:
                 self._latest = t
-        heapq.heappush(self._heap, (t, 0 if is_imu else 1, next(self._seq), sample))
-        return self._release(self._watermark())
+        heap = self._heap
+        heapq.heappush(heap, (t, 0 if is_imu else 1, next(self._seq), sample))
+        # _release(_watermark()) without the calls when nothing is released (most pushes).
+        top = heap[0][0]
+        floor = self._latest - self.tolerance
+        if top <= floor:
+            return self._release(floor)
+        getter = self._newest_of
+        try:
+            lowest = min(getter(stats.newest)) if getter is not None else self._lowest()
+        except KeyError:                # a stream without a sample yet
+            lowest = self._lowest()
+        if lowest > floor and top <= lowest:
+            return self._release(lowest)
+        return []
 
     def _jumped_forward(self, t: float) -> bool:
         """Count a future IMU stamp; return True once three consistent ones confirm a jump."""
@@ -218,9 +243,18 @@ class Pipeline:
         floor = self._latest - self.tolerance
         if self._heap and self._heap[0][0] <= floor:
             return floor
-        newest = self.stats.newest
-        lowest = min([newest.get(s, _NEVER) for s in self.streams])
+        lowest = self._lowest()
         return lowest if lowest > floor else floor
+
+    def _lowest(self) -> float:
+        """Return the oldest of the newest stamps of the awaited streams (-inf: one has none)."""
+        newest = self.stats.newest
+        if self._newest_of is not None:
+            try:
+                return min(self._newest_of(newest))
+            except KeyError:
+                pass
+        return min([newest.get(s, _NEVER) for s in self._streams])
 
     def _release(self, watermark: float) -> list[BaseState]:
         out: list[BaseState] = []

@@ -15,6 +15,7 @@ from humanoid_estimator.core.health import HealthMonitor, RestDetector, covarian
 from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample
 
 from ..conftest import BAG_DIR
+from ..core import pipeline_reference
 from .conftest import Run, Stream, assert_finite, tilt_error_deg
 
 
@@ -113,6 +114,35 @@ def test_divergence_at_rest_reinitialises_and_tracks_the_walk(name, walk_head, t
     assert np.linalg.norm(moved - truth_moved) < 0.03
     assert np.linalg.norm(moved - ref_moved) < 0.02
     assert tilt_error_deg(walk_head, end) < tilt_error_deg(walk_head, ref) + 0.3
+
+
+@pytest.mark.parametrize('name', ['ins', 'dynamics'])
+def test_divergence_and_recovery_are_those_of_the_reference_pipeline(name, walk_head, talos,
+                                                                     talos_config):
+    """The optimised Pipeline and HealthMonitor against their frozen straightforward copy."""
+    t0 = walk_head.samples[0].t
+
+    def corrupt(est):
+        est.P[0, 0] = np.nan
+
+    runs = []
+    for cls in (None, pipeline_reference.Pipeline):
+        r = Run(name, talos, talos_config)
+        if cls is not None:
+            r.pipe = cls(r.estimator, talos_config,
+                         on_event=lambda level, msg, r=r: r.events.append((level, msg)))
+        runs.append(feed_with_fault(r, walk_head.samples, t0 + 0.25, corrupt))
+    new, old = runs
+    assert new.events == old.events and new.pipe.stats.as_dict() == old.pipe.stats.as_dict()
+    assert new.pipe.stats.health.reinitialisations == 1
+    assert len(new.states) == len(old.states)
+    for a, b in zip(new.states, old.states, strict=True):
+        assert a.t == b.t and a.contacts == b.contacts
+        for x, y in ((a.position, b.position), (a.quaternion, b.quaternion),
+                     (a.linear_velocity, b.linear_velocity), (a.pose_covariance,
+                                                              b.pose_covariance),
+                     (a.twist_covariance, b.twist_covariance)):
+            assert np.array_equal(x, y)
 
 
 def _state(P=None, T=None, v=(0.0, 0.0, 0.0)):
