@@ -202,9 +202,14 @@ def interpolate(truth: Truth, t: np.ndarray, max_gap: float = 0.1) -> TruthAt:
     linear = (1 - alpha) * truth.linear_velocity[k0] + alpha * truth.linear_velocity[k1]
     angular = (1 - alpha) * truth.angular_velocity[k0] + alpha * truth.angular_velocity[k1]
     rotation = truth.rotation[k0].copy()
-    for i in np.flatnonzero(valid & (alpha[:, 0] > 0)):
-        R0 = truth.rotation[k0[i]]
-        rotation[i] = R0 @ pin.exp3(alpha[i, 0] * pin.log3(R0.T @ truth.rotation[k1[i]]))
+    between = np.flatnonzero(valid & (alpha[:, 0] > 0))
+    if between.size:
+        # R0 exp3(alpha log3(R0^T R1)): the products batched, exp3/log3 (Pinocchio) per row.
+        R0 = truth.rotation[k0[between]]
+        relative = np.swapaxes(R0, 1, 2) @ truth.rotation[k1[between]]
+        steps = np.array([pin.exp3(a * pin.log3(D)) for a, D in zip(
+            alpha[between, 0].tolist(), relative, strict=True)])
+        rotation[between] = R0 @ steps
     bad = ~valid
     position[bad] = np.nan
     linear[bad] = np.nan

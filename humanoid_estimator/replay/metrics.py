@@ -299,7 +299,8 @@ def score(est: Estimates, truth: Truth, max_gap: float = 0.1) -> Scored | None:
     R_est = R_a @ R_all[index]
     p_true = at.position[index]
     R_true = at.rotation[index]
-    rot_err = np.array([pin.log3(Rt @ Re.T) for Rt, Re in zip(R_true, R_est, strict=True)])
+    # log3(R_true R_est^T) per row (Pinocchio), the products batched.
+    rot_err = np.array(list(map(pin.log3, R_true @ np.swapaxes(R_est, 1, 2))))
     A = np.zeros((6, 6))
     A[:3, :3] = R_a
     A[3:, 3:] = R_a

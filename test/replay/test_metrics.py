@@ -252,3 +252,30 @@ def test_quaternion_round_trip():
     rng = np.random.default_rng(2)
     R = np.array([pin.exp3(rng.normal(size=3)) for _ in range(20)])
     assert np.allclose(quat_to_matrix(_quat(R)), R, atol=1e-12)
+
+
+def test_batched_rotation_products_are_those_of_the_row_by_row_formulas():
+    """interpolate and score give the per-row Pinocchio formulas' values bit for bit."""
+    rng = np.random.default_rng(21)
+    n = 400
+    t = 10.0 + np.cumsum(rng.uniform(0.001, 0.02, n))
+    R = np.array([pin.exp3(rng.normal(size=3) * s) for s in rng.choice([1e-9, 0.1, 3.0], n)])
+    truth = Truth(t, rng.normal(size=(n, 3)), R, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)))
+    query = np.sort(rng.uniform(t[0] - 0.1, t[-1] + 0.1, 3 * n))
+    query[:50] = t[:50]                     # exact stamps too
+    at = interpolate(truth, query, max_gap=0.015)
+    # The straightforward version: one matrix product, log3 and exp3 per row.
+    k = np.searchsorted(t, query, side='right') - 1
+    checked = 0
+    for i in np.flatnonzero(at.valid):
+        alpha = (query[i] - t[k[i]]) / (t[k[i] + 1] - t[k[i]]) if query[i] != t[k[i]] else 0.0
+        R0 = R[k[i]]
+        want = R0 @ pin.exp3(alpha * pin.log3(R0.T @ R[k[i] + 1])) if alpha > 0 else R0
+        assert np.array_equal(at.rotation[i], want)
+        checked += alpha > 0
+    assert checked > 100 and not at.valid.all()
+    R_est = np.array([pin.exp3(rng.normal(size=3) * 0.05) for _ in range(at.valid.sum())])
+    est = _estimates(query[at.valid], at.position[at.valid], R_est, at.linear_velocity[at.valid])
+    s = score(est, truth, max_gap=0.015)
+    want = np.array([pin.log3(Rt @ Re.T) for Rt, Re in zip(s.R_true, s.R_est, strict=True)])
+    assert np.array_equal(s.pose_error[:, 3:], want)
