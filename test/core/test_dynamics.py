@@ -205,3 +205,9 @@ def test_dynamics_inputs_follow_the_samples(talos, config):
     est.reset()
     assert not est._tau_in.any()
     assert not any(f.vector.any() for f in est._fext)
+    # After a reset the samples still reach Pinocchio's inputs.
+    w = np.array([3.0, -2.0, 400.0, 1.0, -0.5, 0.2])
+    est.process_wrench(WrenchSample(0.0, 'right', w[:3], w[3:]))
+    _, fext = dyn._inputs(np.zeros(talos.nj), {'right': w})
+    for mine, expect in zip(est._fext, fext, strict=True):
+        np.testing.assert_allclose(mine.vector, expect.vector, rtol=1e-15, atol=1e-12)
