@@ -247,7 +247,7 @@ class InsEstimator(Estimator):
         # Pinocchio's SO(3) functions run between the kernels on these views of the buffer:
         # the stance soles' rotation errors (log3), the correction's rotation parts (exp3),
         # and the base rotation, copied into an SE3 for its quaternion.
-        self._err = buf[_k.B_ERR:_k.B_ERR + 18].reshape(2, 3, 3)
+        self._err = tuple(buf[_k.B_ERR:_k.B_ERR + 18].reshape(2, 3, 3))
         self._dx = buf[_k.B_DX:_k.B_DX + NSTATE]
         self._dx_th = self._dx[ITH:ITH + 3]
         self._dx_feet = tuple(self._dx[slot + 3:slot + 6] for slot in FOOT_SLOT.values())
@@ -699,11 +699,10 @@ class InsEstimator(Estimator):
         r = np.empty(m)
         S = np.empty((m, m))
         _k.stance_residual(self._buf, self._ibuf, r)
-        err = self._err
-        r[3:6] = _log3(err[0])
-        if m == 12:
-            r[9:12] = _log3(err[1])
-        status, nis = _k.kinematic_update(self._buf, self._ibuf, r, S)
+        err_a, err_b = self._err
+        phi_a = _log3(err_a)
+        status, nis = _k.kinematic_update(self._buf, self._ibuf, r, S, phi_a,
+                                          _log3(err_b) if m == 12 else phi_a)
         if status == 0:
             self._correct()
         return status, nis, r, S

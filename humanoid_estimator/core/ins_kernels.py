@@ -45,9 +45,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
-from humanoid_estimator.core.linalg import cholesky, gemm, solve_right, symmetrise
+from humanoid_estimator.core.linalg import cholesky, gemm, symmetrise
 
 IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
 NCORE = 15
@@ -55,6 +55,11 @@ NSTATE = 27
 NOUT = 91   # estimate(): position 3, quaternion 4, twist 6, two 6x6 covariances, biases 6
 
 _FAST = {'cache': True, 'error_model': 'numpy', 'nogil': True}
+
+# BLAS dtrsm as core.linalg registered it with the JIT linker (Fortran signature, every
+# argument by pointer), for the transposed layout of _solve_rows.
+_VP = types.voidptr
+_dtrsm = types.ExternalFunction('humanoid_estimator_dtrsm', types.void(*[_VP] * 11))
 
 
 def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
@@ -67,7 +72,7 @@ def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
 
 
 # Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...
-WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 2 * 12 * 12 + 12 + NSTATE
+WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + NSTATE
 # One float64 buffer per estimator holds its state, covariance, parameters, the last joint
 # sample's kinematics and the scratch space, and one int64 buffer its feet and joint columns:
 # the per-tick kernels take these two instead of a dozen arrays (each array argument costs
@@ -456,18 +461,52 @@ def apply_correction(buf: np.ndarray, ibuf: np.ndarray, dR: np.ndarray, dR_left:
 
 
 @njit(**_FAST)
-def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
-                     S: np.ndarray) -> tuple[int, float]:
+def _solve_rows(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
+    """Overwrite BT with (B L^-T)^T (``transpose``) or (B L^-1)^T, given BT = B^T (BLAS dtrsm).
+
+    ``core.linalg.solve_right`` for right-hand sides stored as columns: BT (m, n),
+    row-contiguous, is B (n, m) in BLAS's column-major view, so the solve is dtrsm from the
+    right, about twice as fast at these sizes as solve_right on the transposed copy (the
+    layout ``dynamics_kernels._solve_rows`` uses too). Two calls give S^-1 BT, S = L L^T.
+
+    Args:
+        L: Lower-triangular factor (m, m), row-contiguous (strict upper triangle ignored).
+        BT: Right-hand sides as columns (m, n), row-contiguous; overwritten.
+        transpose: Apply L^-1 to the columns when true, L^-T when false.
+
+    """
+    m, n = BT.shape
+    if n == 0 or m == 0:
+        return
+    ints = np.empty(4, np.int32)
+    ints[0] = n
+    ints[1] = m
+    ints[2] = max(L.strides[0] // 8, m)
+    ints[3] = max(BT.strides[0] // 8, n)
+    ch = np.empty(4, np.uint8)
+    # Column-major view: B (n, m), U = L^T upper. X L^T = B  <=>  X U = B; X L = B  <=>  X U^T.
+    ch[0] = ord('R')
+    ch[1] = ord('U')
+    ch[2] = ord('N') if transpose else ord('T')
+    ch[3] = ord('N')
+    one = np.ones(1)
+    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
+           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, BT.ctypes, ints[3:].ctypes)
+
+
+@njit(**_FAST)
+def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.ndarray,
+                     phi_a: np.ndarray, phi_b: np.ndarray) -> tuple[int, float]:
     """Apply the leg-kinematics update of the stance soles (Joseph form, Cholesky, NIS gate).
 
-    Takes the residual ``r`` and H that ``stance_residual`` (and ``pin.log3`` for the rotation
-    rows) left. The products run on the active block of P only (the core state and the feet
-    in the state). S = H P H^T + R_n with R_n = sq2 J J^T + diag(rdiag) (J: the stance soles'
-    relative Jacobians); L L^T = S by LAPACK ``dpotrf``; NIS = |L^-1 r|^2 and the gain
-    K = P H^T S^-1 by BLAS ``dtrsm`` with L (``linalg.solve_right``, the rows of P H^T as
-    right-hand sides); P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
-    A + (K R_n - A H^T) K^T with A = P - K H P, then symmetrised. The correction
-    dx = P H^T S^-1 r is written to ``B_DX`` for ``apply_correction`` (which needs
+    Takes the residual ``r`` and H that ``stance_residual`` left, and ``pin.log3`` of its
+    rotation errors for the rotation rows. The products run on the active block of P only
+    (the core state and the feet in the state). S = H P H^T + R_n with R_n = sq2 J J^T +
+    diag(rdiag) (J: the stance soles' relative Jacobians); L L^T = S by LAPACK ``dpotrf``;
+    K^T = S^-1 H P and NIS = |L^-1 r|^2 by two BLAS ``dtrsm`` with L (``_solve_rows``, on H P
+    with r appended as a column); P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
+    A + (K R_n - A H^T) K^T with A = P - K H P (``dgemm``), then symmetrised. The correction
+    dx = P H^T S^-1 r is written to ``B_DX`` for ``apply_correction`` (which takes
     ``pin.exp3`` of its rotation parts).
 
     Args:
@@ -477,8 +516,10 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
             correction written (status 0), scratch.
         ibuf: The estimator's int buffer: feet in the state, feet whose kinematics are used
             (a subset).
-        r: Innovation (m,), m = 6 per stance foot.
+        r: Innovation (m,), m = 6 per stance foot; rotation rows written from phi_a, phi_b.
         S: Innovation covariance out (m, m).
+        phi_a: log3 of the first stance sole's rotation error [rad] (3,).
+        phi_b: The same for the second (read when m = 12).
 
     Returns:
         (status, NIS): status 0 accepted (correction at ``B_DX``), 1 gated (NIS above the
@@ -523,17 +564,21 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
     o += n * n
     HP = work[o:o + m * n].reshape((m, n))
     o += m * n
-    K = work[o:o + n * m].reshape((n, m))
-    o += n * m
-    E = work[o:o + n * m].reshape((n, m))
-    o += n * m
+    # Right-hand sides of the solves as columns: H P, then r. Kt = K^T ends in the first n.
+    BT = work[o:o + m * (n + 1)].reshape((m, n + 1))
+    Kt = BT[:, :n]
+    o += m * (n + 1)
+    Et = work[o:o + m * n].reshape((m, n))
+    o += m * n
     Rn = work[o:o + m * m].reshape((m, m))
     o += m * m
     L = work[o:o + m * m].reshape((m, m))
     o += m * m
-    y = work[o:o + m].reshape((1, m))
-    o += m
     dxa = work[o:o + n]
+    for i in range(3):
+        r[3 + i] = phi_a[i]
+        if m == 12:
+            r[9 + i] = phi_b[i]
     if not leading:
         for i in range(n):
             for j in range(n):
@@ -556,31 +601,28 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray,
     if cholesky(L) != 0:
         return 2, math.inf
     for i in range(m):
-        y[0, i] = r[i]
-    solve_right(L, y, True)           # y = r^T L^-T = (L^-1 r)^T
+        for j in range(n):
+            BT[i, j] = HP[i, j]
+        BT[i, n] = r[i]
+    _solve_rows(L, BT, True)          # L^-1 H P, L^-1 r
     nis = 0.0
     for i in range(m):
-        nis += y[0, i] * y[0, i]
+        nis += BT[i, n] * BT[i, n]
     gate = buf[B_PARAMS + P_GATE6] if m == 6 else buf[B_PARAMS + P_GATE12]
     if not math.isfinite(nis) or nis > gate:
         return 1, nis
-    solve_right(L, y, False)          # y = r^T S^-1
-    for i in range(n):
-        for j in range(m):
-            K[i, j] = HP[j, i]
-    solve_right(L, K, True)
-    solve_right(L, K, False)          # K = P H^T S^-1
+    _solve_rows(L, BT, False)         # K^T = S^-1 H P, S^-1 r
     dxa[:] = 0.0
     for j in range(m):      # dx = P H^T S^-1 r, accumulated over rows j (vectorises over i)
-        w = y[0, j]
+        w = BT[j, n]
         for i in range(n):
             dxa[i] += HP[j, i] * w
     # Joseph form: A = P - K H P; P <- A + (K R_n - A H^T) K^T.
     A[:] = Pa
-    gemm(-1.0, K, False, HP, False, 1.0, A)
-    gemm(1.0, K, False, Rn, False, 0.0, E)
-    gemm(-1.0, A, False, Ha, True, 1.0, E)
-    gemm(1.0, E, False, K, True, 1.0, A)
+    gemm(-1.0, Kt, True, HP, False, 1.0, A)
+    gemm(1.0, Rn, False, Kt, False, 0.0, Et)          # (K R_n)^T (R_n symmetric)
+    gemm(-1.0, Ha, False, A, True, 1.0, Et)           # - (A H^T)^T
+    gemm(1.0, Et, True, Kt, False, 1.0, A)
     if leading:
         for i in range(n):
             for j in range(n):
