@@ -29,18 +29,27 @@ The output base twist uses the gyro fused with the angular rate implied by the s
 gyro's white noise from the angular velocity and from the lever-arm term of the linear velocity.
 
 Speed (issue 7): the state is small, so run as numpy calls a tick was ~150 calls of
-interpreter overhead. The arithmetic now runs in compiled kernels
-(:mod:`humanoid_estimator.core.ins_kernels`, numba), five calls a tick: ``propagate``
-(strapdown with exp3, the transition, P = F P F^T + Q without the feet's identity rows),
-``prepare_joints`` (checks, configuration for Pinocchio), ``kinematics`` (placements and
-relative sole Jacobians from the ``data.J`` and ``data.oMf`` that Pinocchio's
-``computeJointJacobians`` and ``updateFramePlacement`` fill, read through views taken once),
-``kinematic_update`` (residual with log3, H, the encoder noise through the sole Jacobians,
-Cholesky, NIS gate, Joseph form on the active block of P, the correction) and ``estimate``.
-State, covariance, kinematics and work arrays are views of two buffers allocated once, which
-the kernels take whole (fewer arguments to dispatch) and write in place; Python validates the
-inputs, follows the contacts and records the updates. Contact changes (a few per step) stay
-in numpy. ``test/core/ins_reference.py`` keeps the straightforward version;
+interpreter overhead. The filter's arithmetic now runs in compiled kernels
+(:mod:`humanoid_estimator.core.ins_kernels`, numba) and the library work stays with the
+libraries: Pinocchio for the kinematics and for SO(3), LAPACK/BLAS (``dpotrf``, ``dtrsm``,
+``dgemm`` through :mod:`humanoid_estimator.core.linalg`) for the linear algebra. A tick:
+
+- IMU: the rotation vector (gyro - bg) dt, ``pin.exp3`` and ``pin.Jexp3`` of it, then
+  ``propagate`` (strapdown, the transition, P = F P F^T + Q without the feet's identity rows).
+- joints: ``prepare_joints`` (checks, configuration), Pinocchio's ``computeJointJacobians``
+  and ``updateFramePlacement`` (read through views of ``data.J`` and ``data.oMf`` taken once),
+  ``kinematics`` (placements and relative sole Jacobians); for the stance feet
+  ``stance_residual`` (residual, H, the soles' rotation errors), ``pin.log3`` of each error,
+  ``kinematic_update`` (encoder noise through the sole Jacobians, Cholesky, NIS gate, Joseph
+  form on the active block of P), then ``pin.exp3`` of each rotation part of the correction
+  and ``apply_correction``.
+- output: ``estimate``, then ``pin.SE3ToXYZQUAT`` for the base quaternion.
+
+Pinocchio's result arrays (C-ordered float64) go straight into the kernels, so each kernel
+compiles once. State, covariance, kinematics and work arrays are views of two buffers allocated
+once, which the kernels take whole (fewer arguments to dispatch) and write in place; Python
+validates the inputs, follows the contacts and records the updates. Contact changes (a few
+per step) stay in numpy. ``test/core/ins_reference.py`` keeps the straightforward version;
 ``test_ins_equivalence.py`` holds this one to it within 1e-9 on the walk.
 """
 

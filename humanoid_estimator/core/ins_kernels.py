@@ -14,18 +14,22 @@ filter's arithmetic in compiled code; the library work stays with the libraries:
   the stance soles' rotation errors (``stance_residual`` writes the errors, the estimator puts
   their log3 into the residual for ``kinematic_update``), ``pin.exp3`` of the correction's
   rotation parts (``apply_correction``) and ``pin.SE3ToXYZQUAT`` for the base quaternion
-  (``estimate`` writes the base rotation). Each such call costs ~0.15-0.3 us, the extra kernel
-  calls the splits need ~0.3-0.5 us each.
+  (``estimate`` writes the base rotation). Measured (thread CPU): ``exp3`` and ``Jexp3``
+  0.15 us each, ``log3`` 0.3 us, the quaternion 0.5 us; with the rotation vector, the two
+  extra kernel calls (``stance_residual``, ``apply_correction``, 0.6-0.8 us each) and the
+  glue, a tick costs ~5-7 us more than with these functions compiled into the kernels.
 
 Layouts (the module docstring of ``ins`` has the error state). The per-tick kernels
-(``propagate``, ``kinematic_update``, ``estimate``) take an estimator's two buffers rather than
-a dozen arrays, as each array argument costs ~0.07 us of dispatch: a float64 buffer holding,
-at the ``B_*`` offsets, the state, P, the process noise, the transition and output Jacobians'
-constant entries, the parameters (``P_*``), the last gyro sample, the kinematics of the last
-joint sample and the scratch space, and an int64 buffer (``I_*``) with the feet in the state,
+(``propagate``, ``stance_residual``, ``kinematic_update``, ``apply_correction``, ``estimate``)
+take an estimator's two buffers rather than a dozen arrays, as each array argument costs
+~0.07 us of dispatch: a float64 buffer holding, at the ``B_*`` offsets, the state, P, the
+process noise, the transition and output Jacobians' constant entries, the parameters
+(``P_*``), the last gyro sample, the kinematics of the last joint sample, the rotation
+errors, correction and base rotation exchanged with Pinocchio (``B_ERR``, ``B_DX``,
+``B_ROB``) and the scratch space, and an int64 buffer (``I_*``) with the feet in the state,
 the feet whose kinematics an update uses and the supporting joint columns. ``InsEstimator``
-keeps named views of both. ``kinematics`` takes Pinocchio's arrays and its outputs explicitly
-(the estimator passes views of its buffer).
+keeps named views of both. ``kinematics`` takes Pinocchio's arrays and its outputs
+explicitly (the estimator passes views of its buffer).
 
 - rotations (3, 3, 3): IMU orientation R (world-from-IMU), then the left and right sole
   orientations (world-from-sole).
