@@ -78,11 +78,6 @@ class HealthStats:
                 'events': [[t, text] for t, text in self.events[:50]]}
 
 
-_VEC = 'float64[::1]'
-_MAT = 'float64[:, ::1]'
-
-
-@njit(f'boolean({_VEC}, {_VEC}, {_VEC}, {_VEC}, {_MAT}, {_MAT})', cache=True)
 def _bounded(p: np.ndarray, q: np.ndarray, v: np.ndarray, w: np.ndarray, Cp: np.ndarray,
              Ct: np.ndarray) -> bool:
     """Return True when every entry of p, q, v, w and of the diagonals of Cp, Ct is below _BOUND.
@@ -103,7 +98,6 @@ def _bounded(p: np.ndarray, q: np.ndarray, v: np.ndarray, w: np.ndarray, Cp: np.
     return True
 
 
-@njit(f'boolean({_MAT})', cache=True)
 def _valid(C: np.ndarray) -> bool:
     """Return True when :func:`covariance_problem` finds nothing wrong with C; False: not sure.
 
@@ -137,6 +131,30 @@ def _valid(C: np.ndarray) -> bool:
     return linalg.cholesky(L) == 0
 
 
+_VEC = 'float64[::1]'
+_MAT = 'float64[:, ::1]'
+_SIGNATURES = {'bounded': f'boolean({_VEC}, {_VEC}, {_VEC}, {_VEC}, {_MAT}, {_MAT})',
+               'valid': f'boolean({_MAT})'}
+
+
+class _Kernels:
+    """:func:`_bounded` and :func:`_valid` compiled for C-ordered float64 arrays only.
+
+    Compiled (or loaded from numba's cache) at their first use, not at import. Called with
+    any other array type they raise TypeError, and the numpy checks decide.
+    """
+
+    def __getattr__(self, name: str):
+        if name not in _SIGNATURES:
+            raise AttributeError(name)
+        kernel = njit(_SIGNATURES[name], cache=True)(globals()['_' + name])
+        setattr(self, name, kernel)
+        return kernel
+
+
+_kernels = _Kernels()
+
+
 def covariance_problem(name: str, C: np.ndarray) -> str | None:
     """Return why ``C`` is not a valid covariance (non-finite, asymmetric, indefinite), or None.
 
@@ -146,7 +164,7 @@ def covariance_problem(name: str, C: np.ndarray) -> str | None:
 
     """
     try:
-        if _valid(C):
+        if _kernels.valid(C):
             return None
     except TypeError:       # not a C-ordered float64 matrix: the numpy test below decides
         pass
@@ -278,7 +296,7 @@ class HealthMonitor:
         p, v = state.position, state.linear_velocity
         Cp, Ct = state.pose_covariance, state.twist_covariance
         try:
-            bounded = _bounded(p, state.quaternion, v, state.angular_velocity, Cp, Ct)
+            bounded = _kernels.bounded(p, state.quaternion, v, state.angular_velocity, Cp, Ct)
         except TypeError:   # not C-ordered float64 arrays: the numpy test decides
             bounded = False
         if not bounded and not math.isfinite(float(
