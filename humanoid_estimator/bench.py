@@ -2,6 +2,16 @@
 
 For each estimator, on one bag (default: the bundled walk), in one run:
 
+- first use: the estimators' numba kernels are compiled (or loaded from numba's on-disk cache)
+  the first time they run, which stalls the first ticks of a node or a replay. A first replay
+  warms the estimator up and is compared call by call with the next one (same bag, same calls):
+  the CPU time its construction and calls took beyond their counterparts, counting the calls at
+  least :data:`FIRST_USE_MIN_S` slower (a compile or cache load takes milliseconds to seconds;
+  smaller differences are noise), is the first-use cost, shown on its own with the number of
+  kernel compilations (none: loaded from the cache) and the longest single call. numba's own
+  start-up is paid by the first estimator of a bench run, and the kernels it shares with the
+  next one (``core.linalg``) are loaded already then. Every other figure comes from replays
+  after the warm-up;
 - replay with bag I/O, decoding, conversion, the pipeline and the output bag: per-tick
   estimator time (median, p90, p99, max) and the speed relative to real time (wall and CPU
   time);
@@ -38,6 +48,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numba.core import event
 
 from humanoid_estimator.core.config import Config, load_config
 from humanoid_estimator.core.estimator import Estimator, make_estimator
@@ -50,6 +61,7 @@ from humanoid_estimator.core.measurements import (
 from humanoid_estimator.core.robot import FEET, RobotModel
 
 PHASES = ('process_imu', 'process_joints', 'process_wrench', 'estimate')
+FIRST_USE_MIN_S = 2e-4   # [s] a first call slower than its warm counterpart by more: first use
 
 
 class PhaseTimer(Estimator):
@@ -138,10 +150,28 @@ class PhaseTimer(Estimator):
         ticks = np.asarray(self.ticks, float)[np.asarray(self.emitted, bool)]
         return _percentiles(ticks * 1e-3) if ticks.size else {}
 
+    def longest_call_s(self) -> float:
+        """Return the CPU time of the longest single call [s] (0 without calls)."""
+        return max((max(v) for v in self.samples.values() if v), default=0) * 1e-9
+
     def breakdown(self) -> dict[str, dict[str, float]]:
         """Return phase -> {'median', 'mean', 'p99'} [us] per call."""
         return {p: _percentiles(np.asarray(v, float) * 1e-3) for p, v in self.samples.items()
                 if v}
+
+
+def _first_use_s(cold: PhaseTimer, warm: PhaseTimer) -> float:
+    """Return the CPU time [s] the calls of ``cold`` took beyond those of ``warm``.
+
+    Calls are paired in order per phase (two replays of one bag make the same calls); only
+    pairs differing by more than :data:`FIRST_USE_MIN_S` count.
+    """
+    extra = 0.0
+    for phase, samples in cold.samples.items():
+        n = min(len(samples), len(warm.samples[phase]))
+        d = (np.asarray(samples[:n], float) - np.asarray(warm.samples[phase][:n], float)) * 1e-9
+        extra += float(d[d > FIRST_USE_MIN_S].sum())
+    return extra
 
 
 def _percentiles(us: np.ndarray) -> dict[str, float]:
@@ -292,15 +322,37 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
                     repeat: int = 1) -> dict[str, Any]:
     """Replay ``bag`` with estimator ``name`` and return its timing figures.
 
-    One replay runs with every phase timed (the breakdown, the Pinocchio floor inputs, the
-    accuracy); ``repeat`` more run plainly, as ``humanoid-estimator replay`` does, for the
-    per-tick percentiles (pooled over the runs) and the replay speed (median and best run).
+    A first replay warms the estimator up (its kernels compiled or loaded from the cache: the
+    'first_use' figures, the extra CPU time over the next replay). That one runs with every
+    phase timed (the breakdown, the Pinocchio floor inputs, the accuracy); ``repeat`` more run
+    plainly, as ``humanoid-estimator replay`` does, for the per-tick percentiles (pooled over
+    the runs) and the replay speed (median and best run).
     """
     from humanoid_estimator.replay.run import run_bag
 
     config = config.replace(estimator=name)
-    timer = PhaseTimer(make_estimator(name, robot, config))
-    result = run_bag(bag, config, timer)
+
+    def phase_replay() -> tuple[PhaseTimer, Any, float]:
+        c0 = time.thread_time()
+        estimator = make_estimator(name, robot, config)
+        made = time.thread_time() - c0
+        timer = PhaseTimer(estimator)
+        return timer, run_bag(bag, config, timer), made
+
+    # Warm-up: the first replay compiles the kernels or loads them from the cache.
+    with event.install_recorder('numba:compile') as compiles:
+        cold, cold_result, cold_made = phase_replay()
+    timer, result, made = phase_replay()
+    cold_summary = cold_result.timing.summary()
+    first_use = {
+        'cpu_s': _first_use_s(cold, timer) + (
+            cold_made - made if cold_made - made > FIRST_USE_MIN_S else 0.0),
+        'compilations': sum(1 for _, ev in compiles.buffer if ev.is_start),
+        'construct_cpu_s': cold_made,
+        'longest_call_cpu_s': cold.longest_call_s(),
+        'cold_replay_wall_s': cold_summary['wall_s'],
+        'cold_realtime_factor': cold_summary['realtime_factor'],
+    }
     runs, speed = _replay_speed(bag, config, lambda: make_estimator(name, robot, config),
                                 max(repeat, 1))
     best = max(runs, key=lambda r: r.timing.summary()['realtime_factor'] or 0.0)
@@ -313,6 +365,7 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     inner_timings = getattr(timer.inner, 'timings', None)
     return {
         'estimator': name,
+        'first_use': first_use,
         'ticks': ticks,
         'ticks_cpu': timer.tick_cpu(),
         'replay': {'realtime_factor': timing['realtime_factor'],
@@ -336,6 +389,14 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
     for r in results:
         t, rp = r['ticks'], r['replay']
         lines.append(f"== {r['estimator']} ==")
+        fu = r.get('first_use')
+        if fu:
+            how = (f"{fu['compilations']} kernel compilations" if fu['compilations'] else
+                   "kernels loaded from numba's cache")
+            lines.append(f"  first use            {fu['cpu_s']:.2f} s CPU ({how}; longest call "
+                         f"{fu['longest_call_cpu_s']:.2f} s; first replay "
+                         f"{fu['cold_realtime_factor']:.2f}x real time), not in the figures "
+                         'below')
         lines.append(f"  per tick [us]        median {t['median']:7.1f}   p90 {t['p90']:7.1f}   "
                      f"p99 {t['p99']:7.1f}   max {t['max']:8.1f}")
         tc = r.get('ticks_cpu')

@@ -1,6 +1,14 @@
 """The benchmark runs end to end and its figures are coherent (no timing assertions)."""
 
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from humanoid_estimator import bench
 from humanoid_estimator.bench import bench_estimator, format_report
+from humanoid_estimator.core.estimator import Estimator, make_estimator
 
 from .conftest import BAG_DIR, head_of_bag
 
@@ -16,7 +24,70 @@ def test_bench_figures(tmp_path, talos_config, talos):
                                         'estimate'}
     assert result['pinocchio_floor']['kinematics']['median'] > 0
     assert result['tick_over_floor'] > 1.0
+    first = result['first_use']
+    assert first['cpu_s'] >= 0 and first['compilations'] >= 0
+    assert 0 < first['longest_call_cpu_s'] and first['cold_realtime_factor'] > 0
     # the walk's first 2.5 s are at rest then shifting weight: the estimate stays within 1 cm
     assert result['accuracy']['ate_rmse_m'] < 0.01
     text = format_report([result])
-    assert '== ins ==' in text and 'Pinocchio floor' in text
+    assert '== ins ==' in text and 'Pinocchio floor' in text and 'first use' in text
+
+
+class _SlowFirstUse(Estimator):
+    """The ins estimator, with a first call that spends BURN s of CPU (a JIT compile)."""
+
+    BURN = 0.4      # [s] of thread CPU time
+    burnt = False   # once per process, as numba compiles once
+
+    def __init__(self, robot, config):
+        self.inner = make_estimator('ins', robot, config)
+        super().__init__(robot, config)
+        self.stats = self.inner.stats
+        self.name = 'ins'
+
+    def process_imu(self, imu):
+        if not _SlowFirstUse.burnt:
+            _SlowFirstUse.burnt = True
+            end = time.thread_time() + self.BURN
+            while time.thread_time() < end:
+                pass
+        self.inner.process_imu(imu)
+
+    def process_joints(self, joints):
+        self.inner.process_joints(joints)
+
+    def process_wrench(self, wrench):
+        self.inner.process_wrench(wrench)
+
+    def estimate(self):
+        return self.inner.estimate()
+
+    def reset(self):
+        self.inner.reset()
+
+
+def test_first_use_is_reported_apart_and_kept_out_of_the_tick_figures(tmp_path, talos_config,
+                                                                      talos, monkeypatch):
+    bag = tmp_path / 'head'
+    head_of_bag(BAG_DIR / 'walk', bag, 1.5)
+    monkeypatch.setattr(_SlowFirstUse, 'burnt', False)
+    monkeypatch.setattr(bench, 'make_estimator', lambda name, robot, config: _SlowFirstUse(
+        robot, config))
+    result = bench_estimator(bag, talos_config, 'ins', talos, repeat=1)
+    burn = _SlowFirstUse.BURN
+    # The spent CPU is the first-use figure (plus whatever the cold run paid besides) ...
+    assert result['first_use']['cpu_s'] > 0.75 * burn
+    assert result['first_use']['longest_call_cpu_s'] >= burn
+    # ... and in none of the timed ticks: a tick of ins is well under a tenth of it.
+    assert result['ticks_cpu']['max'] * 1e-6 < 0.5 * burn
+
+
+def test_first_use_counts_only_the_calls_clearly_slower_than_their_warm_counterpart():
+    rng = np.random.default_rng(4)
+    warm = {p: rng.integers(20_000, 60_000, 1000).tolist() for p in bench.PHASES}
+    cold = {p: [t + int(rng.integers(-15_000, 15_000)) for t in v] for p, v in warm.items()}
+    cold['process_imu'][0] += 3_000_000_000          # a 3 s compile in the first call
+    cold['process_joints'][5] += 40_000_000          # a 40 ms cache load later on
+    cold['estimate'] = cold['estimate'][:-1]          # a call fewer: paired in order
+    extra = bench._first_use_s(SimpleNamespace(samples=cold), SimpleNamespace(samples=warm))
+    assert extra == pytest.approx(3.04, abs=3e-5)     # those two calls, their noise included
