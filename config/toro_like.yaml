@@ -88,8 +88,8 @@ humanoid_estimator:
       off_threshold: 0.01
       # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.005)
       min_dwell: 0.005
-      # Random walk of a stance foot position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 5.0e-05)
-      foot_position_walk: 5.0e-05
+      # Random walk of a stance foot position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 8.0e-05)
+      foot_position_walk: 8.0e-05
       # Random walk of a stance foot orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0001)
       foot_orientation_walk: 0.0001
       # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
@@ -100,9 +100,9 @@ humanoid_estimator:
       slip_timeout: 0.1
       # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
       angular_rate_noise: 0.01
-      # Flat-ground prior: tilt of a sole at touchdown [rad] (gated: a sole on a slope is not forced level); 0 turns it off (range [0.0, 1.0]; default 0.003)
+      # Flat-ground prior: tilt of a sole at touchdown [rad] (gated: a sole on a slope is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.003)
       ground_tilt_std: 0.003
-      # Flat-ground prior: height of a sole at touchdown above the initial soles [m]; 0 turns it off (range [0.0, 10.0]; default 0.0)
+      # Flat-ground prior: height of a sole at touchdown above the initial soles [m] (ins); 0 turns it off (range [0.0, 10.0]; default 0.0)
       ground_height_std: 0.0
     filter:
       # Chi-square probability of the innovation gate; an update whose NIS exceeds the quantile is rejected and counted (range [0.5, 1.0]; default 0.9999)
@@ -141,8 +141,12 @@ humanoid_estimator:
       gap_accel_noise: 2.0
       # Dynamics EKF: random walk of a stance foot anchor position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
       anchor_position_walk: 0.0003
-      # Dynamics EKF: random walk of a stance foot anchor orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
-      anchor_orientation_walk: 0.0003
+      # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)] (range [0.0, 1.0]; default 3.0e-05)
+      anchor_orientation_walk: 3.0e-05
+      # Dynamics EKF: random walk of a stance foot anchor about the sole normal (a flat sole twists more easily than it tilts) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
+      anchor_yaw_walk: 0.0003
+      # Dynamics EKF: joint encoders returning after a longer silence re-seed the joint positions and velocities (without encoders the forward dynamics of the joints drifts) [s] (range [0.001, 10.0]; default 0.05)
+      encoder_gap: 0.05
       # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame) (range [0.0, 100.0]; default 0.0003)
       init_position_sigma: 0.0003
       # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (range [0.0, 3.2]; default 0.02)

@@ -136,7 +136,7 @@ SCHEMA: tuple[Param, ...] = (
           'robot weight [-] (below on_threshold: hysteresis)', 0.0, 2.0),
     Param('contact.min_dwell', 0.005, 'Time a threshold crossing must persist before the '
           'contact state changes [s]', 0.0, 1.0),
-    Param('contact.foot_position_walk', 5.0e-5, 'Random walk of a stance foot position (slip) '
+    Param('contact.foot_position_walk', 8.0e-5, 'Random walk of a stance foot position (slip) '
           '[m/sqrt(s)]', 0.0, 1.0),
     Param('contact.foot_orientation_walk', 1.0e-4, 'Random walk of a stance foot orientation '
           '[rad/sqrt(s)]', 0.0, 1.0),
@@ -161,9 +161,10 @@ SCHEMA: tuple[Param, ...] = (
           'the output twist, which fuses the gyro with the rate the stance legs imply '
           '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),
     Param('contact.ground_tilt_std', 3.0e-3, 'Flat-ground prior: tilt of a sole at touchdown '
-          '[rad] (gated: a sole on a slope is not forced level); 0 turns it off', 0.0, 1.0),
+          '[rad] (gated: a sole on a slope is not forced level; both estimators); 0 turns it '
+          'off', 0.0, 1.0),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
-          'above the initial soles [m]; 0 turns it off', 0.0, 10.0),
+          'above the initial soles [m] (ins); 0 turns it off', 0.0, 10.0),
     Param('init.position_std', 1.0e-4, 'Initial base position standard deviation [m] (the '
           'odom frame is defined by the initial pose)', 0.0, 10.0),
     Param('init.velocity_std', 1.0e-2, 'Initial base velocity standard deviation (at rest) '
@@ -191,8 +192,14 @@ SCHEMA: tuple[Param, ...] = (
           'while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
     Param('dynamics.anchor_position_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '
           'foot anchor position (slip) [m/sqrt(s)]', 0.0, 1.0),
-    Param('dynamics.anchor_orientation_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '
-          'foot anchor orientation [rad/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_orientation_walk', 3.0e-5, 'Dynamics EKF: random walk of a stance '
+          'foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_yaw_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance foot '
+          'anchor about the sole normal (a flat sole twists more easily than it tilts) '
+          '[rad/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.encoder_gap', 0.05, 'Dynamics EKF: joint encoders returning after a '
+          'longer silence re-seed the joint positions and velocities (without encoders the '
+          'forward dynamics of the joints drifts) [s]', 1.0e-3, 10.0),
     Param('dynamics.init_position_sigma', 3.0e-4, 'Dynamics EKF: initial base position '
           'standard deviation [m] (init.position defines the odom frame)', 0.0, 100.0),
     Param('dynamics.init_attitude_sigma', 0.02, 'Dynamics EKF: initial base tilt (roll, '

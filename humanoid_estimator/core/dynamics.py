@@ -28,6 +28,15 @@ anchor. The anchor is uncertain (it inherits the estimate's error at onset), so 
 estimated constant with its own 6-d error (random walk ``dynamics.anchor_*_walk``: slip) and its
 cross-covariance with x; treating it as exactly known would make world x, y, z and yaw look
 observable and the covariance overconfident after every step (see core/observability.py).
+The walk is smaller in tilt than about the sole normal (a flat sole twists more easily than it
+rocks). At touch-down the new anchor also gets the flat-ground prior of the ``ins`` estimator
+(``contact.ground_tilt_std``: the sole lands level, gated; not for the initial stance, whose
+tilt comes from the accelerometer at rest), as a sequential update after the tick's batch.
+The accelerometer says little about tilt in this filter, because its prediction carries the
+torque noise through M^-1: the tilt comes from the anchors.
+
+Joint encoders that return after more than ``dynamics.encoder_gap`` of silence re-seed the
+joint coordinates (the forward dynamics of the joints drifts without them).
 
 Every Jacobian comes from Pinocchio's analytic derivatives (computeABADerivatives with external
 forces, computeForwardKinematicsDerivatives, getFrame{Velocity,Acceleration}Derivatives,
@@ -76,7 +85,7 @@ from humanoid_estimator.core.dynamics_kernels import (
     output_covariances,
     propagate_covariance,
 )
-from humanoid_estimator.core.ekf import chi2_gate
+from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
     BaseState,
@@ -90,6 +99,7 @@ from humanoid_estimator.core.robot import FEET, RobotModel
 GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
 TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
 _LOCAL = pin.ReferenceFrame.LOCAL
+_SKEW_EZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])   # [e_z]x
 _ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 
 
@@ -534,7 +544,10 @@ class DynamicsEstimator(Estimator):
         kin = float(c['contact.kinematics_noise'])
         self.foot_pose_var = np.full(6, kin ** 2)
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 3
-                                        + [c['dynamics.anchor_orientation_walk'] ** 2] * 3)
+                                        + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
+                                        + [c['dynamics.anchor_yaw_walk'] ** 2])
+        self.ground_tilt_var = float(c['contact.ground_tilt_std']) ** 2
+        self.encoder_gap = float(c['dynamics.encoder_gap'])
         self.use_foot_pose = bool(c['dynamics.foot_pose'])
         self.relinearise = bool(c['dynamics.relinearise_process'])
         self.init_duration = float(c['init.duration'])
@@ -613,6 +626,7 @@ class DynamicsEstimator(Estimator):
         for jid in range(len(self._fext)):
             self._fext[jid] = pin.Force.Zero()
         self._joints: JointSample | None = None
+        self._touchdowns_seen = False
         self._pending_imu: ImuSample | None = None
         self._pending_joints: JointSample | None = None
         self._dt_imu = 1e-3
@@ -636,7 +650,7 @@ class DynamicsEstimator(Estimator):
             return
         t0 = self.clock()
         phases = self._phases
-        self._update(phases)
+        self._fuse_pending(phases)
         dt_total = imu.t - self.t
         if dt_total > 0.0:
             # Whether P's diagonal is finite, when the propagation knows (else None).
@@ -689,9 +703,73 @@ class DynamicsEstimator(Estimator):
                 self.stats.events.append((joints.t, 'joint torques missing or invalid: the '
                                           'dynamics model holds the last valid torques (and '
                                           'does not initialise before it has some)'))
+        last = self._joints
         self._joints = joints
         if self.q is not None:
+            if last is not None and joints.t - last.t > self.encoder_gap:
+                self._reseed_joints(joints, joints.t - last.t)
             self._pending_joints = joints
+
+    def _reseed_joints(self, joints: JointSample, silence: float) -> None:
+        """Restart the joint coordinates from encoders that return after a silence.
+
+        Without encoders the joints follow the forward dynamics with held torques, which for
+        a standing robot drifts away within a second; gating the returning encoders against
+        that prediction would reject them for hundreds of ticks. The joint positions and
+        velocities are set to the readings with the encoder noise as their covariance and no
+        correlation; the base, its covariance and the anchors are kept.
+        """
+        nv, nx = self.nv, self.nx
+        self.q[7:] = joints.q
+        self.v[6:] = joints.v
+        P = self.P
+        for block, var in ((slice(6, nv), self._jq_var), (slice(nv + 6, nx), self._jv_var)):
+            P[block, :] = 0.0
+            P[:, block] = 0.0
+            P[block, block] = np.diag(var)
+        self.stats.events.append((joints.t, f'joint encoders back after {silence:.3f} s: '
+                                  'joint positions and velocities re-seeded from them'))
+
+    def _fuse_pending(self, phases: dict[str, float]) -> None:
+        """Fuse the pending measurements, then the flat-ground prior of new anchors."""
+        before = [self.anchors[f] is None for f in FEET]
+        self._update(phases)
+        if self.q is None or self.ground_tilt_var <= 0.0:
+            return
+        if not self._touchdowns_seen:
+            # The anchors of the initial stance: the tilt comes from the accelerometer at
+            # rest, which holds on a sloped floor too; the prior is for later touch-downs.
+            self._touchdowns_seen = True
+            return
+        new = [f for f, was_none in zip(FEET, before, strict=True)
+               if was_none and self.anchors[f] is not None]
+        if new:
+            t0 = self.clock()
+            self._ground_prior(new)
+            phases['linear_algebra'] += self.clock() - t0
+
+    def _ground_prior(self, feet: list[str]) -> None:
+        """Apply the flat-ground prior to anchors started at this touch-down: soles level.
+
+        A sequential update after the tick's batch (exact for independent measurements). The
+        sole normal n = R exp3(d) e_z ~ R e_z - R [e_z]x d, d the anchor's rotation error; its
+        horizontal part is measured as 0 with ``contact.ground_tilt_std``, gated like any
+        group, so a sole landing on a slope is not forced level.
+        """
+        nx, n = self.nx, self.n
+        H = np.zeros((2 * len(feet), n))
+        res = np.empty(2 * len(feet))
+        for k, foot in enumerate(feet):
+            R = self.anchors[foot].rotation
+            c = nx + 6 * FEET.index(foot) + 3
+            H[2 * k:2 * k + 2, c:c + 3] = -(R @ _SKEW_EZ)[:2]
+            res[2 * k:2 * k + 2] = -R[:2, 2]
+        dx, info = kalman_update(self.P, H, res, np.diag(np.full(res.size, self.ground_tilt_var)),
+                                 'ground', self.gate)
+        self.stats.record(info)
+        if dx is not None:
+            active = [f for f in FEET if self.anchors[f] is not None]
+            self._apply(dx[self._active_index(active)], active)
 
     def process_wrench(self, wrench: WrenchSample) -> None:
         """Take a foot wrench: dynamics input and contact detection."""
@@ -727,7 +805,7 @@ class DynamicsEstimator(Estimator):
         if self._pending_imu is not None or self._pending_joints is not None:
             # The update's time counts towards the tick that the next IMU sample closes.
             t0 = self.clock()
-            self._update(self._phases)
+            self._fuse_pending(self._phases)
             self._phases['total'] += self.clock() - t0
         if self.q is None:
             return None
@@ -795,6 +873,7 @@ class DynamicsEstimator(Estimator):
         self.P = np.diag(var)
         self.t = t
         self.anchors = {f: None for f in FEET}
+        self._touchdowns_seen = False
         self._pending_imu = None
         self._pending_joints = None
         self.stats.events.append((t, 'initialised at rest'))
