@@ -17,7 +17,8 @@ filter's arithmetic in compiled code; the library work stays with the libraries:
   (``estimate`` writes the base rotation). Measured (thread CPU): ``exp3`` and ``Jexp3``
   0.15 us each, ``log3`` 0.3 us, the quaternion 0.5 us; with the rotation vector, the two
   extra kernel calls (``stance_residual``, ``apply_correction``, 0.6-0.8 us each) and the
-  glue, a tick costs ~5-7 us more than with these functions compiled into the kernels.
+  glue, a tick costs ~7 us more CPU (~33 -> ~41 us on the walk) than with these functions
+  compiled into the kernels.
 
 Layouts (the module docstring of ``ins`` has the error state). The per-tick kernels
 (``propagate``, ``stance_residual``, ``kinematic_update``, ``apply_correction``, ``estimate``)
