@@ -146,8 +146,8 @@ humanoid_estimator:
       encoder_gap: 0.05
       # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame) (range [0.0, 100.0]; default 0.0003)
       init_position_sigma: 0.0003
-      # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (range [0.0, 3.2]; default 0.02)
-      init_attitude_sigma: 0.02
+      # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (levelled by the accelerometer at rest: about imu.accel_bias_prior / g) (range [0.0, 3.2]; default 0.01)
+      init_attitude_sigma: 0.01
       # Dynamics EKF: initial base yaw standard deviation [rad] (init.yaw defines the odom frame) (range [0.0, 3.2]; default 0.0005)
       init_yaw_sigma: 0.0005
       # Dynamics EKF: initial base twist standard deviation at rest [m/s, rad/s] (range [0.0, 100.0]; default 0.05)

@@ -202,8 +202,9 @@ SCHEMA: tuple[Param, ...] = (
           'forward dynamics of the joints drifts) [s]', 1.0e-3, 10.0),
     Param('dynamics.init_position_sigma', 3.0e-4, 'Dynamics EKF: initial base position '
           'standard deviation [m] (init.position defines the odom frame)', 0.0, 100.0),
-    Param('dynamics.init_attitude_sigma', 0.02, 'Dynamics EKF: initial base tilt (roll, '
-          'pitch) standard deviation [rad]', 0.0, 3.2),
+    Param('dynamics.init_attitude_sigma', 0.01, 'Dynamics EKF: initial base tilt (roll, '
+          'pitch) standard deviation [rad] (levelled by the accelerometer at rest: about '
+          'imu.accel_bias_prior / g)', 0.0, 3.2),
     Param('dynamics.init_yaw_sigma', 5.0e-4, 'Dynamics EKF: initial base yaw standard '
           'deviation [rad] (init.yaw defines the odom frame)', 0.0, 3.2),
     Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '

@@ -30,8 +30,10 @@ cross-covariance with x; treating it as exactly known would make world x, y, z a
 observable and the covariance overconfident after every step (see core/observability.py).
 The walk is smaller in tilt than about the sole normal (a flat sole twists more easily than it
 rocks). At touch-down the new anchor also gets the flat-ground prior of the ``ins`` estimator
-(``contact.ground_tilt_std``: the sole lands level, gated; not for the initial stance, whose
-tilt comes from the accelerometer at rest), as a sequential update after the tick's batch.
+(``contact.ground_tilt_std``: the sole lands level, gated, so that a floor sloped by more than
+a few ``dynamics.init_attitude_sigma`` is not forced level), as a sequential update after the
+tick's batch; the initial stance's anchors get it too, which corrects the levelling error of
+the accelerometer's unknown bias.
 The accelerometer says little about tilt in this filter, because its prediction carries the
 torque noise through M^-1: the tilt comes from the anchors.
 
@@ -626,7 +628,6 @@ class DynamicsEstimator(Estimator):
         for jid in range(len(self._fext)):
             self._fext[jid] = pin.Force.Zero()
         self._joints: JointSample | None = None
-        self._touchdowns_seen = False
         self._pending_imu: ImuSample | None = None
         self._pending_joints: JointSample | None = None
         self._dt_imu = 1e-3
@@ -735,11 +736,6 @@ class DynamicsEstimator(Estimator):
         before = [self.anchors[f] is None for f in FEET]
         self._update(phases)
         if self.q is None or self.ground_tilt_var <= 0.0:
-            return
-        if not self._touchdowns_seen:
-            # The anchors of the initial stance: the tilt comes from the accelerometer at
-            # rest, which holds on a sloped floor too; the prior is for later touch-downs.
-            self._touchdowns_seen = True
             return
         new = [f for f, was_none in zip(FEET, before, strict=True)
                if was_none and self.anchors[f] is not None]
@@ -873,7 +869,6 @@ class DynamicsEstimator(Estimator):
         self.P = np.diag(var)
         self.t = t
         self.anchors = {f: None for f in FEET}
-        self._touchdowns_seen = False
         self._pending_imu = None
         self._pending_joints = None
         self.stats.events.append((t, 'initialised at rest'))
