@@ -5,10 +5,11 @@ For each estimator, on one bag (default: the bundled walk), in one run:
 - first use: the estimators' numba kernels are compiled (or loaded from numba's on-disk cache)
   the first time they run, which stalls the first ticks of a node or a replay. A first replay
   warms the estimator up and is compared call by call with the next one (same bag, same calls):
-  the CPU time its construction and calls took beyond their counterparts, counting the calls at
-  least :data:`FIRST_USE_MIN_S` slower (a compile or cache load takes milliseconds to seconds;
-  smaller differences are noise), is the first-use cost, shown on its own with the number of
-  kernel compilations (none: loaded from the cache) and the longest single call. numba's own
+  the CPU time its construction and calls took beyond their counterparts, counting the calls
+  clearly slower (:data:`FIRST_USE_MIN_S`, :data:`FIRST_USE_RATIO`: a compile or cache load
+  takes milliseconds to seconds; smaller differences are noise), is the first-use cost, shown
+  on its own with the number of kernel compilations (none: loaded from the cache) and the
+  longest single call (any compilation during the timed replays is reported). numba's own
   start-up is paid by the first estimator of a bench run, and the kernels it shares with the
   next one (``core.linalg``) are loaded already then. Every other figure comes from replays
   after the warm-up;
@@ -61,7 +62,11 @@ from humanoid_estimator.core.measurements import (
 from humanoid_estimator.core.robot import FEET, RobotModel
 
 PHASES = ('process_imu', 'process_joints', 'process_wrench', 'estimate')
-FIRST_USE_MIN_S = 2e-4   # [s] a first call slower than its warm counterpart by more: first use
+# A call of the first replay is first use when it took this much longer than its counterpart
+# in the next replay [s], and this many times as long (a compile or a cache load takes
+# milliseconds to seconds; contention with other processes slows a call down less).
+FIRST_USE_MIN_S = 1e-3
+FIRST_USE_RATIO = 3.0
 
 
 class PhaseTimer(Estimator):
@@ -164,13 +169,15 @@ def _first_use_s(cold: PhaseTimer, warm: PhaseTimer) -> float:
     """Return the CPU time [s] the calls of ``cold`` took beyond those of ``warm``.
 
     Calls are paired in order per phase (two replays of one bag make the same calls); only
-    pairs differing by more than :data:`FIRST_USE_MIN_S` count.
+    pairs differing by more than :data:`FIRST_USE_MIN_S` and :data:`FIRST_USE_RATIO` count.
     """
     extra = 0.0
     for phase, samples in cold.samples.items():
         n = min(len(samples), len(warm.samples[phase]))
-        d = (np.asarray(samples[:n], float) - np.asarray(warm.samples[phase][:n], float)) * 1e-9
-        extra += float(d[d > FIRST_USE_MIN_S].sum())
+        c = np.asarray(samples[:n], float) * 1e-9
+        w = np.asarray(warm.samples[phase][:n], float) * 1e-9
+        d = c - w
+        extra += float(d[(d > FIRST_USE_MIN_S) & (c > FIRST_USE_RATIO * w)].sum())
     return extra
 
 
@@ -342,19 +349,22 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     # Warm-up: the first replay compiles the kernels or loads them from the cache.
     with event.install_recorder('numba:compile') as compiles:
         cold, cold_result, cold_made = phase_replay()
-    timer, result, made = phase_replay()
+    # Compiles in the timed replays (a code path the warm-up did not take) are counted too.
+    with event.install_recorder('numba:compile') as late:
+        timer, result, made = phase_replay()
+        runs, speed = _replay_speed(bag, config, lambda: make_estimator(name, robot, config),
+                                    max(repeat, 1))
     cold_summary = cold_result.timing.summary()
     first_use = {
-        'cpu_s': _first_use_s(cold, timer) + (
-            cold_made - made if cold_made - made > FIRST_USE_MIN_S else 0.0),
+        'cpu_s': _first_use_s(cold, timer) + (cold_made - made if (
+            cold_made - made > FIRST_USE_MIN_S and cold_made > FIRST_USE_RATIO * made) else 0.0),
         'compilations': sum(1 for _, ev in compiles.buffer if ev.is_start),
         'construct_cpu_s': cold_made,
         'longest_call_cpu_s': cold.longest_call_s(),
         'cold_replay_wall_s': cold_summary['wall_s'],
         'cold_realtime_factor': cold_summary['realtime_factor'],
+        'compilations_after_warm_up': sum(1 for _, ev in late.buffer if ev.is_start),
     }
-    runs, speed = _replay_speed(bag, config, lambda: make_estimator(name, robot, config),
-                                max(repeat, 1))
     best = max(runs, key=lambda r: r.timing.summary()['realtime_factor'] or 0.0)
     timing = best.timing.summary()
     ticks = _percentiles(np.concatenate([r.timing.tick_ns for r in runs]) * 1e-3)
@@ -397,6 +407,9 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
                          f"{fu['longest_call_cpu_s']:.2f} s; first replay "
                          f"{fu['cold_realtime_factor']:.2f}x real time), not in the figures "
                          'below')
+            if fu.get('compilations_after_warm_up'):
+                lines.append(f"  warning              {fu['compilations_after_warm_up']} kernel "
+                             'compilations during the timed replays: their ticks include them')
         lines.append(f"  per tick [us]        median {t['median']:7.1f}   p90 {t['p90']:7.1f}   "
                      f"p99 {t['p99']:7.1f}   max {t['max']:8.1f}")
         tc = r.get('ticks_cpu')

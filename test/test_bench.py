@@ -26,6 +26,7 @@ def test_bench_figures(tmp_path, talos_config, talos):
     assert result['tick_over_floor'] > 1.0
     first = result['first_use']
     assert first['cpu_s'] >= 0 and first['compilations'] >= 0
+    assert first['compilations_after_warm_up'] == 0      # the warm-up took every code path
     assert 0 < first['longest_call_cpu_s'] and first['cold_realtime_factor'] > 0
     # the walk's first 2.5 s are at rest then shifting weight: the estimate stays within 1 cm
     assert result['accuracy']['ate_rmse_m'] < 0.01
@@ -89,5 +90,7 @@ def test_first_use_counts_only_the_calls_clearly_slower_than_their_warm_counterp
     cold['process_imu'][0] += 3_000_000_000          # a 3 s compile in the first call
     cold['process_joints'][5] += 40_000_000          # a 40 ms cache load later on
     cold['estimate'] = cold['estimate'][:-1]          # a call fewer: paired in order
+    warm['process_wrench'][7] = 2_000_000            # a slow call, as slow as its cold one
+    cold['process_wrench'][7] = 4_000_000            # (contention): not first use
     extra = bench._first_use_s(SimpleNamespace(samples=cold), SimpleNamespace(samples=warm))
     assert extra == pytest.approx(3.04, abs=3e-5)     # those two calls, their noise included
