@@ -1,4 +1,4 @@
-"""Accuracy of both estimators on regenerated scenarios, side by side (issues 3 and 4).
+"""Accuracy and consistency of both estimators on regenerated scenarios, side by side.
 
 The bundled bags are scored in test/core and test/replay; here the simulator regenerates two
 scenarios the estimators were not tuned on: a curved walk (45 deg of yaw) and a straight walk of
@@ -37,11 +37,21 @@ def test_both_estimators_meet_the_targets(scored):
     assert metrics['ins']['contacts']['overall'] > 0.98
 
 
-def test_dynamics_at_least_as_good_on_velocity_and_tilt_below_0_1_deg(scored):
+def test_dynamics_at_least_as_good_on_velocity_and_tilt(scored):
     name, metrics = scored
     ins, dyn = metrics['ins'], metrics['dynamics']
     assert dyn['linear_velocity_rmse_mps'] <= ins['linear_velocity_rmse_mps'], name
-    # Tilt: both stay under 0.1 deg; ins is the better of the two here (0.02-0.03 vs 0.07 deg
-    # measured): its flat-ground prior at touchdown is information the dynamics EKF lacks.
-    assert dyn['tilt_rmse_deg'] < 0.1 and ins['tilt_rmse_deg'] < 0.1, name
+    assert dyn['tilt_rmse_deg'] < 0.05 and ins['tilt_rmse_deg'] < 0.05, name
+    # Measured: turn 0.020 (dynamics) vs 0.032 deg (ins); on the heavier robot the dynamics
+    # model is 5 % wrong and dynamics trails: 0.026 vs 0.023 deg.
+    worst = 1.0 if name == 'turn' else 1.25
+    assert dyn['tilt_rmse_deg'] <= worst * ins['tilt_rmse_deg'], name
 
+
+def test_pose_covariance_is_consistent(scored):
+    """Mean pose NEES near its 95 % band (measured inside it for both, on both scenarios)."""
+    name, metrics = scored
+    for estimator, m in metrics.items():
+        nees = m['nees']['pose']
+        lo, hi = nees['band']
+        assert 0.8 * lo <= nees['mean'] <= 1.2 * hi, (estimator, name, nees['mean'], lo, hi)

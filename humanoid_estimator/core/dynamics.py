@@ -549,6 +549,8 @@ class DynamicsEstimator(Estimator):
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_yaw_walk'] ** 2])
         self.ground_tilt_var = float(c['contact.ground_tilt_std']) ** 2
+        self._att_var = float(c['dynamics.init_attitude_sigma']) ** 2
+        self._vel_var = float(c['dynamics.init_velocity_sigma']) ** 2
         self.encoder_gap = float(c['dynamics.encoder_gap'])
         self.use_foot_pose = bool(c['dynamics.foot_pose'])
         self.relinearise = bool(c['dynamics.relinearise_process'])
@@ -718,7 +720,10 @@ class DynamicsEstimator(Estimator):
         a standing robot drifts away within a second; gating the returning encoders against
         that prediction would reject them for hundreds of ticks. The joint positions and
         velocities are set to the readings with the encoder noise as their covariance and no
-        correlation; the base, its covariance and the anchors are kept.
+        correlation. The anchors, which followed the drifting legs meanwhile, are dropped: the
+        next update starts them again from the base estimate and the encoders, as at a
+        touch-down (flat-ground prior included). The base estimate is kept, its attitude and
+        twist variances grow by their initial ones.
         """
         nv, nx = self.nv, self.nx
         self.q[7:] = joints.q
@@ -728,8 +733,20 @@ class DynamicsEstimator(Estimator):
             P[block, :] = 0.0
             P[:, block] = 0.0
             P[block, block] = np.diag(var)
+        for i, foot in enumerate(FEET):
+            if self.anchors[foot] is not None:
+                self.anchors[foot] = None
+                k = nx + 6 * i
+                P[k:k + 6, :] = 0.0
+                P[:, k:k + 6] = 0.0
+        # The base followed those legs too: its attitude and twist get their initial
+        # uncertainty back, so that the new anchors' ground prior and the encoders can
+        # correct them instead of being gated out.
+        P.reshape(-1)[3 * (self.n + 1):6 * (self.n + 1):self.n + 1] += self._att_var
+        P.reshape(-1)[nv * (self.n + 1):(nv + 6) * (self.n + 1):self.n + 1] += self._vel_var
         self.stats.events.append((joints.t, f'joint encoders back after {silence:.3f} s: '
-                                  'joint positions and velocities re-seeded from them'))
+                                  'joint positions and velocities re-seeded from them, feet '
+                                  're-anchored'))
 
     def _fuse_pending(self, phases: dict[str, float]) -> None:
         """Fuse the pending measurements, then the flat-ground prior of new anchors."""

@@ -26,10 +26,12 @@ def test_walk_accuracy(walk):
     assert m['distance_m'] > 1.0
     assert m['final_horizontal_drift_percent'] <= 1.0
     assert m['ate_rmse_m'] <= 0.01
-    assert m['tilt_rmse_deg'] <= 0.2
+    assert m['tilt_rmse_deg'] <= 0.05      # measured 0.014 deg
     assert m['yaw_rmse_deg'] <= 0.5
-    # The dynamics EKF measures the base velocity better than the inertial-kinematic one.
+    # The dynamics EKF measures the base velocity and tilt better than the inertial-kinematic
+    # one (2.3 vs 6.3 mm/s, 0.014 vs 0.037 deg measured).
     assert m['linear_velocity_rmse_mps'] <= ins.metrics['linear_velocity_rmse_mps']
+    assert m['tilt_rmse_deg'] <= ins.metrics['tilt_rmse_deg']
     assert m['angular_velocity_rmse_radps'] <= ins.metrics['angular_velocity_rmse_radps']
 
 

@@ -181,7 +181,9 @@ def test_gap_of_seconds_in_one_stream(name, target, standing_long, talos, talos_
     assert len(after) >= 500     # and the filter runs on once it is back
     assert r.pipe.stats.health.divergences == 0
     assert position_error(standing_long, r.states) < 0.02
-    assert tilt_error_deg(standing_long, after[-1]) < TILT[name] + 0.5 * (name == 'dynamics')
+    assert tilt_error_deg(standing_long, after[-1]) < TILT[name]
+    if (name, target) == ('dynamics', 'joints'):   # the joints drift without encoders
+        assert [m for _, m in r.estimator.stats.events if 'joint encoders back after' in m]
     if (name, target) == ('ins', 'joints'):   # no kinematics: the position covariance grows
         before = [s for s in r.states if s.t < gap[0]][-1]
         late_gap = during[-1]
