@@ -192,7 +192,9 @@ class Pipeline:
                 self._latest = t
         heap = self._heap
         heapq.heappush(heap, (t, 0 if is_imu else 1, next(self._seq), sample))
-        # _release(_watermark()) without the calls when nothing is released (most pushes).
+        # Release up to the newest stamp seen minus the tolerance when the oldest buffered
+        # sample is that old, else up to the oldest of the awaited streams' newest stamps (when
+        # later); most pushes release nothing.
         top = heap[0][0]
         floor = self._latest - self.tolerance
         if top <= floor:
@@ -238,13 +240,6 @@ class Pipeline:
     def flush(self) -> list[BaseState]:
         """Release everything still buffered (end of a bag)."""
         return self._release(float('inf'))
-
-    def _watermark(self) -> float:
-        floor = self._latest - self.tolerance
-        if self._heap and self._heap[0][0] <= floor:
-            return floor
-        lowest = self._lowest()
-        return lowest if lowest > floor else floor
 
     def _lowest(self) -> float:
         """Return the oldest of the newest stamps of the awaited streams (-inf: one has none)."""
