@@ -11,8 +11,9 @@ For each estimator, on one bag (default: the bundled walk), in one run:
   on its own with the number of kernel compilations (none: loaded from the cache) and the
   longest single call (any compilation during the timed replays is reported). numba's own
   start-up is paid by the first estimator of a bench run, and the kernels it shares with the
-  next one (``core.linalg``) are loaded already then. Every other figure comes from replays
-  after the warm-up;
+  next one (``core.linalg``) are loaded already then; the pipeline's health-check kernels
+  (``core.health``) load at the first estimate of the run, in the first replay's speed but not
+  in the first-use figure. Every other figure comes from replays after the warm-up;
 - replay with bag I/O, decoding, conversion, the pipeline and the output bag: per-tick
   estimator time (median, p90, p99, max) and the speed relative to real time (wall and CPU
   time);
