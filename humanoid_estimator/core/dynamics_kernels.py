@@ -454,6 +454,54 @@ def _sym_scatter(A: np.ndarray, P: np.ndarray, idx: np.ndarray, full: bool) -> N
 
 
 @njit(cache=True)
+def _group_columns(H: np.ndarray, off: np.ndarray, cols: np.ndarray, ncols: np.ndarray) -> None:
+    """Write the columns of each row group of H that hold a nonzero entry.
+
+    Args:
+        H: Rows (m, n).
+        off: Offsets of the groups' rows (int64, ngroups + 1).
+        cols: Output: group g's columns in cols[g, :ncols[g]], ascending (int64, (ngroups, n)).
+        ncols: Output: number of such columns per group (int64, ngroups).
+
+    """
+    n = H.shape[1]
+    for g in range(off.size - 1):
+        c = 0
+        for j in range(n):
+            for i in range(off[g], off[g + 1]):
+                if H[i, j] != 0.0:
+                    cols[g, c] = j
+                    c += 1
+                    break
+        ncols[g] = c
+
+
+@njit(cache=True)
+def _rows_times(H: np.ndarray, cols: np.ndarray, nc: int, B: np.ndarray, out: np.ndarray
+                ) -> None:
+    """Write out = H B, H (m, n) zero outside its columns cols[:nc] (dgemm on the gathers).
+
+    The foot and gyro rows touch only the base and one chain of joints: the product over
+    those columns is the full product without the exact zeros.
+    """
+    m, n = H.shape
+    if nc == n:
+        gemm(1.0, H, False, B, False, 0.0, out)
+        return
+    if nc == 0:
+        out[:] = 0.0
+        return
+    Hc = np.empty((m, nc))
+    Bc = np.empty((nc, B.shape[1]))
+    for k in range(nc):
+        c = cols[k]
+        for i in range(m):
+            Hc[i, k] = H[i, c]
+        Bc[k] = B[c]
+    gemm(1.0, Hc, False, Bc, False, 0.0, out)
+
+
+@njit(cache=True)
 def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndarray,
          thr: np.ndarray, sel_start: np.ndarray, sel_off: np.ndarray, Hd: np.ndarray,
          dense_off: np.ndarray, Ra: np.ndarray, ra_row: int, dx: np.ndarray, nis: np.ndarray,
@@ -461,12 +509,12 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     """Gate each group on its marginal NIS, then apply the accepted ones in Joseph form.
 
     Every group is gated on its innovation covariance under the prior. The accepted groups
-    are fused as one linear update in two exact stages: the dense rows ``Hd``, then the
-    encoder groups, which measure contiguous error-state coordinates directly (H = rows of
-    I) and so need only rows of P, with the residual of the first stage's correction. Each
-    stage is S = L L^T (dpotrf), W = P H^T L^-T and K = W L^-1 (dtrsm), A = P - W W^T (dsyrk)
-    and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are kept
-    transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
+    are fused as one linear update in exact sequential stages: the dense rows ``Hd``, then
+    each encoder group, which measures contiguous error-state coordinates directly (H = rows
+    of I) and so needs only rows of P, with the residual of the previous stages' correction.
+    Each stage is S = L L^T (dpotrf), W = P H^T L^-T and K = W L^-1 (dtrsm), A = P - W W^T
+    (dsyrk) and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are
+    kept transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
     right side, its faster variant at these sizes, and the encoder rows are row gathers.
 
     Args:
@@ -530,9 +578,33 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     Hm = Hd[:md, :n]
     HP = np.empty((md, n))
     Sd = np.empty((md, md))
+    cols = np.empty((ndense, n), np.int64)
+    ncols = np.empty(ndense, np.int64)
     if md > 0:
-        gemm(1.0, Hm, False, Pa, False, 0.0, HP)
-        gemm(1.0, HP, False, Hm, True, 0.0, Sd)
+        # S = H P H^T group by group over each group's nonzero columns.
+        _group_columns(Hm, dense_off, cols, ncols)
+        for g in range(ndense):
+            o = dense_off[g]
+            e = dense_off[g + 1]
+            _rows_times(Hm[o:e], cols[g], ncols[g], Pa, HP[o:e])
+        for g in range(ndense):
+            o = dense_off[g]
+            e = dense_off[g + 1]
+            nc = ncols[g]
+            if nc == n:
+                gemm(1.0, HP, False, Hm[o:e], True, 0.0, Sd[:, o:e])
+            elif nc == 0:
+                Sd[:, o:e] = 0.0
+            else:
+                HPc = np.empty((md, nc))
+                Hc = np.empty((e - o, nc))
+                for k in range(nc):
+                    c = cols[g, k]
+                    for i in range(md):
+                        HPc[i, k] = HP[i, c]
+                    for i in range(e - o):
+                        Hc[i, k] = Hm[o + i, c]
+                gemm(1.0, HPc, False, Hc, True, 0.0, Sd[:, o:e])
         for i in range(md):
             Sd[i, i] += var[ms + i]
         if ra_row >= 0:
@@ -562,7 +634,6 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         # Stage 1: the accepted dense rows.
         WT = np.empty((mk, n))
         Sk = np.empty((mk, mk))
-        Hk = np.empty((mk, n))
         rk = np.empty(mk)
         vk = np.empty(mk)
         ra_k = -1
@@ -572,7 +643,6 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                 ra_k = a
             rk[a] = r[ms + ka]
             vk[a] = var[ms + ka]
-            Hk[a] = Hm[ka]
             WT[a] = HP[ka]
             for b in range(mk):
                 Sk[a, b] = Sd[ka, keep[b]]
@@ -587,7 +657,13 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             for i in range(n):
                 dx[i] += KT[a, i] * rk[a]
         leftT = np.empty((mk, n))
-        gemm(1.0, Hk, False, A, False, 0.0, leftT)     # (A H^T)^T = H A
+        a0 = 0
+        for g in range(ndense):     # (A H^T)^T = H A, accepted groups over their columns
+            if ok[nsel + g]:
+                o = dense_off[g]
+                e = dense_off[g + 1]
+                _rows_times(Hm[o:e], cols[g], ncols[g], A, leftT[a0:a0 + e - o])
+                a0 += e - o
         for a in range(mk):
             for i in range(n):
                 leftT[a, i] -= vk[a] * KT[a, i]
@@ -599,31 +675,25 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                         for i in range(n):
                             leftT[ra_k + a, i] -= c * KT[ra_k + b, i]
         gemm(-1.0, leftT, True, KT, False, 1.0, A)     # Joseph: A - (A H^T - K R) K^T
-    if any_sel:
-        # Stage 2: the accepted encoder groups (selections of error-state coordinates).
-        m2 = 0
-        for g in range(nsel):
-            if ok[g]:
-                m2 += sel_off[g + 1] - sel_off[g]
-        cols = np.empty(m2, np.int64)
+    # Stage 2: each accepted encoder group in turn (a selection of contiguous error-state
+    # coordinates). Sequential updates with independent noise are the batched update, and
+    # two solves of 32 rows cost less than one of 64 at these sizes.
+    for g in range(nsel):
+        if not ok[g]:
+            continue
+        c0 = sel_start[g]
+        o = sel_off[g]
+        m2 = sel_off[g + 1] - o
         r2 = np.empty(m2)
-        v2 = np.empty(m2)
-        k = 0
-        for g in range(nsel):
-            if ok[g]:
-                for i in range(sel_off[g + 1] - sel_off[g]):
-                    cols[k] = sel_start[g] + i
-                    r2[k] = r[sel_off[g] + i] - dx[sel_start[g] + i]
-                    v2[k] = var[sel_off[g] + i]
-                    k += 1
+        for a in range(m2):
+            r2[a] = r[o + a] - dx[c0 + a]
         W2T = np.empty((m2, n))
         S2 = np.empty((m2, m2))
-        for a in range(m2):
-            W2T[a] = A[cols[a]]
+        W2T[:] = A[c0:c0 + m2]
         for a in range(m2):
             for b in range(m2):
-                S2[a, b] = W2T[a, cols[b]]
-            S2[a, a] += v2[a]
+                S2[a, b] = W2T[a, c0 + b]
+            S2[a, a] += var[o + a]
         if _cholesky(S2) != 0:
             return STATUS_SINGULAR
         _solve_rows(S2, W2T, True)
@@ -633,10 +703,10 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         K2T = W2T
         left2T = np.empty((m2, n))
         for a in range(m2):
-            ca = cols[a]
+            va = var[o + a]
             for i in range(n):
                 dx[i] += K2T[a, i] * r2[a]
-                left2T[a, i] = A[ca, i] - v2[a] * K2T[a, i]
+                left2T[a, i] = A[c0 + a, i] - va * K2T[a, i]
         gemm(-1.0, left2T, True, K2T, False, 1.0, A)
     _sym_scatter(A, P, idx, full)
     for i in range(n):
