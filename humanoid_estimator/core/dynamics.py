@@ -51,10 +51,12 @@ With a free-flyer root and one-coordinate joints, dIntegrate is the identity on 
 P is propagated by blocks (only the nv rows of F that carry the dynamics are full products);
 the dense measurement rows (IMU, stance-foot velocities and poses) are written into one stacked
 H; the encoder groups are selections of error-state coordinates, so their S and gains take
-rows of P, never products; the accepted groups are fused in two exact Joseph-form stages
-(dense rows, then the encoder selections), which shrinks the Cholesky factorisations and
-triangular solves, with the n x m factors kept transposed (BLAS's right-side triangular solve
-is the faster one at these sizes). Pinocchio's results are read in place (no copies of its
+rows of P, never products; the accepted groups are fused in exact sequential Joseph-form
+stages (the dense rows, then the joint positions, then the joint velocities: 32-row stages
+cost less than one of 64), with the n x m factors kept transposed (BLAS's right-side
+triangular solve is the faster one at these sizes). The dense rows' products (H P, H P H^T,
+H A) run over each group's nonzero columns only: a sole's rows touch the base and one leg,
+the gyro's the base and the torso. Pinocchio's results are read in place (no copies of its
 derivative matrices), the measured torques and foot wrenches are written into Pinocchio's
 tau and fext as they arrive, and each group's diagnostics (UpdateInfo) are views of the
 kernels' outputs. What is left per tick is mostly Pinocchio (computeABADerivatives, the
@@ -177,10 +179,17 @@ class Evaluation:
         oMf: World placement of each sole (valid until the next evaluation).
         foot_v_dq: d foot_v / d q of every foot, stacked in FEET order (6 nfeet, nv).
         foot_jac: Sole frame Jacobians, stacked in FEET order (6 nfeet, nv).
+        foot_rows: (foot, sole frame id, its rows of foot_v_dq, its rows of foot_jac) per
+            foot: Pinocchio's results are copied into those views.
+
+    Args:
+        data: The Pinocchio data the evaluations run on.
+        nv: Velocity dimension.
+        soles: Foot -> sole frame id, in FEET order (DynamicsModel.sole_frames).
 
     """
 
-    def __init__(self, data: pin.Data, nv: int, nfeet: int):
+    def __init__(self, data: pin.Data, nv: int, soles: dict[str, int]):
         # Row-major views of Pinocchio's matrices (its Data never reallocates them).
         self.a_dq = data.ddq_dq
         self.a_dv = data.ddq_dv
@@ -189,8 +198,13 @@ class Evaluation:
         self.imu_a = np.zeros(6)
         self.imu_v_dq = self.imu_a_dq = self.imu_a_dv = self.imu_jac = np.zeros((6, nv))
         self.oMf: dict[str, pin.SE3] = {}
+        nfeet = len(soles)
         self.foot_v_dq = np.zeros((6 * nfeet, nv))
         self.foot_jac = np.zeros((6 * nfeet, nv))
+        # (foot, sole frame id, its rows of foot_v_dq and of foot_jac), in foot order.
+        self.foot_rows = [(foot, fid, self.foot_v_dq[6 * k:6 * k + 6],
+                           self.foot_jac[6 * k:6 * k + 6])
+                          for k, (foot, fid) in enumerate(soles.items())]
 
 
 class DynamicsModel:
@@ -221,6 +235,7 @@ class DynamicsModel:
         self._fext = pin.StdVec_Force()
         self._fext.extend(self._zero_forces)
         self._foot_joints = {foot: f.joint_id for foot, f in robot.feet.items()}
+        self.sole_frames = {foot: f.frame_id for foot, f in robot.feet.items()}
         self._noise_input: np.ndarray | None = None
         self._ddq = self.data.ddq    # a view of Pinocchio's result (its Data never reallocates)
 
@@ -321,7 +336,7 @@ class DynamicsModel:
             v: Generalised velocity (nv,).
             tau: Generalised torque (nv,) (zero on the base).
             fext: External force on each joint, in the joint frame.
-            ev: The buffers to fill (built once with ``Evaluation(self.data, nv, nfeet)``).
+            ev: The buffers to fill (built once with ``Evaluation(self.data, nv, soles)``).
 
         """
         model, data = self.model, self.data
@@ -332,16 +347,12 @@ class DynamicsModel:
             model, data, iid, _LOCAL)
         ev.R_oi = pin.updateFramePlacement(model, data, iid).rotation
         ev.imu_a = pin.getFrameAcceleration(model, data, iid, _LOCAL).vector
-        dqs, jacs = [], []
         oMf = ev.oMf
-        for foot, frames in self.robot.feet.items():
-            fid = frames.frame_id
+        for foot, fid, dq_rows, jac_rows in ev.foot_rows:
             dq, jac = pin.getFrameVelocityDerivatives(model, data, fid, _LOCAL)
-            dqs.append(dq)
-            jacs.append(jac)
+            dq_rows[:] = dq
+            jac_rows[:] = jac
             oMf[foot] = pin.updateFramePlacement(model, data, fid)
-        np.concatenate(dqs, out=ev.foot_v_dq)
-        np.concatenate(jacs, out=ev.foot_jac)
 
     # --- process model ---
 
@@ -575,7 +586,7 @@ class DynamicsEstimator(Estimator):
         self._root_is_base = robot.jMb.isIdentity(0.0)   # base frame = root joint frame
         # Work buffers of the compiled kernels (core/dynamics_kernels.py), reused every tick.
         nf = len(FEET)
-        self._ev = Evaluation(self.dyn.data, nv, nf)
+        self._ev = Evaluation(self.dyn.data, nv, self.dyn.sole_frames)
         self._a_dq = np.zeros((nv, nv))        # ABA derivatives kept for the next propagation
         self._a_dv = np.zeros((nv, nv))
         self._q_in_buf = np.zeros((nv, nv))
@@ -750,12 +761,11 @@ class DynamicsEstimator(Estimator):
 
     def _fuse_pending(self, phases: dict[str, float]) -> None:
         """Fuse the pending measurements, then the flat-ground prior of new anchors."""
-        before = [self.anchors[f] is None for f in FEET]
+        unanchored = [f for f in FEET if self.anchors[f] is None]
         self._update(phases)
-        if self.q is None or self.ground_tilt_var <= 0.0:
+        if not unanchored or self.q is None or self.ground_tilt_var <= 0.0:
             return
-        new = [f for f, was_none in zip(FEET, before, strict=True)
-               if was_none and self.anchors[f] is not None]
+        new = [f for f in unanchored if self.anchors[f] is not None]
         if new:
             t0 = self.clock()
             self._ground_prior(new)
@@ -1002,8 +1012,8 @@ class DynamicsEstimator(Estimator):
         if lay is None:
             lay = self._layouts[key] = self._layout(joints is not None, imu is not None, stance,
                                                     active, pose_feet)
-        r = np.empty(lay.m)
-        var = np.empty(lay.m)
+        r = np.empty(lay.m)     # fresh: the groups' UpdateInfo keep views of r and S_out
+        var = lay.var
         nj = self.robot.nj
         if joints is not None:
             # Encoders measure error-state coordinates directly (H = rows of I): slices.
@@ -1038,8 +1048,7 @@ class DynamicsEstimator(Estimator):
         t2 = self.clock()
         dx = self._dx
         S_out = np.empty(lay.s_size)
-        nis = np.empty(lay.ng)
-        ok = np.empty(lay.ng, dtype=np.bool_)
+        nis, ok = lay.nis, lay.ok
         status = fuse(self.P, lay.idx, lay.full, r, var, lay.thr, lay.sel_start, lay.sel_off,
                       self._Hd, lay.dense_off, self._Ra, lay.ra_row, dx, nis, ok, S_out)
         stats = self.stats
@@ -1095,7 +1104,9 @@ class DynamicsEstimator(Estimator):
             ra_row=3 if imu else -1,
             stance=np.array([FEET.index(f) for f in stance], dtype=np.int64),
             pose_feet=np.array([FEET.index(f) for f in pose_feet], dtype=np.int64),
-            pose_col=np.array([nx + 6 * k for k in range(len(pose_feet))], dtype=np.int64))
+            pose_col=np.array([nx + 6 * k for k in range(len(pose_feet))], dtype=np.int64),
+            var=np.empty(int(offsets[-1])), nis=np.empty(len(groups)),
+            ok=np.empty(len(groups), dtype=np.bool_))
 
     def _active_index(self, active: list[str]) -> np.ndarray:
         """Return the error-state indices in use: x, then the anchors of ``active`` feet."""
@@ -1190,6 +1201,9 @@ class _Layout:
         stance: Foot indices (FEET order) with a velocity row.
         pose_feet: Foot indices with a pose row.
         pose_col: Active-state column of each pose foot's anchor error.
+        var: Work buffer of the rows' noise variances (m,).
+        nis: Work buffer of the groups' NIS (ng,).
+        ok: Work buffer of the groups' gate results (ng,).
 
     """
 
@@ -1208,6 +1222,9 @@ class _Layout:
     stance: np.ndarray
     pose_feet: np.ndarray
     pose_col: np.ndarray
+    var: np.ndarray
+    nis: np.ndarray
+    ok: np.ndarray
 
 
 def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int = 0,

@@ -8,8 +8,9 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
   one-coordinate joints), with the anchors' random walk;
 - :func:`measure`: the dense measurement rows (gyro, accelerometer, stance-foot velocities and
   poses) written into one stacked H, their residuals and noise, and the input-noise covariance;
-- :func:`fuse`: per-group gating on the prior marginals and the two-stage Joseph-form update
-  (dense rows, then the encoder selections), with Cholesky factorisations;
+- :func:`fuse`: per-group gating on the prior marginals and the sequential Joseph-form update
+  (dense rows, then each encoder selection), with Cholesky factorisations, the dense rows'
+  products taken over each group's nonzero columns (:func:`_rows_times`);
 - :func:`output_covariances`: the base pose and twist covariances of the published estimate.
 
 (:func:`force_norm` checks each foot wrench sample.) The arithmetic is BLAS's and LAPACK's:
@@ -516,6 +517,8 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     (dsyrk) and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are
     kept transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
     right side, its faster variant at these sizes, and the encoder rows are row gathers.
+    The dense rows' H P, H P H^T and H A are taken per group over the columns where the
+    group's rows are nonzero (found here, so any exact zero of H is skipped, none assumed).
 
     Args:
         P: Error-state covariance (N, N); the posterior is written into it (symmetrised) on

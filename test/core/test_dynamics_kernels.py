@@ -54,7 +54,7 @@ def test_evaluate_matches_linearise(talos, dyn, state):
     q, v, tau_j, w = state
     lin = dyn.linearise(q, v, tau_j, w)
     fast = DynamicsModel(talos)
-    ev = Evaluation(fast.data, talos.nv, len(FEET))
+    ev = Evaluation(fast.data, talos.nv, fast.sole_frames)
     tau, fext = fast._inputs(tau_j, w)
     fast.evaluate(q, v, tau, fext, ev)
     np.testing.assert_array_equal(fast.data.ddq, lin.a)
