@@ -56,14 +56,18 @@ stages (the dense rows, then the joint positions, then the joint velocities: 32-
 cost less than one of 64), with the n x m factors kept transposed (BLAS's right-side
 triangular solve is the faster one at these sizes). The dense rows' products (H P, H P H^T,
 H A) run over each group's nonzero columns only: a sole's rows touch the base and one leg,
-the gyro's the base and the torso. Pinocchio's results are read in place (no copies of its
-derivative matrices), the measured torques and foot wrenches are written into Pinocchio's
-tau and fext as they arrive, and each group's diagnostics (UpdateInfo) are views of the
-kernels' outputs. What is left per tick is mostly Pinocchio (computeABADerivatives, the
-frame-derivative calls, ABA at the corrected state) and BLAS at sizes where it runs well below
-its peak. test/core/dynamics_reference.py keeps the straightforward filter, and
-test_dynamics_equivalence.py checks that every output agrees with it within 1e-9;
-test_dynamics_kernels.py checks each kernel against the numpy and Pinocchio formulas.
+the gyro's the base and the torso; each stage's Joseph correction is multiplied on its lower
+block triangle and mirrored, so the posterior is exactly symmetric without another pass.
+Pinocchio's results are read in place (its derivative matrices) or copied once into the
+kernels' buffers (the sole rows), the measured torques and foot wrenches are written into
+Pinocchio's tau and fext as they arrive, and each group's diagnostics (UpdateInfo) are views
+of the kernels' outputs. What is left per tick is mostly Pinocchio (computeABADerivatives,
+the frame-derivative calls, ABA at the corrected state), BLAS at sizes where it runs well
+below its peak (a triangular solve of 32 rows on 88 columns takes ~6 us; an update has two
+per stage), and Python around the calls. test/core/dynamics_reference.py keeps the
+straightforward filter, and test_dynamics_equivalence.py checks that every output agrees with
+it within 1e-9; test_dynamics_kernels.py checks each kernel against the numpy and Pinocchio
+formulas.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
   poses) written into one stacked H, their residuals and noise, and the input-noise covariance;
 - :func:`fuse`: per-group gating on the prior marginals and the sequential Joseph-form update
   (dense rows, then each encoder selection), with Cholesky factorisations, the dense rows'
-  products taken over each group's nonzero columns (:func:`_rows_times`);
+  products taken over each group's nonzero columns (:func:`_rows_times`) and each Joseph
+  correction on its lower block triangle (:func:`_joseph_lower`);
 - :func:`output_covariances`: the base pose and twist covariances of the published estimate.
 
 (:func:`force_norm` checks each foot wrench sample.) The arithmetic is BLAS's and LAPACK's:
@@ -440,18 +441,16 @@ def _nis(S: np.ndarray, residual: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def _sym_scatter(A: np.ndarray, P: np.ndarray, idx: np.ndarray, full: bool) -> None:
-    """Write (A + A^T) / 2 into P over the indices ``idx`` (all of P when ``full``)."""
+def _scatter(A: np.ndarray, P: np.ndarray, idx: np.ndarray, full: bool) -> None:
+    """Write A into P over the indices ``idx`` (all of P when ``full``)."""
     n = A.shape[0]
-    # Tiles keep the transposed reads in cache.
-    for bi in range(0, n, 8):
-        ei = min(bi + 8, n)
-        for bj in range(0, n, 8):
-            ej = min(bj + 8, n)
-            for i in range(bi, ei):
-                pi = i if full else idx[i]
-                for j in range(bj, ej):
-                    P[pi, j if full else idx[j]] = 0.5 * (A[i, j] + A[j, i])
+    if full:
+        P[:] = A
+        return
+    for i in range(n):
+        pi = idx[i]
+        for j in range(n):
+            P[pi, idx[j]] = A[i, j]
 
 
 @njit(cache=True)
@@ -500,6 +499,31 @@ def _rows_times(H: np.ndarray, cols: np.ndarray, nc: int, B: np.ndarray, out: np
             Hc[i, k] = H[i, c]
         Bc[k] = B[c]
     gemm(1.0, Hc, False, Bc, False, 0.0, out)
+
+
+@njit(cache=True)
+def _joseph_lower(LT: np.ndarray, KT: np.ndarray, A: np.ndarray) -> None:
+    """Subtract L K^T from A on its lower block triangle, then mirror it: A symmetric.
+
+    The Joseph form's correction (A H^T - K R) K^T is symmetric up to rounding, so only the
+    blocks on and below the diagonal are multiplied (dgemm per 24-row block, about 60 % of
+    the full product at n = 88) and the upper triangle is copied from the lower one: the
+    posterior comes out exactly symmetric, and is written into P without a second pass.
+
+    Args:
+        LT: L^T (m, n), row-contiguous.
+        KT: K^T (m, n), row-contiguous.
+        A: The matrix (n, n), updated in place.
+
+    """
+    n = A.shape[0]
+    nb = 24
+    i0 = 0
+    while i0 < n:
+        i1 = min(i0 + nb, n)
+        gemm(-1.0, LT[:, i0:i1], True, KT[:, :i1], False, 1.0, A[i0:i1, :i1])
+        i0 = i1
+    symmetrise_lower(A)
 
 
 @njit(cache=True)
@@ -677,7 +701,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                         c = Ra[b, a]
                         for i in range(n):
                             leftT[ra_k + a, i] -= c * KT[ra_k + b, i]
-        gemm(-1.0, leftT, True, KT, False, 1.0, A)     # Joseph: A - (A H^T - K R) K^T
+        _joseph_lower(leftT, KT, A)     # Joseph: A - (A H^T - K R) K^T
     # Stage 2: each accepted encoder group in turn (a selection of contiguous error-state
     # coordinates). Sequential updates with independent noise are the batched update, and
     # two solves of 32 rows cost less than one of 64 at these sizes.
@@ -710,8 +734,8 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             for i in range(n):
                 dx[i] += K2T[a, i] * r2[a]
                 left2T[a, i] = A[c0 + a, i] - va * K2T[a, i]
-        gemm(-1.0, left2T, True, K2T, False, 1.0, A)
-    _sym_scatter(A, P, idx, full)
+        _joseph_lower(left2T, K2T, A)
+    _scatter(A, P, idx, full)     # A is symmetric (each stage mirrors its lower triangle)
     for i in range(n):
         if not math.isfinite(dx[i]):
             return STATUS_NON_FINITE

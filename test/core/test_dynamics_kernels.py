@@ -174,9 +174,10 @@ def _reference_fuse(P, r, var, sel, H, Ra_rows, Ra):
     return IKH @ P @ IKH.T + K @ R @ K.T, K @ r, S
 
 
+@pytest.mark.parametrize('sparse', [False, True])
 @pytest.mark.parametrize('full', [True, False])
-def test_fuse_is_the_batched_joseph_update(full):
-    rng = np.random.default_rng(7 + full)
+def test_fuse_is_the_batched_joseph_update(full, sparse):
+    rng = np.random.default_rng(7 + full + 2 * sparse)
     N = 30
     idx = np.arange(N) if full else np.r_[0:24].astype(np.int64)
     n = idx.size
@@ -189,6 +190,11 @@ def test_fuse_is_the_batched_joseph_update(full):
     md = 12
     Hd = np.zeros((md, N))
     Hd[:, :n] = rng.normal(size=(md, n))
+    if sparse:
+        # Foot-like rows: the first group touches 5 columns, the last every other one; the
+        # middle (accelerometer-like) group stays dense.
+        Hd[0:3, 5:] = 0.0
+        Hd[6:12, ::2] = 0.0
     A = rng.normal(size=(3, 3))
     Ra = A @ A.T + 0.1 * np.eye(3)
     var = np.concatenate([rng.uniform(0.01, 0.1, 10 + 3), np.diag(Ra), rng.uniform(0.01, 0.1, 6)])
@@ -216,6 +222,35 @@ def test_fuse_is_the_batched_joseph_update(full):
         np.testing.assert_allclose(Sg, S[a:b, a:b], atol=1e-12)
         assert nis[g] == pytest.approx(r[a:b] @ np.linalg.solve(S[a:b, a:b], r[a:b]), rel=1e-10)
         o += m * m
+
+
+def test_group_columns_row_products_and_lower_joseph():
+    rng = np.random.default_rng(21)
+    H = rng.normal(size=(9, 40))
+    H[0:3, 5:] = 0.0
+    H[3:9, ::3] = 0.0
+    off = np.array([0, 3, 9], dtype=np.int64)
+    cols, ncols = np.empty((2, 40), dtype=np.int64), np.empty(2, dtype=np.int64)
+    dk._group_columns(H, off, cols, ncols)
+    assert cols[0, :ncols[0]].tolist() == list(range(5))
+    assert cols[1, :ncols[1]].tolist() == [j for j in range(40) if j % 3]
+    B = rng.normal(size=(40, 17))
+    for g in range(2):
+        rows = H[off[g]:off[g + 1]]
+        out = np.empty((rows.shape[0], 17))
+        dk._rows_times(rows, cols[g], ncols[g], B, out)
+        np.testing.assert_allclose(out, rows @ B, atol=1e-12)
+        dk._rows_times(rows, np.arange(40), 40, B, out)     # every column: one dgemm
+        np.testing.assert_allclose(out, rows @ B, atol=1e-12)
+    dk._rows_times(np.zeros((2, 40)), cols[0], 0, B, out := np.full((2, 17), np.nan))
+    np.testing.assert_array_equal(out, 0.0)
+    n, m = 61, 7     # several 24-row blocks and a partial one
+    A = spd(rng, n)
+    LT, KT = rng.normal(size=(m, n)), rng.normal(size=(m, n))
+    E = A - LT.T @ KT
+    dk._joseph_lower(LT, KT, A)
+    np.testing.assert_allclose(A, np.tril(E) + np.tril(E, -1).T, atol=1e-12)
+    np.testing.assert_array_equal(A, A.T)
 
 
 def test_fuse_gates_groups_and_leaves_p_alone_when_nothing_passes():
