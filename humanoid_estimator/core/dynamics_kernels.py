@@ -724,16 +724,21 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         if _cholesky(S2) != 0:
             return STATUS_SINGULAR
         _solve_rows(S2, W2T, True)
+        # Only A's lower triangle is read until _joseph_lower mirrors it (the upper one of
+        # its diagonal blocks is overwritten there): no symmetrising pass after dsyrk.
         _syrk_t_lower(-1.0, W2T, A)
-        symmetrise_lower(A)
         _solve_rows(S2, W2T, False)
         K2T = W2T
         left2T = np.empty((m2, n))
         for a in range(m2):
+            ca = c0 + a
             va = var[o + a]
             for i in range(n):
                 dx[i] += K2T[a, i] * r2[a]
-                left2T[a, i] = A[c0 + a, i] - va * K2T[a, i]
+            for i in range(ca + 1):
+                left2T[a, i] = A[ca, i] - va * K2T[a, i]
+            for i in range(ca + 1, n):
+                left2T[a, i] = A[i, ca] - va * K2T[a, i]
         _joseph_lower(left2T, K2T, A)
     _scatter(A, P, idx, full)     # A is symmetric (each stage mirrors its lower triangle)
     for i in range(n):
