@@ -39,6 +39,7 @@ warning. Stream silence is judged on the monotonic clock (receipt time); stamps,
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -69,6 +70,7 @@ from humanoid_estimator.core.estimator import Estimator, make_estimator
 from humanoid_estimator.core.measurements import BaseState, Sample
 from humanoid_estimator.core.pipeline import STREAMS, Pipeline, PipelineStats
 from humanoid_estimator.core.robot import FEET, RobotModel
+from humanoid_estimator.core.warmup import warm_up
 from humanoid_estimator.replay import cdr
 from humanoid_estimator.replay.cdr import OdometryEncoder
 from humanoid_estimator.ros.messages import diagnostic_array, diagnostic_status
@@ -195,6 +197,11 @@ class EstimatorNode(Node):
         previous: Pipeline | None = getattr(self, 'pipeline', None)
         old: PipelineStats | None = previous.stats if previous is not None else None
         self.estimator = estimator or make_estimator(config['estimator'], self.robot, config)
+        # Load the compiled kernels now rather than at the first live ticks (a 50-150 ms
+        # stall there backs up the input queue at 1 kHz); then freeze what lives on.
+        took = warm_up(config['estimator'], self.robot, config)
+        gc.freeze()
+        self.get_logger().debug(f'estimator kernels warmed up in {took:.3f} s')
         self.pipeline = Pipeline(self.estimator, config, streams=self.monitor.active(),
                                  on_event=self._on_event)
         if old is not None:
@@ -288,6 +295,12 @@ class EstimatorNode(Node):
             self.get_logger().error(f'non-finite estimate at t = {state.t:.3f} s withheld',
                                     throttle_duration_sec=WARN_THROTTLE)
             return
+        if not self._had_output:
+            # Everything built so far (model, kernels loaded at the first estimate, rclpy
+            # and message types) lives as long as the node: out of the collector's sight, a
+            # full collection scans only what the ticks allocate (~1 ms instead of ~100 ms,
+            # which at 1 kHz delays a hundred ticks).
+            gc.freeze()
         self._had_output = True
         self.odom_pub.publish(self._encode_odom(*odometry_values(state)))
 
