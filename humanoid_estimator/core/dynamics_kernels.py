@@ -16,7 +16,7 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
 
 (:func:`force_norm` checks each foot wrench sample.) The arithmetic is BLAS's and LAPACK's:
 core/linalg.py's dgemm on row-contiguous views, dsyrk, dtrsm and dpotrf, plus two transposed
-twins bound here (:func:`_solve_rows`, :func:`_syrk_t_lower`: dtrsm from the right and dsyrk
+twins (:func:`core.linalg.solve_columns`, :func:`_syrk_t_lower`: dtrsm from the right and dsyrk
 on a matrix stored as its transpose, so that the n x m factors of the update are m rows of n)
 and a Cholesky factorisation by 32-blocks of dpotrf, dtrsm and dsyrk above 32 rows, where one
 dpotrf call is slower; the loops here only copy, scale, gather and add. Every kernel takes
@@ -36,55 +36,22 @@ from numba import njit, types
 from humanoid_estimator.core.linalg import (
     cholesky,
     gemm,
+    solve_columns,
     solve_right,
     symmetrise,
     symmetrise_lower,
     syrk_lower,
 )
 
-# BLAS entry points that core.linalg registered with the JIT linker (Fortran signatures, every
-# argument by pointer), for the transposed-layout variants below.
+# BLAS dsyrk as core.linalg registered it with the JIT linker (Fortran signature, every
+# argument by pointer), for the transposed-layout variant below.
 _VP = types.voidptr
-_dtrsm = types.ExternalFunction('humanoid_estimator_dtrsm', types.void(*[_VP] * 11))
 _dsyrk = types.ExternalFunction('humanoid_estimator_dsyrk', types.void(*[_VP] * 10))
 
 STATUS_NONE = 0        # no group accepted: nothing changed
 STATUS_UPDATED = 1     # P updated, correction in dx
 STATUS_SINGULAR = -1   # a stage's S was not positive definite: nothing changed
 STATUS_NON_FINITE = 2  # P updated, correction in dx, but dx or P's diagonal not finite
-
-
-@njit(cache=True)
-def _solve_rows(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
-    """Overwrite BT with (B L^-T)^T (``transpose``) or (B L^-1)^T, given BT = B^T (BLAS dtrsm).
-
-    The transposed twin of core.linalg.solve_right: B (n, m) is stored as its transpose
-    (m, n), row-contiguous, which is B itself in BLAS's column-major view, so the solve is
-    dtrsm from the right (faster than the left-side solve at the filter's sizes).
-
-    Args:
-        L: Lower-triangular factor (m, m), row-contiguous (strict upper triangle ignored).
-        BT: B^T (m, n), row-contiguous; overwritten with the solution's transpose.
-        transpose: Solve X L^T = B when true, X L = B when false.
-
-    """
-    m, n = BT.shape
-    if n == 0 or m == 0:
-        return
-    ints = np.empty(4, np.int32)
-    ints[0] = n
-    ints[1] = m
-    ints[2] = max(L.strides[0] // 8, m)
-    ints[3] = max(BT.strides[0] // 8, n)
-    ch = np.empty(4, np.uint8)
-    # Column-major view: B (n, m), U = L^T upper. X L^T = B  <=>  X U = B; X L = B  <=>  X U^T.
-    ch[0] = ord('R')
-    ch[1] = ord('U')
-    ch[2] = ord('N') if transpose else ord('T')
-    ch[3] = ord('N')
-    one = np.ones(1)
-    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
-           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, BT.ctypes, ints[3:].ctypes)
 
 
 @njit(cache=True)
@@ -416,7 +383,7 @@ def _cholesky(S: np.ndarray) -> int:
             for a in range(e - j):
                 for b in range(m - e):
                     S21T[a, b] = S[e + b, j + a]
-            _solve_rows(S[j:e, j:e], S21T, True)     # L21 = S21 L11^-T
+            solve_columns(S[j:e, j:e], S21T, True)     # L21 = S21 L11^-T
             _syrk_t_lower(-1.0, S21T, S[e:, e:])     # S22 - L21 L21^T
             for a in range(e - j):
                 for b in range(m - e):
@@ -675,10 +642,10 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                 Sk[a, b] = Sd[ka, keep[b]]
         if _cholesky(Sk) != 0:
             return STATUS_SINGULAR
-        _solve_rows(Sk, WT, True)           # W^T = (P H^T L^-T)^T
+        solve_columns(Sk, WT, True)           # W^T = (P H^T L^-T)^T
         _syrk_t_lower(-1.0, WT, A)          # A = (I - K H) P = P - W W^T
         symmetrise_lower(A)
-        _solve_rows(Sk, WT, False)          # K^T = (W L^-1)^T
+        solve_columns(Sk, WT, False)          # K^T = (W L^-1)^T
         KT = WT
         for a in range(mk):
             for i in range(n):
@@ -723,11 +690,11 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             S2[a, a] += var[o + a]
         if _cholesky(S2) != 0:
             return STATUS_SINGULAR
-        _solve_rows(S2, W2T, True)
+        solve_columns(S2, W2T, True)
         # Only A's lower triangle is read until _joseph_lower mirrors it (the upper one of
         # its diagonal blocks is overwritten there): no symmetrising pass after dsyrk.
         _syrk_t_lower(-1.0, W2T, A)
-        _solve_rows(S2, W2T, False)
+        solve_columns(S2, W2T, False)
         K2T = W2T
         left2T = np.empty((m2, n))
         for a in range(m2):

@@ -50,9 +50,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
+from numba import njit
 
-from humanoid_estimator.core.linalg import cholesky, gemm, symmetrise
+from humanoid_estimator.core.linalg import cholesky, gemm, solve_columns, symmetrise
 
 IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
 NCORE = 15
@@ -61,10 +61,6 @@ NOUT = 91   # estimate(): position 3, quaternion 4, twist 6, two 6x6 covariances
 
 _FAST = {'cache': True, 'error_model': 'numpy', 'nogil': True}
 
-# BLAS dtrsm as core.linalg registered it with the JIT linker (Fortran signature, every
-# argument by pointer), for the transposed layout of _solve_rows.
-_VP = types.voidptr
-_dtrsm = types.ExternalFunction('humanoid_estimator_dtrsm', types.void(*[_VP] * 11))
 
 
 def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
@@ -466,40 +462,6 @@ def apply_correction(buf: np.ndarray, ibuf: np.ndarray, dR: np.ndarray, dR_left:
 
 
 @njit(**_FAST)
-def _solve_rows(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
-    """Overwrite BT with (B L^-T)^T (``transpose``) or (B L^-1)^T, given BT = B^T (BLAS dtrsm).
-
-    ``core.linalg.solve_right`` for right-hand sides stored as columns: BT (m, n),
-    row-contiguous, is B (n, m) in BLAS's column-major view, so the solve is dtrsm from the
-    right, about twice as fast at these sizes as solve_right on the transposed copy (the
-    layout ``dynamics_kernels._solve_rows`` uses too). Two calls give S^-1 BT, S = L L^T.
-
-    Args:
-        L: Lower-triangular factor (m, m), row-contiguous (strict upper triangle ignored).
-        BT: Right-hand sides as columns (m, n), row-contiguous; overwritten.
-        transpose: Apply L^-1 to the columns when true, L^-T when false.
-
-    """
-    m, n = BT.shape
-    if n == 0 or m == 0:
-        return
-    ints = np.empty(4, np.int32)
-    ints[0] = n
-    ints[1] = m
-    ints[2] = max(L.strides[0] // 8, m)
-    ints[3] = max(BT.strides[0] // 8, n)
-    ch = np.empty(4, np.uint8)
-    # Column-major view: B (n, m), U = L^T upper. X L^T = B  <=>  X U = B; X L = B  <=>  X U^T.
-    ch[0] = ord('R')
-    ch[1] = ord('U')
-    ch[2] = ord('N') if transpose else ord('T')
-    ch[3] = ord('N')
-    one = np.ones(1)
-    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
-           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, BT.ctypes, ints[3:].ctypes)
-
-
-@njit(**_FAST)
 def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.ndarray,
                      phi_a: np.ndarray, phi_b: np.ndarray) -> tuple[int, float]:
     """Apply the leg-kinematics update of the stance soles (Joseph form, Cholesky, NIS gate).
@@ -508,8 +470,9 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     rotation errors for the rotation rows. The products run on the active block of P only
     (the core state and the feet in the state). S = H P H^T + R_n with R_n = sq2 J J^T +
     diag(rdiag) (J: the stance soles' relative Jacobians); L L^T = S by LAPACK ``dpotrf``;
-    K^T = S^-1 H P and NIS = |L^-1 r|^2 by two BLAS ``dtrsm`` with L (``_solve_rows``, on H P
-    with r appended as a column); P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
+    K^T = S^-1 H P and NIS = |L^-1 r|^2 by two BLAS ``dtrsm`` with L
+    (``linalg.solve_columns``, on H P with r appended as a column);
+    P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
     A + (K R_n - A H^T) K^T with A = P - K H P (``dgemm``), then symmetrised. The correction
     dx = P H^T S^-1 r is written to ``B_DX`` for ``apply_correction`` (which takes
     ``pin.exp3`` of its rotation parts).
@@ -609,14 +572,14 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
         for j in range(n):
             BT[i, j] = HP[i, j]
         BT[i, n] = r[i]
-    _solve_rows(L, BT, True)          # L^-1 H P, L^-1 r
+    solve_columns(L, BT, True)          # L^-1 H P, L^-1 r
     nis = 0.0
     for i in range(m):
         nis += BT[i, n] * BT[i, n]
     gate = buf[B_PARAMS + P_GATE6] if m == 6 else buf[B_PARAMS + P_GATE12]
     if not math.isfinite(nis) or nis > gate:
         return 1, nis
-    _solve_rows(L, BT, False)         # K^T = S^-1 H P, S^-1 r
+    solve_columns(L, BT, False)         # K^T = S^-1 H P, S^-1 r
     dxa[:] = 0.0
     for j in range(m):      # dx = P H^T S^-1 r, accumulated over rows j (vectorises over i)
         w = BT[j, n]

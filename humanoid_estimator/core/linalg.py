@@ -108,6 +108,40 @@ def solve_right(L: np.ndarray, B: np.ndarray, transpose: bool) -> None:
            ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, B.ctypes, ints[3:].ctypes)
 
 
+
+@njit(cache=True)
+def solve_columns(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
+    """Overwrite BT with (B L^-T)^T (``transpose``) or (B L^-1)^T, given BT = B^T (BLAS dtrsm).
+
+    ``solve_right`` for right-hand sides stored as columns: BT (m, n), row-contiguous, is
+    B (n, m) in BLAS's column-major view, so the solve is dtrsm from the right, about twice as
+    fast at the filters' sizes as ``solve_right`` on a transposed copy. With S = L L^T, two
+    calls (``transpose`` true, then false) give S^-1 BT.
+
+    Args:
+        L: Lower-triangular factor (m, m), row-contiguous (strict upper triangle ignored).
+        BT: Right-hand sides as columns (m, n), row-contiguous; overwritten.
+        transpose: Apply L^-1 to the columns when true, L^-T when false.
+
+    """
+    m, n = BT.shape
+    if n == 0 or m == 0:
+        return
+    ints = np.empty(4, np.int32)
+    ints[0] = n
+    ints[1] = m
+    ints[2] = _ld(L)
+    ints[3] = _ld(BT)
+    ch = np.empty(4, np.uint8)
+    # Column-major view: B (n, m), U = L^T upper. X L^T = B  <=>  X U = B; X L = B  <=>  X U^T.
+    ch[0] = _R
+    ch[1] = _U
+    ch[2] = _N if transpose else _T
+    ch[3] = _N
+    one = np.ones(1)
+    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
+           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, BT.ctypes, ints[3:].ctypes)
+
 @njit(cache=True)
 def gemm(alpha: float, A: np.ndarray, trans_a: bool, B: np.ndarray, trans_b: bool,
          beta: float, C: np.ndarray) -> None:

@@ -8,6 +8,7 @@ import pytest
 
 from humanoid_estimator.core import dynamics_kernels as dk
 from humanoid_estimator.core.dynamics import DynamicsModel, Evaluation
+from humanoid_estimator.core.linalg import solve_columns
 from humanoid_estimator.core.robot import FEET
 
 TOL = 1e-10
@@ -40,7 +41,7 @@ def test_transposed_blas_variants():
     B = rng.normal(size=(13, 9))
     for transpose in (True, False):
         BT = np.ascontiguousarray(B.T)
-        dk._solve_rows(L, BT, transpose)
+        solve_columns(L, BT, transpose)
         expect = np.linalg.solve(L, B.T) if transpose else np.linalg.solve(L.T, B.T)
         np.testing.assert_allclose(BT, expect, atol=1e-12)
     AT = rng.normal(size=(5, 13))

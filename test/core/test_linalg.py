@@ -106,3 +106,14 @@ def test_column_strided_input_is_refused(rng):
     B = rng.normal(size=(6, 6))
     with pytest.raises(ValueError, match='row-contiguous'):
         linalg.solve_right(np.eye(6), B.T, True)
+
+
+@pytest.mark.parametrize('transpose', [True, False])
+def test_solve_columns_is_solve_right_on_the_transpose(rng, transpose):
+    L = np.linalg.cholesky(spd(rng, 7)) + np.triu(rng.normal(size=(7, 7)), 1)
+    B = rng.normal(size=(11, 7))
+    BT = np.ascontiguousarray(B.T)
+    linalg.solve_columns(L, BT, transpose)
+    X = B.copy()
+    linalg.solve_right(L, X, transpose)
+    np.testing.assert_allclose(BT, X.T, atol=1e-12)
