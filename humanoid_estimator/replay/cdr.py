@@ -319,22 +319,23 @@ def _fixed_layout(buf: bytes, values: int, count: int, frame: bytes) -> Layout |
                   frame)
 
 
-def imu_layout(buf: bytes) -> Layout | None:
-    """Return the layout of a sensor_msgs/Imu payload (37 float64 after the header), or None."""
+def _stamped_layout(buf: bytes, count: int) -> Layout | None:
+    """Return the layout of a header followed by ``count`` float64, or None."""
     try:
         _, _, frame, off = header_fields(buf)
     except CdrError:
         return None
-    return _fixed_layout(buf, _align(off, 8), 37, frame)
+    return _fixed_layout(buf, _align(off, 8), count, frame)
+
+
+def imu_layout(buf: bytes) -> Layout | None:
+    """Return the layout of a sensor_msgs/Imu payload (37 float64 after the header), or None."""
+    return _stamped_layout(buf, 37)
 
 
 def wrench_layout(buf: bytes) -> Layout | None:
     """Return the layout of a geometry_msgs/WrenchStamped payload (6 float64), or None."""
-    try:
-        _, _, frame, off = header_fields(buf)
-    except CdrError:
-        return None
-    return _fixed_layout(buf, _align(off, 8), 6, frame)
+    return _stamped_layout(buf, 6)
 
 
 def odometry_layout(buf: bytes) -> Layout | None:
