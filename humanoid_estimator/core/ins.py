@@ -164,6 +164,18 @@ class Kinematics:
         return out
 
 
+def _contiguous_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``a`` and ``b`` as contiguous float64 vectors for the kernels (copies if needed).
+
+    Another layout would make numba compile another version of each kernel at run time.
+    """
+    if (a.__class__ is not _NDARRAY or b.__class__ is not _NDARRAY
+            or a.dtype is not _F64 or b.dtype is not _F64
+            or a.strides != _STRIDE or b.strides != _STRIDE):
+        return np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
+    return a, b
+
+
 class InsEstimator(Estimator):
     """Error-state EKF on SO(3) fusing the IMU with leg kinematics of the stance feet.
 
@@ -378,13 +390,7 @@ class InsEstimator(Estimator):
         t = imu.t
         if t.__class__ is not float:
             t = float(t)
-        gyro, accel = imu.gyro, imu.accel
-        # Contiguous float64 for the kernels (another layout would compile another version).
-        if (gyro.__class__ is not _NDARRAY or accel.__class__ is not _NDARRAY
-                or gyro.dtype is not _F64 or accel.dtype is not _F64
-                or gyro.strides != _STRIDE or accel.strides != _STRIDE):
-            gyro = np.ascontiguousarray(gyro, dtype=float)
-            accel = np.ascontiguousarray(accel, dtype=float)
+        gyro, accel = _contiguous_pair(imu.gyro, imu.accel)
         if not math.isfinite(t) or gyro.shape != _SHAPE3 or accel.shape != _SHAPE3:
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
@@ -567,12 +573,7 @@ class InsEstimator(Estimator):
         t = joints.t
         if t.__class__ is not float:
             t = float(t)
-        q, v = joints.q, joints.v
-        if (q.__class__ is not _NDARRAY or v.__class__ is not _NDARRAY
-                or q.dtype is not _F64 or v.dtype is not _F64
-                or q.strides != _STRIDE or v.strides != _STRIDE):
-            q = np.ascontiguousarray(q, dtype=float)
-            v = np.ascontiguousarray(v, dtype=float)
+        q, v = _contiguous_pair(joints.q, joints.v)
         if (q.shape != self._nj_shape or v.shape != self._nj_shape or not math.isfinite(t)
                 or not _k.prepare_joints(q, v, self._q)):
             self._reject_input('joints_input', t,

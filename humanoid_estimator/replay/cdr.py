@@ -144,15 +144,7 @@ _FRAMES: dict[bytes, str] = {}   # frame_id bytes -> str (a bag holds a handful 
 
 
 def _header(buf: bytes | memoryview) -> tuple[Header, int]:
-    _check(buf)
-    try:
-        sec, nanosec, n = _HEADER.unpack_from(buf, 4)
-    except struct.error as err:
-        raise CdrError('payload too short for a Header') from err
-    end = 16 + n
-    if n == 0 or end > len(buf):
-        raise CdrError('bad frame_id length')
-    raw = bytes(buf[16:end - 1])
+    sec, nanosec, raw, end = header_fields(buf)
     frame = _FRAMES.get(raw)
     if frame is None:
         try:
