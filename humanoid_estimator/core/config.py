@@ -214,6 +214,11 @@ SCHEMA: tuple[Param, ...] = (
           '(rclpy.experimental.EventsExecutor, several times cheaper per callback) or '
           'single_threaded (rclpy.executors.SingleThreadedExecutor)',
           choices=('events', 'single_threaded'), read_only=True),
+    Param('node.thread_priority', 0, 'SCHED_FIFO real-time priority of the executor thread, '
+          'as ros2_control\'s controller_manager thread_priority (which defaults to 50: stay '
+          'below the control loop); 0 keeps the default scheduling. Needs CAP_SYS_NICE or an '
+          'rtprio limit; when refused the node warns and runs with default scheduling',
+          0, 99, read_only=True),
     Param('qos.history', 'keep_last', 'Input subscription history: keep_last (the newest '
           'qos.depth messages; sensor-data QoS) or keep_all (with reliable: the queue drops '
           'nothing, a node that falls behind works through a backlog; for lossless tests)',

@@ -7,6 +7,7 @@ they accept rclpy messages and rosbags' deserialised messages alike and import n
 from __future__ import annotations
 
 import math
+from math import isfinite
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -32,16 +33,6 @@ def sec_to_stamp(t: float) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
-def _vec3(v: Any) -> np.ndarray:
-    return np.array((v.x, v.y, v.z), dtype=float)
-
-
-def _finite(name: str, *arrays: np.ndarray) -> None:
-    for arr in arrays:
-        if not np.isfinite(arr).all():   # the method form is twice as fast on 3-vectors
-            raise NonFiniteError(f'{name} holds NaN or Inf')
-
-
 def imu_sample(msg: Any, saturation_gyro: float = np.inf,
                saturation_accel: float = np.inf) -> ImuSample:
     """Convert a sensor_msgs/Imu into an ImuSample.
@@ -51,13 +42,17 @@ def imu_sample(msg: Any, saturation_gyro: float = np.inf,
         MeasurementError: A value at or beyond the sensor's range (saturated).
 
     """
-    t = stamp_to_sec(msg.header.stamp)
-    gyro = _vec3(msg.angular_velocity)
-    accel = _vec3(msg.linear_acceleration)
-    _finite('Imu', gyro, accel)
-    if np.abs(gyro).max() >= saturation_gyro or np.abs(accel).max() >= saturation_accel:
+    w, a = msg.angular_velocity, msg.linear_acceleration
+    wx, wy, wz, ax, ay, az = w.x, w.y, w.z, a.x, a.y, a.z
+    # Six scalar checks on the fields cost less than one numpy reduction over them.
+    if not (isfinite(wx) and isfinite(wy) and isfinite(wz) and isfinite(ax) and isfinite(ay)
+            and isfinite(az)):
+        raise NonFiniteError('Imu holds NaN or Inf')
+    if (max(abs(wx), abs(wy), abs(wz)) >= saturation_gyro
+            or max(abs(ax), abs(ay), abs(az)) >= saturation_accel):
         raise MeasurementError('Imu saturated')
-    return ImuSample(t, gyro, accel)
+    v = np.array((wx, wy, wz, ax, ay, az), dtype=float)
+    return ImuSample(stamp_to_sec(msg.header.stamp), v[:3], v[3:])
 
 
 class JointStateConverter:
@@ -75,6 +70,8 @@ class JointStateConverter:
         self.robot = robot
         self.ignored: set[str] = set()
         self._cache: dict[tuple[str, ...], np.ndarray] = {}
+        self._names: tuple[str, ...] | None = None     # the last name list, and its indices
+        self._index = np.empty(0, dtype=int)
 
     def indices(self, names: tuple[str, ...]) -> np.ndarray:
         """Return the message index of every model joint, for this list of names.
@@ -113,7 +110,9 @@ class JointStateConverter:
             NonFiniteError: NaN or Inf in the stamp, positions, velocities or efforts.
 
         """
-        names = tuple(msg.name)
+        names = msg.name
+        if names is not self._names:        # the fast decoder hands out one tuple per list
+            names = tuple(names)
         n = len(names)
         pos = np.asarray(msg.position, dtype=float)
         vel = np.asarray(msg.velocity, dtype=float)
@@ -122,11 +121,21 @@ class JointStateConverter:
             raise JointNameError(
                 f'JointState arrays do not match its {n} names (position {pos.size}, '
                 f'velocity {vel.size}, effort {eff.size})')
-        index = self.indices(names)
-        q, v = pos[index], vel[index]
-        tau = eff[index] if eff.size else None
-        _finite('JointState', q, v, *(() if tau is None else (tau,)))
-        return JointSample(stamp_to_sec(msg.header.stamp), q, v, tau)
+        if names is self._names:
+            index = self._index
+        else:
+            index = self.indices(names)
+            self._names, self._index = names, index
+        # q, v (and tau) are rows of one fresh array: one finiteness check covers them all.
+        out = np.empty((3 if eff.size else 2, index.size))
+        out[0] = pos[index]
+        out[1] = vel[index]
+        if eff.size:
+            out[2] = eff[index]
+        if not np.isfinite(out).all():
+            raise NonFiniteError('JointState holds NaN or Inf')
+        return JointSample(stamp_to_sec(msg.header.stamp), out[0], out[1],
+                           out[2] if eff.size else None)
 
 
 class WrenchConverter:
@@ -154,9 +163,13 @@ class WrenchConverter:
                 (ModelError is re-raised as a MeasurementError).
 
         """
-        force = _vec3(msg.wrench.force)
-        torque = _vec3(msg.wrench.torque)
-        _finite('WrenchStamped', force, torque)
+        f, m = msg.wrench.force, msg.wrench.torque
+        fx, fy, fz, mx, my, mz = f.x, f.y, f.z, m.x, m.y, m.z
+        if not (isfinite(fx) and isfinite(fy) and isfinite(fz) and isfinite(mx)
+                and isfinite(my) and isfinite(mz)):
+            raise NonFiniteError('WrenchStamped holds NaN or Inf')
+        w = np.array((fx, fy, fz, mx, my, mz), dtype=float)
+        force, torque = w[:3], w[3:]
         if math.sqrt(force @ force) > self.max_force:
             raise MeasurementError(f'{self.foot} foot force beyond {self.max_force:g} N')
         frame = msg.header.frame_id or self.sole_frame
@@ -165,7 +178,7 @@ class WrenchConverter:
                 X = self.robot.wrench_to_foot(frame, self.foot)
             except ModelError as err:
                 raise MeasurementError(str(err)) from err
-            w = X @ np.concatenate((force, torque))
+            w = X @ w
             force, torque = w[:3], w[3:]
         return WrenchSample(stamp_to_sec(msg.header.stamp), self.foot, force, torque)
 
@@ -195,11 +208,30 @@ class OdometryValues(NamedTuple):
     twist_covariance: np.ndarray
 
 
+ODOMETRY_FIELDS = 85   # position 3, quaternion 4, pose cov. 36, linear 3, angular 3, twist cov. 36
+
+
+def odometry_fill(state: BaseState, out: np.ndarray) -> None:
+    """Write the Odometry fields of an estimate into ``out``, in message order (no stamp).
+
+    Args:
+        state: The estimate.
+        out: (85,) float64: position [m, odom], quaternion (x, y, z, w), row-major pose
+            covariance, linear [m/s] and angular [rad/s] velocity in the base (child) frame
+            (REP-105), row-major twist covariance.
+
+    """
+    out[0:3] = state.position
+    out[3:7] = state.quaternion
+    out[7:43] = state.pose_covariance.reshape(36)
+    out[43:46] = state.linear_velocity
+    out[46:49] = state.angular_velocity
+    out[49:85] = state.twist_covariance.reshape(36)
+
+
 def odometry_values(state: BaseState) -> OdometryValues:
     """Return the Odometry fields of an estimate (REP-105: twist in the child frame)."""
     sec, nanosec = sec_to_stamp(state.t)
-    return OdometryValues(
-        sec, nanosec, state.position, state.quaternion,
-        np.ascontiguousarray(state.pose_covariance, dtype=float).reshape(36),
-        state.linear_velocity, state.angular_velocity,
-        np.ascontiguousarray(state.twist_covariance, dtype=float).reshape(36))
+    v = np.empty(ODOMETRY_FIELDS)
+    odometry_fill(state, v)
+    return OdometryValues(sec, nanosec, v[0:3], v[3:7], v[7:43], v[43:46], v[46:49], v[49:85])

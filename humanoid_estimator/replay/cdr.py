@@ -445,37 +445,42 @@ class OdometryEncoder:
         frame_id: header.frame_id.
         child_frame_id: child_frame_id.
 
+    Attributes:
+        values: (85,) float64 the next :meth:`encode` serialises, in message order: position,
+            quaternion, pose covariance (row-major), linear, angular, twist covariance.
+
     """
 
     def __init__(self, frame_id: str, child_frame_id: str):
-        head = bytearray(LE_HEADER)
-        head += b'\x00' * 8                                   # stamp, filled per message
+        head = bytearray()
         for text in (frame_id, child_frame_id):
-            while (len(head) - 4) % 4:
+            while (len(head) + 8) % 4:
                 head += b'\x00'
             data = text.encode() + b'\x00'
             head += _U32.pack(len(data)) + data
-        while (len(head) - 4) % 8:
+        while (len(head) + 8) % 8:
             head += b'\x00'
-        self._offset = len(head)
-        self._template = bytes(head) + b'\x00' * (85 * 8)
-        self._values = np.zeros(85)
+        self._ids = bytes(head)                          # after the stamp, up to the values
+        self._offset = len(LE_HEADER) + _TIME.size + len(head)
+        self._template = LE_HEADER + b'\x00' * _TIME.size + self._ids + b'\x00' * (85 * 8)
+        self.values = np.zeros(85)
+
+    def encode(self, sec: int, nanosec: int) -> bytes:
+        """Return the CDR bytes of one message stamped (sec, nanosec) holding ``values``."""
+        return b''.join((LE_HEADER, _TIME.pack(sec, nanosec), self._ids, self.values.tobytes()))
 
     def __call__(self, sec: int, nanosec: int, position: np.ndarray, quaternion: np.ndarray,
                  pose_covariance: np.ndarray, linear: np.ndarray, angular: np.ndarray,
                  twist_covariance: np.ndarray) -> bytes:
         """Return the CDR bytes of one message (covariances row-major, 36 values)."""
-        v = self._values
+        v = self.values
         v[0:3] = position
         v[3:7] = quaternion
         v[7:43] = pose_covariance
         v[43:46] = linear
         v[46:49] = angular
         v[49:85] = twist_covariance
-        out = bytearray(self._template)
-        _TIME.pack_into(out, 4, sec, nanosec)
-        out[self._offset:] = v.tobytes()
-        return bytes(out)
+        return self.encode(sec, nanosec)
 
     def many(self, sec: np.ndarray, nanosec: np.ndarray, values: np.ndarray) -> list[bytes]:
         """Return the CDR bytes of many messages.

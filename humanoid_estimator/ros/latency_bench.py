@@ -12,12 +12,22 @@ Cases:
 - ``echo``: a trivial node in its own process that takes the same four raw subscriptions and
   publishes a pre-encoded Odometry on each tick's last message: the rclpy + DDS cost alone,
   with the EventsExecutor and with the SingleThreadedExecutor.
-- the estimator node at 1 kHz (and ``dynamics`` also at 500 Hz), with the EventsExecutor (and
-  ``ins`` also with the SingleThreadedExecutor); its own diagnostics give the estimator time
-  per tick (``tick_time_mean_ms``), which separates estimator time from rclpy overhead.
+- ``ins node (events)``: the estimator node at 1 kHz with the EventsExecutor and the default
+  (time-sharing) scheduling, ``node.thread_priority`` 0, as for any process;
+- ``ins node (events, SCHED_FIFO N)``: the same with ``node.thread_priority`` N
+  (:data:`RT_PRIORITY`): the executor thread runs under SCHED_FIFO and preempts the
+  time-shared threads (this publisher, other processes) as soon as a message is ready for it
+  (the middleware's receive threads keep the default scheduling); where the system refuses
+  SCHED_FIFO the node warns, the case runs with the default scheduling and the table says so;
+- ``ins node (single_threaded)``: default scheduling, the SingleThreadedExecutor;
+- ``dynamics node (events)`` at 1 kHz and at 500 Hz, default scheduling.
+The estimator nodes' own diagnostics give the estimator time per tick
+(``tick_time_mean_ms``), which separates estimator time from rclpy overhead. The publisher and
+the echo node always run with the default scheduling.
 
-Prints one table (median and p99 latency, ticks without Odometry, estimator time) and, with
-``--json``, writes the figures to a file. Not a test: timings depend on the machine's load.
+Prints one table (median and p99 latency, ticks without Odometry, estimator time, and the
+machine's load average when the case started) and, with ``--json``, writes the figures to a
+file. Not a test: timings depend on the machine's load.
 """
 
 from __future__ import annotations
@@ -46,6 +56,15 @@ TYPES = {'/joint_states': 'sensor_msgs/msg/JointState', '/imu': 'sensor_msgs/msg
          '/left_foot/wrench': 'geometry_msgs/msg/WrenchStamped',
          '/right_foot/wrench': 'geometry_msgs/msg/WrenchStamped'}
 _STAMP = struct.Struct('<iI')
+RT_PRIORITY = 40   # node.thread_priority of the real-time case (below ros2_control's 50)
+
+
+def _loadavg() -> str:
+    """Return the 1, 5 and 15 minute load averages of the machine (as /proc/loadavg has them)."""
+    try:
+        return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+    except OSError:
+        return 'unknown'
 
 
 def stamp_ns(data: bytes) -> int:
@@ -119,6 +138,7 @@ def run_case(label: str, cmd: list[str], ticks: list, rate: float, seconds: floa
 
     from humanoid_estimator.ros.messages import message_class
 
+    load = _loadavg()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, start_new_session=True)
     lines: list[str] = []
@@ -191,8 +211,11 @@ def run_case(label: str, cmd: list[str], ticks: list, rate: float, seconds: floa
     missing = sum(1 for s in scored if s not in received)
     ticks_ms = [float(d['tick_time_mean_ms']) for d in diag if float(d.get('outputs', 0)) > 0
                 and float(d['tick_time_mean_ms']) > 0]
+    log = ''.join(lines)
     return {
-        'case': label, 'rate_hz': rate, 'ticks': len(scored), 'missing': missing,
+        'case': label, 'rate_hz': rate, 'load': load,
+        'realtime_refused': 'could not set SCHED_FIFO' in log,
+        'ticks': len(scored), 'missing': missing,
         'median_ms': float(np.median(lat)) if lat.size else float('nan'),
         'p99_ms': float(np.percentile(lat, 99)) if lat.size else float('nan'),
         'max_ms': float(lat.max()) if lat.size else float('nan'),
@@ -225,19 +248,27 @@ def main(argv: list[str] | None = None) -> int:
     for est in args.estimators:
         rates = (1000.0, 500.0) if est == 'dynamics' else (1000.0,)
         for rate in rates:
-            cases.append((f'{est} node (events)', node + ['-p', f'estimator:={est}'], rate))
+            cases.append((f'{est} node (events)', node + [
+                '-p', f'estimator:={est}', '-p', 'node.thread_priority:=0'], rate))
+        if est == 'ins':
+            cases.append((f'ins node (events, SCHED_FIFO {RT_PRIORITY})', node + [
+                '-p', 'estimator:=ins', '-p', f'node.thread_priority:={RT_PRIORITY}'], 1000.0))
         if est == 'ins' and not args.no_echo:
             cases.append(('ins node (single_threaded)', node + [
-                '-p', 'estimator:=ins', '-p', 'node.executor:=single_threaded'], 1000.0))
+                '-p', 'estimator:=ins', '-p', 'node.executor:=single_threaded',
+                '-p', 'node.thread_priority:=0'], 1000.0))
     results = []
-    print(f'{"case":28s} {"rate":>6s} {"ticks":>6s} {"missing":>7s} {"median":>8s} '
-          f'{"p99":>8s} {"max":>8s} {"estimator":>9s}  [ms]', flush=True)
+    print(f'{"case":32s} {"rate":>6s} {"ticks":>6s} {"missing":>7s} {"median":>8s} '
+          f'{"p99":>8s} {"max":>8s} {"estimator":>9s}  [ms]  load (1, 5, 15 min)', flush=True)
     for label, cmd, rate in cases:
         r = run_case(label, cmd, ticks, rate, args.seconds)
         results.append(r)
-        print(f'{label:28s} {rate:6.0f} {r["ticks"]:6d} {r["missing"]:7d} '
+        print(f'{label:32s} {rate:6.0f} {r["ticks"]:6d} {r["missing"]:7d} '
               f'{r["median_ms"]:8.3f} {r["p99_ms"]:8.3f} {r["max_ms"]:8.2f} '
-              f'{r["estimator_ms"]:9.3f}', flush=True)
+              f'{r["estimator_ms"]:9.3f}       {r["load"]}', flush=True)
+        if r['realtime_refused']:
+            print('    (SCHED_FIFO refused: this case ran with the default scheduling)',
+                  flush=True)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

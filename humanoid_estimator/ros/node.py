@@ -35,12 +35,18 @@ only convert messages (``core.convert``) and push the samples into
 all happen there. A message that cannot be converted is counted as a rejection with a throttled
 warning. Stream silence is judged on the monotonic clock (receipt time); stamps, rates and
 ``use_sim_time`` follow the messages and the node clock.
+
+Scheduling: ``node.thread_priority`` > 0 puts the executor thread (and the threads the
+executor starts) under SCHED_FIFO at that priority, as ros2_control's controller_manager does
+with its ``thread_priority``; where the system refuses it the node warns and runs on with the
+default scheduling (:func:`set_thread_priority`).
 """
 
 from __future__ import annotations
 
 import gc
 import math
+import os
 import sys
 import time
 from collections import Counter
@@ -62,7 +68,8 @@ from humanoid_estimator.core.convert import (
     JointStateConverter,
     WrenchConverter,
     imu_sample,
-    odometry_values,
+    odometry_fill,
+    sec_to_stamp,
     stamp_to_sec,
 )
 from humanoid_estimator.core.errors import EstimatorError, MeasurementError
@@ -102,14 +109,6 @@ def input_qos(config: Config) -> QoSProfile:
                else HistoryPolicy.KEEP_LAST)
     return QoSProfile(history=history, depth=int(config['qos.depth']),
                       reliability=reliability, durability=DurabilityPolicy.VOLATILE)
-
-
-def _finite(state: BaseState) -> bool:
-    """Return whether every published field of ``state`` is finite (NaN/Inf propagate)."""
-    total = (state.position.sum() + state.quaternion.sum() + state.linear_velocity.sum()
-             + state.angular_velocity.sum() + state.pose_covariance.sum()
-             + state.twist_covariance.sum())
-    return math.isfinite(float(total))
 
 
 class EstimatorNode(Node):
@@ -157,6 +156,7 @@ class EstimatorNode(Node):
         # serialisation of messages.OdometryFiller in the tests): ~10x cheaper than filling an
         # rclpy message, which rclpy then converts field by field.
         self._encode_odom = OdometryEncoder(config['output.frame_id'], config['base_frame'])
+        self._odom_values = self._encode_odom.values
         # Reliable with a deep history: a reliable subscriber that falls behind for a moment
         # does not make publish() wait for its acknowledgements.
         self.odom_pub = self.create_publisher(Odometry, config['output.topic'], OUTPUT_DEPTH)
@@ -290,7 +290,10 @@ class EstimatorNode(Node):
         self._publish_time.add(end - mid, len(states))
 
     def _publish(self, state: BaseState) -> None:
-        if not _finite(state):
+        values = self._odom_values
+        odometry_fill(state, values)
+        # One reduction over the message's contiguous fields: NaN and Inf propagate into it.
+        if not math.isfinite(values.sum()):
             self._nonfinite += 1
             self.get_logger().error(f'non-finite estimate at t = {state.t:.3f} s withheld',
                                     throttle_duration_sec=WARN_THROTTLE)
@@ -302,7 +305,7 @@ class EstimatorNode(Node):
             # which at 1 kHz delays a hundred ticks).
             gc.freeze()
         self._had_output = True
-        self.odom_pub.publish(self._encode_odom(*odometry_values(state)))
+        self.odom_pub.publish(self._encode_odom.encode(*sec_to_stamp(state.t)))
 
     def _on_event(self, level: str, message: str) -> None:
         if level == 'warn':
@@ -406,17 +409,52 @@ class EstimatorNode(Node):
         self.diag_pub.publish(self.diagnostics())
 
 
-def spin(node: Node, executor_name: str = 'events') -> None:
+def set_thread_priority(priority: int, logger: Any) -> bool:
+    """Put the calling thread under SCHED_FIFO at ``priority``, as ros2_control's node does.
+
+    Only the calling thread changes (Linux schedules threads: pid 0 is the caller), not the
+    middleware's threads. The kernel's RT throttling (``/proc/sys/kernel/sched_rt_runtime_us``,
+    95 % by default) bounds what a runaway RT thread can take from the rest of the machine.
+
+    Args:
+        priority: SCHED_FIFO priority, 1-99; 0 leaves the scheduling as it is.
+        logger: Where to report the outcome (an rclpy logger).
+
+    Returns:
+        True when the thread now runs under SCHED_FIFO at ``priority``. When the system refuses
+        (no CAP_SYS_NICE, rtprio limit too low, no SCHED_FIFO) the node warns and keeps the
+        default scheduling.
+
+    """
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:     # AttributeError: no SCHED_FIFO on this OS
+        logger.warning(
+            f'node.thread_priority {priority}: could not set SCHED_FIFO real-time scheduling '
+            f'({err}); running with default scheduling. Allow it with CAP_SYS_NICE or an '
+            f'rtprio limit >= {priority} (limits.conf; docker run --cap-add=sys_nice '
+            '--ulimit rtprio=99)')
+        return False
+    logger.info(f'executor thread under SCHED_FIFO real-time scheduling, priority {priority}')
+    return True
+
+
+def spin(node: Node, executor_name: str = 'events', priority: int = 0) -> None:
     """Spin ``node`` until the context shuts down (SIGINT/SIGTERM or rclpy.shutdown).
 
     Args:
         node: The node.
         executor_name: 'events' (rclpy.experimental.EventsExecutor) or 'single_threaded'.
+        priority: SCHED_FIFO priority of the spinning (calling) thread; 0 keeps the default
+            scheduling (:func:`set_thread_priority`).
 
     Raises:
         ExternalShutdownException: The context was shut down while spinning.
 
     """
+    set_thread_priority(priority, node.get_logger())
     if executor_name == 'events':
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor(context=node.context)
@@ -438,7 +476,7 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = EstimatorNode()
-        spin(node, node.config['node.executor'])
+        spin(node, node.config['node.executor'], node.config['node.thread_priority'])
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except EstimatorError as err:

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import WrenchStamped
-from rclpy.serialization import serialize_message
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, JointState
 
+from humanoid_estimator.core.measurements import BaseState
+from humanoid_estimator.ros.messages import OdometryFiller
 from humanoid_estimator.ros.node import EstimatorNode
 
 
@@ -66,3 +69,33 @@ def test_bad_payloads_are_counted_not_raised(node, talos):
     assert int(values['rejected']) == 3
     assert diag.status[0].level == b'\x01'                 # WARN: rejected in the period
     assert np.isfinite(float(values['tick_time_mean_ms']))
+
+
+def _state(seed, bad=None):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=4)
+    a, b = rng.normal(size=(6, 6)), rng.normal(size=(6, 6))
+    state = BaseState(42.125, rng.normal(size=3), q / np.linalg.norm(q), rng.normal(size=3),
+                      rng.normal(size=3), a @ a.T, b @ b.T)
+    if bad is not None:
+        field, index, value = bad
+        getattr(state, field).flat[index] = value
+    return state
+
+
+@pytest.mark.parametrize('bad', [('position', 2, np.nan), ('quaternion', 0, np.inf),
+                                 ('linear_velocity', 1, -np.inf), ('angular_velocity', 0, np.nan),
+                                 ('pose_covariance', 35, np.nan), ('twist_covariance', 7, np.inf)])
+def test_publish_sends_the_estimate_and_withholds_a_non_finite_one(node, monkeypatch, bad):
+    sent = []
+    monkeypatch.setattr(node.odom_pub, 'publish', sent.append)
+    before = node._nonfinite
+    state = _state(3)
+    node._publish(state)
+    filled = OdometryFiller(node.config['output.frame_id'], node.config['base_frame']).fill(state)
+    (data,) = sent
+    got = deserialize_message(data, Odometry)
+    assert got.header == filled.header and got.child_frame_id == filled.child_frame_id
+    assert got.pose == filled.pose and got.twist == filled.twist     # every value, exactly
+    node._publish(_state(3, bad))
+    assert len(sent) == 1 and node._nonfinite == before + 1
