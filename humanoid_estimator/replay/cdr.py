@@ -32,7 +32,9 @@ from humanoid_estimator.core.errors import BagError
 LE_HEADER = b'\x00\x01\x00\x00'
 _U32 = struct.Struct('<I')
 _TIME = struct.Struct('<iI')
-_IMU = struct.Struct('<37d')       # orientation 4, cov 9, angular 3, cov 9, linear 3, cov 9
+# Imu after the header: orientation 4, cov 9, angular 3, cov 9, linear 3, cov 9 float64; only
+# the rates are read (pad bytes skip the rest, and the length check still covers all 37).
+_IMU = struct.Struct('<104x3d72x3d72x')
 _WRENCH = struct.Struct('<6d')     # force 3, torque 3
 _ODOM = struct.Struct('<85d')      # pose 7, cov 36, twist 6, cov 36
 
@@ -189,7 +191,7 @@ def decode_imu(buf: bytes | memoryview) -> ImuMsg:
         v = _IMU.unpack_from(buf, _align(off, 8))
     except struct.error as err:
         raise CdrError(f'Imu payload too short: {err}') from err
-    return ImuMsg(header, Vector3(v[13], v[14], v[15]), Vector3(v[25], v[26], v[27]))
+    return ImuMsg(header, Vector3(v[0], v[1], v[2]), Vector3(v[3], v[4], v[5]))
 
 
 def decode_wrench(buf: bytes | memoryview) -> WrenchStampedMsg:
