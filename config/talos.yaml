@@ -155,7 +155,7 @@ humanoid_estimator:
     node:
       # rclpy executor of the node: events (rclpy.experimental.EventsExecutor, several times cheaper per callback) or single_threaded (rclpy.executors.SingleThreadedExecutor) (one of events, single_threaded; read-only; default events)
       executor: events
-      # SCHED_FIFO real-time priority of the executor thread, as ros2_control's controller_manager thread_priority (which defaults to 50: stay below the control loop); 0 keeps the default scheduling. Needs CAP_SYS_NICE or an rtprio limit; when refused the node warns and runs with default scheduling (range [0, 99]; read-only; default 0)
+      # SCHED_FIFO real-time priority of the executor thread (1-99, as ros2_control's thread_priority; 0 keeps the default scheduling). Off by default: it needs CAP_SYS_NICE or an rtprio limit, and the priority belongs to the robot's integrator (below the control loop: controller_manager runs at 50). When refused the node warns and runs with the default scheduling (range [0, 99]; read-only; default 0)
       thread_priority: 0
     diagnostics:
       # Period of the diagnostic_msgs/DiagnosticArray published on /diagnostics [s] (range [0.05, 60.0]; read-only; default 1.0)

@@ -214,10 +214,11 @@ SCHEMA: tuple[Param, ...] = (
           '(rclpy.experimental.EventsExecutor, several times cheaper per callback) or '
           'single_threaded (rclpy.executors.SingleThreadedExecutor)',
           choices=('events', 'single_threaded'), read_only=True),
-    Param('node.thread_priority', 0, 'SCHED_FIFO real-time priority of the executor thread, '
-          'as ros2_control\'s controller_manager thread_priority (which defaults to 50: stay '
-          'below the control loop); 0 keeps the default scheduling. Needs CAP_SYS_NICE or an '
-          'rtprio limit; when refused the node warns and runs with default scheduling',
+    Param('node.thread_priority', 0, 'SCHED_FIFO real-time priority of the executor thread '
+          '(1-99, as ros2_control\'s thread_priority; 0 keeps the default scheduling). Off by '
+          'default: it needs CAP_SYS_NICE or an rtprio limit, and the priority belongs to the '
+          'robot\'s integrator (below the control loop: controller_manager runs at 50). When '
+          'refused the node warns and runs with the default scheduling',
           0, 99, read_only=True),
     Param('qos.history', 'keep_last', 'Input subscription history: keep_last (the newest '
           'qos.depth messages; sensor-data QoS) or keep_all (with reliable: the queue drops '
