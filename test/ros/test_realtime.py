@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import threading
 
 import pytest
@@ -12,6 +13,8 @@ from rclpy.parameter import Parameter
 from humanoid_estimator.core.errors import ConfigError
 from humanoid_estimator.ros import node as node_module
 from humanoid_estimator.ros.node import EstimatorNode, set_thread_priority
+
+from .conftest import NODE_CMD
 
 
 class Log:
@@ -103,5 +106,19 @@ def test_node_process_runs_its_executor_thread_fifo_or_says_why_not(procs):
         # The node spins in its main thread, whose id is the process id.
         assert os.sched_getscheduler(node.popen.pid) == os.SCHED_FIFO
         assert os.sched_getparam(node.popen.pid).sched_priority == 10
+    assert node.stop() == 0
+    assert 'Traceback' not in node.output()
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which('setpriv') is None,
+                    reason='dropping CAP_SYS_NICE with setpriv needs root and util-linux')
+def test_node_process_without_the_capability_warns_and_runs_on(procs):
+    cmd = ['setpriv', '--inh-caps=-sys_nice', '--bounding-set=-sys_nice', *NODE_CMD]
+    node = procs.node('-p', 'node.thread_priority:=10', cmd=cmd)
+    text = node.wait_for('could not set SCHED_FIFO', 60)
+    node.wait_for('ready', 60)
+    assert 'Operation not permitted' in text and 'running with default scheduling' in text
+    assert node.popen.poll() is None
+    assert os.sched_getscheduler(node.popen.pid) == os.SCHED_OTHER
     assert node.stop() == 0
     assert 'Traceback' not in node.output()
