@@ -1,6 +1,7 @@
 """Publish-to-Odometry latency of the node, measured from a separate process (a benchmark).
 
-``python -m humanoid_estimator.ros.latency_bench [--estimators ins dynamics] [--seconds 10]``
+``python -m humanoid_estimator.ros.latency_bench [--estimators ins dynamics] [--seconds 10]
+[--repeat N]``
 
 For each case the node runs in its own process (config/talos.yaml; reliable inputs, so a lost
 tick is the node's, not the transport's). This process publishes the walking bag's sensor
@@ -27,7 +28,9 @@ the echo node always run with the default scheduling.
 
 Prints one table (median and p99 latency, ticks without Odometry, estimator time, and the
 machine's load average when the case started) and, with ``--json``, writes the figures to a
-file. Not a test: timings depend on the machine's load.
+file. Not a test: timings depend on the machine's load, and on a shared machine the p99 of one
+run varies several-fold from run to run; ``--repeat N`` runs N interleaved rounds of all the
+cases and ends with the medians over them.
 """
 
 from __future__ import annotations
@@ -224,11 +227,30 @@ def run_case(label: str, cmd: list[str], ticks: list, rate: float, seconds: floa
     }
 
 
+def print_summary(results: list[dict]) -> None:
+    """Print, per case, the medians over its runs: latency, p99 (and its range), missing ticks."""
+    print(f'\nmedian over the rounds: {"case":32s} {"rate":>6s} {"runs":>4s} {"missing":>7s} '
+          f'{"median":>8s} {"p99":>8s} {"p99 range":>15s} [ms]')
+    by_case: dict[tuple[str, float], list[dict]] = {}
+    for r in results:
+        by_case.setdefault((r['case'], r['rate_hz']), []).append(r)
+    for (label, rate), runs in by_case.items():
+        p99 = [r['p99_ms'] for r in runs]
+        print(f'{"":23s} {label:32s} {rate:6.0f} {len(runs):4d} '
+              f'{sum(r["missing"] for r in runs):7d} '
+              f'{np.median([r["median_ms"] for r in runs]):8.3f} {np.median(p99):8.3f} '
+              f'{min(p99):7.2f}-{max(p99):<7.2f}', flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--estimators', nargs='+', default=['ins', 'dynamics'])
-    parser.add_argument('--seconds', type=float, default=8.0, help='input per case [s]')
+    parser.add_argument('--seconds', type=float, default=8.0,
+                        help="input per case [s] (at most the walking bag's 13.8 s)")
+    parser.add_argument('--repeat', type=int, default=1,
+                        help='rounds over all the cases (interleaved, since the load varies); '
+                             'with more than one, a summary of the medians over the rounds')
     parser.add_argument('--no-echo', action='store_true', help='skip the echo cases')
     parser.add_argument('--json', type=Path, help='also write the figures to this file')
     parser.add_argument('--serve-echo', choices=('events', 'single_threaded'),
@@ -260,15 +282,18 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     print(f'{"case":32s} {"rate":>6s} {"ticks":>6s} {"missing":>7s} {"median":>8s} '
           f'{"p99":>8s} {"max":>8s} {"estimator":>9s}  [ms]  load (1, 5, 15 min)', flush=True)
-    for label, cmd, rate in cases:
-        r = run_case(label, cmd, ticks, rate, args.seconds)
-        results.append(r)
-        print(f'{label:32s} {rate:6.0f} {r["ticks"]:6d} {r["missing"]:7d} '
-              f'{r["median_ms"]:8.3f} {r["p99_ms"]:8.3f} {r["max_ms"]:8.2f} '
-              f'{r["estimator_ms"]:9.3f}       {r["load"]}', flush=True)
-        if r['realtime_refused']:
-            print('    (SCHED_FIFO refused: this case ran with the default scheduling)',
-                  flush=True)
+    for _ in range(max(1, args.repeat)):
+        for label, cmd, rate in cases:
+            r = run_case(label, cmd, ticks, rate, args.seconds)
+            results.append(r)
+            print(f'{label:32s} {rate:6.0f} {r["ticks"]:6d} {r["missing"]:7d} '
+                  f'{r["median_ms"]:8.3f} {r["p99_ms"]:8.3f} {r["max_ms"]:8.2f} '
+                  f'{r["estimator_ms"]:9.3f}       {r["load"]}', flush=True)
+            if r['realtime_refused']:
+                print('    (SCHED_FIFO refused: this case ran with the default scheduling)',
+                      flush=True)
+    if args.repeat > 1:
+        print_summary(results)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0
