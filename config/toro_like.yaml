@@ -88,9 +88,9 @@ humanoid_estimator:
       off_threshold: 0.01
       # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.005)
       min_dwell: 0.005
-      # Random walk of a stance foot position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 8.0e-05)
-      foot_position_walk: 8.0e-05
-      # Random walk of a stance foot orientation [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0001)
+      # Random walk of a stance foot position (slow creep of a loaded sole; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
+      foot_position_walk: 1.0e-05
+      # Random walk of a stance foot orientation (elastic rocking and twist of a loaded sole) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0001)
       foot_orientation_walk: 0.0001
       # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
       kinematics_noise: 0.0005
@@ -100,10 +100,14 @@ humanoid_estimator:
       slip_timeout: 0.1
       # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
       angular_rate_noise: 0.01
-      # Flat-ground prior: tilt of a sole at touchdown [rad] (gated: a sole on a slope is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.003)
-      ground_tilt_std: 0.003
+      # Flat-ground prior: tilt of a sole at touchdown [rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.0005)
+      ground_tilt_std: 0.0005
       # Flat-ground prior: height of a sole at touchdown above the initial soles [m] (ins); 0 turns it off (range [0.0, 10.0]; default 0.0)
       ground_height_std: 0.0
+      # Horizontal creep of a sole over one single support (the other foot lifted: this sole alone carries the lateral force), added to the variance of its position at the lift-off [m]; 0 turns it off (range [0.0, 1.0]; default 0.00015)
+      support_slip_std: 0.00015
+      # Twist of a sole about its normal over one single support (the torque of the swing), added to the variance of its yaw at the other foot's lift-off [rad]; 0 turns it off (range [0.0, 1.0]; default 0.0003)
+      support_twist_std: 0.0003
     filter:
       # Chi-square probability of the innovation gate; an update whose NIS exceeds the quantile is rejected and counted (range [0.5, 1.0]; default 0.9999)
       nis_gate: 0.9999
@@ -116,12 +120,12 @@ humanoid_estimator:
       yaw: 0.0
       # Time at rest averaged to initialise tilt and biases [s] (range [0.0, 10.0]; default 0.2)
       duration: 0.2
-      # Initial base position standard deviation [m] (the odom frame is defined by the initial pose) (range [0.0, 10.0]; default 0.0001)
-      position_std: 0.0001
+      # Initial base position standard deviation [m]: the odom frame is the initial pose (REP 105), so its error is zero by definition; a micrometre keeps the covariance positive definite (range [0.0, 10.0]; default 1.0e-06)
+      position_std: 1.0e-06
       # Initial base velocity standard deviation (at rest) [m/s] (range [0.0, 10.0]; default 0.01)
       velocity_std: 0.01
-      # Initial base yaw standard deviation [rad] (range [0.0, 3.141592653589793]; default 0.001)
-      yaw_std: 0.001
+      # Initial base yaw standard deviation [rad] (zero by definition of the odom frame, as init.position_std) (range [0.0, 3.141592653589793]; default 1.0e-06)
+      yaw_std: 1.0e-06
     dynamics:
       # Dynamics EKF: error of the IMU acceleration predicted by the dynamics model (mass, friction, compliance), added to the accelerometer noise [m/s^2] (range [0.0, 100.0]; default 0.5)
       accel_model_noise: 0.5
@@ -139,20 +143,20 @@ humanoid_estimator:
       max_gap: 0.02
       # Dynamics EKF: generalised-acceleration noise while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 2.0)
       gap_accel_noise: 2.0
-      # Dynamics EKF: random walk of a stance foot anchor position (slip) [m/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
-      anchor_position_walk: 0.0003
+      # Dynamics EKF: random walk of a stance foot anchor position (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
+      anchor_position_walk: 1.0e-05
       # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)] (range [0.0, 1.0]; default 3.0e-05)
       anchor_orientation_walk: 3.0e-05
-      # Dynamics EKF: random walk of a stance foot anchor about the sole normal (a flat sole twists more easily than it tilts) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0003)
-      anchor_yaw_walk: 0.0003
+      # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
+      anchor_yaw_walk: 0.0002
       # Dynamics EKF: joint encoders returning after a longer silence re-seed the joint positions and velocities (without encoders the forward dynamics of the joints drifts) [s] (range [0.001, 10.0]; default 0.05)
       encoder_gap: 0.05
-      # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame) (range [0.0, 100.0]; default 0.0003)
-      init_position_sigma: 0.0003
+      # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame: zero by definition, a micrometre keeps P positive definite) (range [0.0, 100.0]; default 1.0e-06)
+      init_position_sigma: 1.0e-06
       # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (levelled by the accelerometer at rest: about imu.accel_bias_prior / g) (range [0.0, 3.2]; default 0.01)
       init_attitude_sigma: 0.01
-      # Dynamics EKF: initial base yaw standard deviation [rad] (init.yaw defines the odom frame) (range [0.0, 3.2]; default 0.0005)
-      init_yaw_sigma: 0.0005
+      # Dynamics EKF: initial base yaw standard deviation [rad] (init.yaw defines the odom frame: zero by definition) (range [0.0, 3.2]; default 1.0e-06)
+      init_yaw_sigma: 1.0e-06
       # Dynamics EKF: initial base twist standard deviation at rest [m/s, rad/s] (range [0.0, 100.0]; default 0.05)
       init_velocity_sigma: 0.05
     node:

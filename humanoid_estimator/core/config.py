@@ -136,10 +136,11 @@ SCHEMA: tuple[Param, ...] = (
           'robot weight [-] (below on_threshold: hysteresis)', 0.0, 2.0),
     Param('contact.min_dwell', 0.005, 'Time a threshold crossing must persist before the '
           'contact state changes [s]', 0.0, 1.0),
-    Param('contact.foot_position_walk', 8.0e-5, 'Random walk of a stance foot position (slip) '
-          '[m/sqrt(s)]', 0.0, 1.0),
+    Param('contact.foot_position_walk', 1.0e-5, 'Random walk of a stance foot position (slow '
+          'creep of a loaded sole; the slip of each single support is '
+          'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
     Param('contact.foot_orientation_walk', 1.0e-4, 'Random walk of a stance foot orientation '
-          '[rad/sqrt(s)]', 0.0, 1.0),
+          '(elastic rocking and twist of a loaded sole) [rad/sqrt(s)]', 0.0, 1.0),
     Param('contact.kinematics_noise', 5.0e-4, 'Extra noise of the foot pose from leg kinematics '
           '(model error, sole compliance) [m]; rotational part in rad', 0.0, 1.0),
     # --- filter ---
@@ -160,16 +161,26 @@ SCHEMA: tuple[Param, ...] = (
     Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
           'the output twist, which fuses the gyro with the rate the stance legs imply '
           '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),
-    Param('contact.ground_tilt_std', 3.0e-3, 'Flat-ground prior: tilt of a sole at touchdown '
-          '[rad] (gated: a sole on a slope is not forced level; both estimators); 0 turns it '
-          'off', 0.0, 1.0),
+    Param('contact.ground_tilt_std', 5.0e-4, 'Flat-ground prior: tilt of a sole at touchdown '
+          '[rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of '
+          'more than a few tenths of a degree is not forced level; both estimators); 0 turns '
+          'it off', 0.0, 1.0),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
           'above the initial soles [m] (ins); 0 turns it off', 0.0, 10.0),
-    Param('init.position_std', 1.0e-4, 'Initial base position standard deviation [m] (the '
-          'odom frame is defined by the initial pose)', 0.0, 10.0),
+    # --- single-support slip (both estimators: core/contact.py support_variance) ---
+    Param('contact.support_slip_std', 1.5e-4, 'Horizontal creep of a sole over one single '
+          'support (the other foot lifted: this sole alone carries the lateral force), added '
+          'to the variance of its position at the lift-off [m]; 0 turns it off', 0.0, 1.0),
+    Param('contact.support_twist_std', 3.0e-4, 'Twist of a sole about its normal over one '
+          'single support (the torque of the swing), added to the variance of its yaw at the '
+          "other foot's lift-off [rad]; 0 turns it off", 0.0, 1.0),
+    Param('init.position_std', 1.0e-6, 'Initial base position standard deviation [m]: the '
+          'odom frame is the initial pose (REP 105), so its error is zero by definition; '
+          'a micrometre keeps the covariance positive definite', 0.0, 10.0),
     Param('init.velocity_std', 1.0e-2, 'Initial base velocity standard deviation (at rest) '
           '[m/s]', 0.0, 10.0),
-    Param('init.yaw_std', 1.0e-3, 'Initial base yaw standard deviation [rad]', 0.0, math.pi),
+    Param('init.yaw_std', 1.0e-6, 'Initial base yaw standard deviation [rad] (zero by '
+          'definition of the odom frame, as init.position_std)', 0.0, math.pi),
     # --- keys added for the dynamics estimator (core/dynamics.py, core/observability.py) ---
     Param('dynamics.accel_model_noise', 0.5, 'Dynamics EKF: error of the IMU acceleration '
           'predicted by the dynamics model (mass, friction, compliance), added to the '
@@ -190,23 +201,26 @@ SCHEMA: tuple[Param, ...] = (
           'bridged at constant velocity (torques and wrenches are stale) [s]', 1.0e-3, 10.0),
     Param('dynamics.gap_accel_noise', 2.0, 'Dynamics EKF: generalised-acceleration noise '
           'while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
-    Param('dynamics.anchor_position_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance '
-          'foot anchor position (slip) [m/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_position_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
+          'foot anchor position (slow creep; the slip of each single support is '
+          'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
     Param('dynamics.anchor_orientation_walk', 3.0e-5, 'Dynamics EKF: random walk of a stance '
           'foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]', 0.0, 1.0),
-    Param('dynamics.anchor_yaw_walk', 3.0e-4, 'Dynamics EKF: random walk of a stance foot '
-          'anchor about the sole normal (a flat sole twists more easily than it tilts) '
-          '[rad/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_yaw_walk', 2.0e-4, 'Dynamics EKF: random walk of a stance foot '
+          'anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists '
+          'more easily than it tilts; the twist of each single support is '
+          'contact.support_twist_std) [rad/sqrt(s)]', 0.0, 1.0),
     Param('dynamics.encoder_gap', 0.05, 'Dynamics EKF: joint encoders returning after a '
           'longer silence re-seed the joint positions and velocities (without encoders the '
           'forward dynamics of the joints drifts) [s]', 1.0e-3, 10.0),
-    Param('dynamics.init_position_sigma', 3.0e-4, 'Dynamics EKF: initial base position '
-          'standard deviation [m] (init.position defines the odom frame)', 0.0, 100.0),
+    Param('dynamics.init_position_sigma', 1.0e-6, 'Dynamics EKF: initial base position '
+          'standard deviation [m] (init.position defines the odom frame: zero by definition, '
+          'a micrometre keeps P positive definite)', 0.0, 100.0),
     Param('dynamics.init_attitude_sigma', 0.01, 'Dynamics EKF: initial base tilt (roll, '
           'pitch) standard deviation [rad] (levelled by the accelerometer at rest: about '
           'imu.accel_bias_prior / g)', 0.0, 3.2),
-    Param('dynamics.init_yaw_sigma', 5.0e-4, 'Dynamics EKF: initial base yaw standard '
-          'deviation [rad] (init.yaw defines the odom frame)', 0.0, 3.2),
+    Param('dynamics.init_yaw_sigma', 1.0e-6, 'Dynamics EKF: initial base yaw standard '
+          'deviation [rad] (init.yaw defines the odom frame: zero by definition)', 0.0, 3.2),
     Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '
           'deviation at rest [m/s, rad/s]', 0.0, 100.0),
     # --- keys added for the ROS 2 node (ros/) ---

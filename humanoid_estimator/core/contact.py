@@ -6,12 +6,17 @@ A foot enters contact when its normal force stays above ``contact.on_threshold``
 weight for at least ``contact.min_dwell`` seconds, and leaves it when the force stays below
 ``contact.off_threshold`` times the weight for as long. Between the thresholds the state holds
 (hysteresis), so noise around one threshold cannot make the state chatter.
+
+``support_variance`` is the estimators' shared model of what a single support adds to the
+pose of the sole left in contact (``contact.support_*``).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.measurements import WrenchSample
@@ -113,3 +118,31 @@ class ContactDetector:
         for foot in self._feet:
             self._feet[foot] = _FootTrigger()
             self._state[foot] = False
+
+
+def support_variance(config: Config) -> np.ndarray:
+    """Return the variance of the robot's slip over one single support (x, y, yaw).
+
+    When a foot lifts off, the sole left on the ground carries the robot alone: it creeps
+    under the lateral force that moves the centre of mass over it and twists about its normal
+    under the torque of the swing, until the next touch-down shares the load again. The robot
+    moves with it, slowly (about a millimetre per second on the simulated Talos), so the IMU
+    cannot tell, and leg kinematics cannot either (the sole is the reference they measure
+    from); the next touch-down freezes the error into the new contact. The odometry of a
+    walking robot thus loses its position and yaw once per step, in exactly the directions
+    leg-inertial odometry cannot observe (world x, y and yaw about gravity; see
+    core/observability.py). The estimators model it as such: at each lift-off, process noise
+    on those directions of the whole state (base and stance soles moved together, the yaw
+    about the stance sole), not as a random walk per second of stance, which a robot
+    standing on both feet (no single support) would accumulate too, and not as variance of
+    the stance sole alone, which the filter would attribute to the sole and learn away
+    against the base.
+
+    Returns:
+        Variances (3,): horizontal translation along world x and y [m^2], rotation about
+        world z [rad^2].
+
+    """
+    h2 = float(config['contact.support_slip_std']) ** 2
+    y2 = float(config['contact.support_twist_std']) ** 2
+    return np.array([h2, h2, y2])

@@ -81,7 +81,7 @@ import numpy as np
 import pinocchio as pin
 
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.contact import ContactDetector, support_variance
 from humanoid_estimator.core.dynamics_kernels import (
     STATUS_NON_FINITE,
     STATUS_SINGULAR,
@@ -564,6 +564,8 @@ class DynamicsEstimator(Estimator):
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_yaw_walk'] ** 2])
         self.ground_tilt_var = float(c['contact.ground_tilt_std']) ** 2
+        # Slip of the robot over a single support (world x, y, yaw), added at each lift-off.
+        self.support_var = support_variance(c)
         self._att_var = float(c['dynamics.init_attitude_sigma']) ** 2
         self._vel_var = float(c['dynamics.init_velocity_sigma']) ** 2
         self.encoder_gap = float(c['dynamics.encoder_gap'])
@@ -1123,8 +1125,12 @@ class DynamicsEstimator(Estimator):
         return idx
 
     def _update_anchors(self, ev: Evaluation) -> None:
-        """Start anchors at touch-down (from the current estimate) and drop them at lift-off."""
+        """Start anchors at touch-down (from the current estimate) and drop them at lift-off.
+
+        A lift-off adds the slip of the single support that starts (``_support_slip``).
+        """
         nx, P = self.nx, self.P
+        lifted = False
         for i, foot in enumerate(FEET):
             stance = self.contacts.in_contact(foot)
             if stance == (self.anchors[foot] is not None):
@@ -1142,6 +1148,34 @@ class DynamicsEstimator(Estimator):
                 self.anchors[foot] = None
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
+                lifted = True
+        if lifted:
+            self._support_slip()
+
+    def _support_slip(self) -> None:
+        """Add the slip of a single support to P (``core.contact.support_variance``).
+
+        Process noise on the directions leg-inertial odometry cannot observe, moving the base
+        and the anchors left together: a horizontal translation, and a rotation about the
+        vertical through the stance soles. The errors are local (q (+) dq = q exp6(dq) for the
+        root, anchor exp6(delta)), so a world displacement d of a pose (R, t) is R^T d; the
+        base twist, in the base frame, and the joints do not change.
+        """
+        stance = [(i, self.anchors[f]) for i, f in enumerate(FEET) if self.anchors[f] is not None]
+        if not stance:
+            return
+        pivot = np.mean([a.translation for _, a in stance], axis=0)
+        ez = np.array([0.0, 0.0, 1.0])
+        G = np.zeros((self.n, 3))
+        poses = [(0, pin.XYZQUATToSE3(self.q[:7]))]
+        poses += [(self.nx + 6 * i, a) for i, a in stance]
+        for k, M in poses:
+            Rt = M.rotation.T
+            G[k:k + 3, 0:2] = Rt[:, 0:2]
+            G[k:k + 3, 2] = Rt @ np.cross(ez, M.translation - pivot)
+            G[k + 3:k + 6, 2] = Rt[:, 2]
+        Q = (G * self.support_var) @ G.T
+        self.P += 0.5 * (Q + Q.T)
 
     def _apply(self, dx: np.ndarray, active: list[str], finite: bool | None = None) -> None:
         """Add a correction to the state and the active anchors (reset on non-finite).

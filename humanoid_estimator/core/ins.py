@@ -62,7 +62,7 @@ import pinocchio as pin
 
 from humanoid_estimator.core import ins_kernels as _k
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.contact import ContactDetector, support_variance
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
@@ -243,6 +243,7 @@ class InsEstimator(Estimator):
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
         self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
                              [float(config['contact.foot_orientation_walk']) ** 2] * 3]
+        self._support_var = support_variance(config)
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
                           [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
         self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
@@ -598,7 +599,7 @@ class InsEstimator(Estimator):
                 else:
                     self._add_foot(foot, kin)
             elif active[k]:
-                self._remove_foot(foot)
+                self._lift_off(foot)
         if stance:
             # Feet added by this sample are in the state but not in this update.
             mask = self._stance_mask
@@ -665,6 +666,31 @@ class InsEstimator(Estimator):
         self.stats.record(info)
         if dx is not None and math.isfinite(float(dx.sum())):
             self._apply(dx)
+
+    def _lift_off(self, foot: str) -> None:
+        """Remove a foot that lifted off, then add the slip of the single support.
+
+        The slip (``core.contact.support_variance``) moves the whole state: IMU position and
+        stance soles by a horizontal translation, and everything by a rotation about the
+        vertical through the stance soles (position, velocity, orientation, soles).
+        """
+        self._remove_foot(foot)
+        stance = [(k, f) for k, f in enumerate(FEET) if self._active[k]]
+        if not stance:
+            return
+        pivot = np.mean([self.foot_p[f] for _, f in stance], axis=0)
+        G = np.zeros((NSTATE, 3))
+        G[IP:IP + 2, 0:2] = _I3[:2, :2]
+        G[IP:IP + 3, 2] = np.cross(_EZ, self.p - pivot)
+        G[ITH:ITH + 3, 2] = self.R.T @ _EZ
+        G[IV:IV + 3, 2] = np.cross(_EZ, self.v)
+        for _, f in stance:
+            slot = FOOT_SLOT[f]
+            G[slot:slot + 2, 0:2] = _I3[:2, :2]
+            G[slot:slot + 3, 2] = np.cross(_EZ, self.foot_p[f] - pivot)
+            G[slot + 3:slot + 6, 2] = self.foot_R[f].T @ _EZ
+        Q = (G * self._support_var) @ G.T
+        self.P += 0.5 * (Q + Q.T)
 
     def _remove_foot(self, foot: str) -> None:
         """Marginalise a foot leaving contact out of the state."""
@@ -788,7 +814,7 @@ class InsEstimator(Estimator):
             (t, f'{foot} foot contact {"on" if state else "off"} '
                 f'(normal force {force[2]:.1f} N)'))
         if not state and self._active[FEET.index(foot)]:
-            self._remove_foot(foot)
+            self._lift_off(foot)
 
     # ------------------------------------------------------------------ output
 

@@ -170,6 +170,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
     def _update_anchors(self, lin: Linearisation) -> None:
         """Start anchors at touch-down (from the current estimate) and drop them at lift-off."""
         nx, P = self.nx, self.P
+        lifted = False
         for i, foot in enumerate(FEET):
             k = nx + 6 * i
             stance = self.contacts.in_contact(foot)
@@ -185,6 +186,9 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 self.anchors[foot] = None
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
+                lifted = True
+        if lifted:
+            self._support_slip()
 
     def _fuse(self, groups: list[_Group], idx: np.ndarray) -> np.ndarray | None:
         """Gate each group on its marginal NIS, then apply one Joseph-form update.

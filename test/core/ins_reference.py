@@ -199,6 +199,8 @@ class ReferenceInsEstimator(Estimator):
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
         self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
                              [float(config['contact.foot_orientation_walk']) ** 2] * 3]
+        self._support_var = np.array([float(config['contact.support_slip_std']) ** 2] * 2
+                                     + [float(config['contact.support_twist_std']) ** 2])
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
                           [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
         self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
@@ -466,7 +468,7 @@ class ReferenceInsEstimator(Estimator):
                 else:
                     self._add_foot(foot, kin)
             elif self.active[foot]:
-                self._remove_foot(foot)
+                self._lift_off(foot)
         if stance:
             self._kinematic_update(tuple(stance), kin)
 
@@ -529,6 +531,29 @@ class ReferenceInsEstimator(Estimator):
         self.stats.record(info)
         if dx is not None and math.isfinite(float(dx.sum())):
             self._apply(dx)
+
+    def _lift_off(self, foot: str) -> None:
+        """Remove a foot that lifted off, then add the slip of the single support."""
+        self._remove_foot(foot)
+        stance = [f for f in FEET if self.active[f]]
+        if not stance:
+            return
+        pivot = np.mean([self.foot_p[f] for f in stance], axis=0)
+        # Columns: world x and y translation, rotation about world z through the pivot.
+        G = np.zeros((NSTATE, 3))
+        G[IP:IP + 3, 0] = [1.0, 0.0, 0.0]
+        G[IP:IP + 3, 1] = [0.0, 1.0, 0.0]
+        G[IP:IP + 3, 2] = np.cross(_EZ, self.p - pivot)
+        G[ITH:ITH + 3, 2] = self.R.T @ _EZ
+        G[IV:IV + 3, 2] = np.cross(_EZ, self.v)
+        for f in stance:
+            slot = FOOT_SLOT[f]
+            G[slot:slot + 3, 0] = [1.0, 0.0, 0.0]
+            G[slot:slot + 3, 1] = [0.0, 1.0, 0.0]
+            G[slot:slot + 3, 2] = np.cross(_EZ, self.foot_p[f] - pivot)
+            G[slot + 3:slot + 6, 2] = self.foot_R[f].T @ _EZ
+        Q = G @ np.diag(self._support_var) @ G.T
+        self.P += 0.5 * (Q + Q.T)
 
     def _remove_foot(self, foot: str) -> None:
         """Marginalise a foot leaving contact out of the state."""
@@ -634,7 +659,7 @@ class ReferenceInsEstimator(Estimator):
             (t, f'{wrench.foot} foot contact {"on" if state else "off"} '
                 f'(normal force {force[2]:.1f} N)'))
         if not state and self.active[wrench.foot]:
-            self._remove_foot(wrench.foot)
+            self._lift_off(wrench.foot)
 
     # ------------------------------------------------------------------ output
 
