@@ -145,8 +145,8 @@ humanoid_estimator:
       gap_accel_noise: 2.0
       # Dynamics EKF: random walk of a stance foot anchor position (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
       anchor_position_walk: 1.0e-05
-      # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)] (range [0.0, 1.0]; default 3.0e-05)
-      anchor_orientation_walk: 3.0e-05
+      # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts, and the anchors are where this filter's tilt comes from (range [0.0, 1.0]; default 1.0e-05)
+      anchor_orientation_walk: 1.0e-05
       # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
       anchor_yaw_walk: 0.0002
       # Dynamics EKF: joint encoders returning after a longer silence re-seed the joint positions and velocities (without encoders the forward dynamics of the joints drifts) [s] (range [0.001, 10.0]; default 0.05)

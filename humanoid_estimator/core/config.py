@@ -204,8 +204,10 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.anchor_position_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
           'foot anchor position (slow creep; the slip of each single support is '
           'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
-    Param('dynamics.anchor_orientation_walk', 3.0e-5, 'Dynamics EKF: random walk of a stance '
-          'foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_orientation_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
+          'foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole '
+          'rocks elastically (and returns) rather than drifts, and the anchors are where this '
+          "filter's tilt comes from", 0.0, 1.0),
     Param('dynamics.anchor_yaw_walk', 2.0e-4, 'Dynamics EKF: random walk of a stance foot '
           'anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists '
           'more easily than it tilts; the twist of each single support is '

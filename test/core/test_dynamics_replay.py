@@ -20,29 +20,54 @@ def walk(talos_config, talos):
             run_bag(BAG_DIR / 'walk', config, 'ins', robot=talos))
 
 
+@pytest.fixture(scope='module')
+def sway(talos_config, talos):
+    if not (BAG_DIR / 'sway').is_dir():
+        pytest.skip('bags/sway is not in the checkout')
+    return run_bag(BAG_DIR / 'sway', talos_config, 'dynamics', robot=talos)
+
+
 def test_walk_accuracy(walk):
     dyn, ins = walk
     m = dyn.metrics
     assert m['distance_m'] > 1.0
     assert m['final_horizontal_drift_percent'] <= 1.0
     assert m['ate_rmse_m'] <= 0.01
-    assert m['tilt_rmse_deg'] <= 0.05      # measured 0.014 deg
+    assert m['tilt_rmse_deg'] <= 0.03      # measured 0.0073 deg
     assert m['yaw_rmse_deg'] <= 0.5
     # The dynamics EKF measures the base velocity and tilt better than the inertial-kinematic
-    # one (2.3 vs 6.3 mm/s, 0.014 vs 0.037 deg measured).
+    # one (2.3 vs 6.3 mm/s, 0.0073 vs 0.011 deg measured).
     assert m['linear_velocity_rmse_mps'] <= ins.metrics['linear_velocity_rmse_mps']
     assert m['tilt_rmse_deg'] <= ins.metrics['tilt_rmse_deg']
     assert m['angular_velocity_rmse_radps'] <= ins.metrics['angular_velocity_rmse_radps']
 
 
-def test_walk_consistency(walk):
-    dyn, _ = walk
-    nees = dyn.metrics['nees']
-    for part in ('pose', 'velocity'):
-        dof = nees[part]['dof']
-        # Conservative (small NEES) is tolerated down to a tenth; over-confidence is not.
-        assert 0.1 * dof <= nees[part]['mean'] <= 3.0 * dof, (part, nees[part])
-    stats = dyn.report()['estimator_stats']
+def _assert_consistent(result, low=0.8, high=1.2):
+    """Assert the mean pose NEES in its 95 % band (times low, high) and sane blocks."""
+    nees = result.metrics['nees']
+    lo, hi = nees['pose']['band']
+    assert low * lo <= nees['pose']['mean'] <= high * hi, nees['pose']
+    # Position and orientation (3 dof each) and velocity (3 dof): neither far over- nor
+    # under-confident.
+    for part in ('position', 'orientation', 'velocity'):
+        assert 0.1 <= nees[part]['mean'] <= 6.0, (part, nees[part])
+    stats = result.report()['estimator_stats']
     accepted = sum(stats['accepted'].values())
     assert sum(stats['rejected'].values()) <= 1e-3 * accepted
-    assert dyn.report()['non_finite_estimates'] == 0
+    assert result.report()['non_finite_estimates'] == 0
+
+
+def test_walk_consistency(walk):
+    # Measured: pose NEES 4.44 [4.4, 7.9] (position 2.1, orientation 1.4, velocity 1.7).
+    _assert_consistent(walk[0])
+
+
+def test_sway_consistency(sway):
+    """Standing on both feet: the odom frame is the initial pose, nothing slips.
+
+    Measured: pose NEES 6.96 [4.6, 7.6] (it was 0.49 with the initial position and yaw priors
+    the start alignment removes, and random walks of the stance feet per second).
+    """
+    _assert_consistent(sway)
+    m = sway.metrics
+    assert m['ate_rmse_m'] <= 2e-3 and m['tilt_rmse_deg'] <= 0.03

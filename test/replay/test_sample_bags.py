@@ -1,8 +1,9 @@
 """The ins estimator replayed on the bundled simulated bags, scored against their ground truth.
 
 Run with config/talos.yaml as shipped (the README's command). Measured with it (ins of commit
-183daf2): walk ATE 0.9 mm, drift 0.06 %, tilt 0.03 deg, velocity 8.5 mm/s, pose NEES 0.5,
-contact agreement 94 %; sway ATE 1.5 mm, tilt 0.08 deg, velocity 8.6 mm/s, contacts 96 %.
+183daf2): walk ATE 0.9 mm, drift 0.06 %, tilt 0.03 deg, velocity 8.5 mm/s, contact
+agreement 94 %; sway ATE 1.5 mm, tilt 0.08 deg, velocity 8.6 mm/s, contacts 96 % (pose
+NEES: see _assert_near_band).
 The bounds are the issue's targets where ins meets them with margin (drift 1 %, tilt 0.3 deg,
 height 1 cm), otherwise 2-10x the measured figure: generous enough not to flake, tight enough
 that a broken filter, a wrong frame or sign, a lost contact or a mis-scored trajectory fails.
@@ -36,7 +37,7 @@ def test_walk_cli_report_within_bounds(tmp_path, capsys):
     assert abs(m['final_yaw_error_deg']) < 0.5
     assert m['linear_velocity_rmse_mps'] < 0.02
     assert m['contacts']['overall'] > 0.9
-    assert 0.1 < m['nees']['pose']['mean'] < 20.0
+    _assert_near_band(m['nees'])
     assert 0.3 < m['nees']['velocity']['mean'] < 10.0
     assert not rep['pipeline']['rejected'] and rep['pipeline']['resets'] == 0
     assert rep['non_finite_estimates'] == 0
@@ -54,6 +55,21 @@ def test_sway_within_bounds(talos_config, talos):
     assert m['linear_velocity_rmse_mps'] < 0.02
     assert m['contacts']['overall'] > 0.9
     assert result.estimator_stats.accepted['kinematics'] > 0.95 * len(result.estimates)
+    _assert_near_band(m['nees'])
+
+
+def _assert_near_band(nees):
+    """Assert the mean pose NEES near its 95 % band and the position and yaw blocks sane.
+
+    Measured (config/talos.yaml): walk 3.67 [4.5, 7.7], sway 3.04 [4.7, 7.4]: a little below
+    the band because height and tilt are conservative (the kinematics noise and the 0.5 mrad
+    flat-ground prior against a perfectly flat simulated floor); the position (walk 1.75,
+    sway 0.85) and orientation (1.36, 2.24) blocks, 3 dof each, are near their dof.
+    """
+    lo, hi = nees['pose']['band']
+    assert 0.55 * lo <= nees['pose']['mean'] <= 1.2 * hi, nees['pose']
+    for block in ('position', 'orientation'):
+        assert 0.3 <= nees[block]['mean'] <= 6.0, (block, nees[block])
 
 
 @pytest.mark.parametrize('name', ['walk', 'sway'])
