@@ -90,8 +90,8 @@ humanoid_estimator:
       min_dwell: 0.005
       # Random walk of a stance foot position (slow creep of a loaded sole; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
       foot_position_walk: 1.0e-05
-      # Random walk of a stance foot orientation (elastic rocking and twist of a loaded sole) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0001)
-      foot_orientation_walk: 0.0001
+      # Random walk of a stance foot tilt (roll and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts (range [0.0, 1.0]; default 1.0e-05)
+      foot_orientation_walk: 1.0e-05
       # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
       kinematics_noise: 0.0005
       # Extra noise of the sole orientation from leg kinematics (model error, sole compliance) [rad] (range [0.0, 1.0]; default 0.0005)
@@ -104,6 +104,8 @@ humanoid_estimator:
       ground_tilt_std: 0.0005
       # Flat-ground prior: height of a sole at touchdown above the initial soles [m] (ins); 0 turns it off (range [0.0, 10.0]; default 0.0)
       ground_height_std: 0.0
+      # Random walk of a stance foot about its sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std; ins) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
+      foot_yaw_walk: 0.0002
       # Horizontal creep of a sole over one single support (the other foot lifted: this sole alone carries the lateral force), added to the variance of its position at the lift-off [m]; 0 turns it off (range [0.0, 1.0]; default 0.00015)
       support_slip_std: 0.00015
       # Twist of a sole about its normal over one single support (the torque of the swing), added to the variance of its yaw at the other foot's lift-off [rad]; 0 turns it off (range [0.0, 1.0]; default 0.0003)

@@ -42,17 +42,18 @@ def test_dynamics_at_least_as_good_on_velocity_and_tilt(scored):
     ins, dyn = metrics['ins'], metrics['dynamics']
     assert dyn['linear_velocity_rmse_mps'] <= ins['linear_velocity_rmse_mps'], name
     assert dyn['tilt_rmse_deg'] < 0.03 and ins['tilt_rmse_deg'] < 0.03, name
-    # Measured: turn 0.0113 (dynamics) vs 0.0118 deg (ins); on the heavier robot the
+    # Measured: turn 0.0113 (dynamics) vs 0.0115 deg (ins); on the heavier robot the
     # dynamics model is 5 % wrong and its soles rock by 1-2 mrad in pitch under the load
-    # (its tilt comes from the stance anchors): dynamics trails, 0.020 vs 0.016 deg.
-    worst = 1.0 if name == 'turn' else 1.4
+    # (its tilt comes from the stance anchors): dynamics trails, 0.0203 vs 0.0165 deg.
+    worst = 1.0 if name == 'turn' else 1.3
     assert dyn['tilt_rmse_deg'] <= worst * ins['tilt_rmse_deg'], name
 
 
-# Mean pose NEES against its 95 % band (effective samples), measured: turn ins 5.74
-# [4.70, 7.46], dynamics 7.28 [4.6, 7.5]; heavier ins 5.98 [4.55, 7.65]. The dynamics
-# filter on the heavier robot is over-confident, 17.2 [3.3, 9.5]: pitch (the soles rock under
-# the 5 % heavier links, its anchors do not) and forward position (the mass error).
+# Mean pose NEES against its 95 % band (effective samples), measured: turn ins 6.00
+# [4.7, 7.5], dynamics 7.28 [4.6, 7.5]; heavier ins 7.64 [3.7, 8.8]. The dynamics filter on
+# the heavier robot is over-confident, 17.2 [3.3, 9.5] (position block 4.7, orientation
+# 5.2): pitch (the soles rock under the 5 % heavier links, its anchors do not) and forward
+# position (the mass error).
 NEES_RANGE = {('ins', 'turn'): None, ('dynamics', 'turn'): None, ('ins', 'heavier'): None,
               ('dynamics', 'heavier'): (1.0, 2.5)}
 

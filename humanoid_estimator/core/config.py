@@ -139,8 +139,9 @@ SCHEMA: tuple[Param, ...] = (
     Param('contact.foot_position_walk', 1.0e-5, 'Random walk of a stance foot position (slow '
           'creep of a loaded sole; the slip of each single support is '
           'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
-    Param('contact.foot_orientation_walk', 1.0e-4, 'Random walk of a stance foot orientation '
-          '(elastic rocking and twist of a loaded sole) [rad/sqrt(s)]', 0.0, 1.0),
+    Param('contact.foot_orientation_walk', 1.0e-5, 'Random walk of a stance foot tilt (roll '
+          'and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks '
+          'elastically (and returns) rather than drifts', 0.0, 1.0),
     Param('contact.kinematics_noise', 5.0e-4, 'Extra noise of the foot pose from leg kinematics '
           '(model error, sole compliance) [m]; rotational part in rad', 0.0, 1.0),
     # --- filter ---
@@ -167,6 +168,10 @@ SCHEMA: tuple[Param, ...] = (
           'it off', 0.0, 1.0),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
           'above the initial soles [m] (ins); 0 turns it off', 0.0, 10.0),
+    Param('contact.foot_yaw_walk', 2.0e-4, 'Random walk of a stance foot about its sole '
+          'normal (elastic twist of a loaded sole: a flat sole twists more easily than it '
+          'tilts; the twist of each single support is contact.support_twist_std; ins) '
+          '[rad/sqrt(s)]', 0.0, 1.0),
     # --- single-support slip (both estimators: core/contact.py support_variance) ---
     Param('contact.support_slip_std', 1.5e-4, 'Horizontal creep of a sole over one single '
           'support (the other foot lifted: this sole alone carries the lateral force), added '

@@ -25,11 +25,15 @@ ABA derivatives), ``foot_velocity`` (zero spatial velocity of a stance sole) and
 
 Foot anchors: at contact onset the sole pose of the current estimate is stored as the foot's
 anchor. The anchor is uncertain (it inherits the estimate's error at onset), so it is kept as an
-estimated constant with its own 6-d error (random walk ``dynamics.anchor_*_walk``: slip) and its
-cross-covariance with x; treating it as exactly known would make world x, y, z and yaw look
-observable and the covariance overconfident after every step (see core/observability.py).
-The walk is smaller in tilt than about the sole normal (a flat sole twists more easily than it
-rocks). At touch-down the new anchor also gets the flat-ground prior of the ``ins`` estimator
+estimated constant with its own 6-d error (a slow random walk ``dynamics.anchor_*_walk``: creep
+and elastic twist of a loaded sole) and its cross-covariance with x; treating it as exactly
+known would make world x, y, z and yaw look observable and the covariance overconfident after
+every step (see core/observability.py). The walk is smaller in tilt than about the sole normal
+(a flat sole twists more easily than it rocks). The slip of a single support, when one sole
+carries the robot, is the larger error of a walk: at each lift-off the directions the filter
+cannot observe (world x, y, and yaw about the stance sole) get the process noise of
+``core.contact.support_variance``, base and anchors moved together (``_support_slip``).
+At touch-down the new anchor also gets the flat-ground prior of the ``ins`` estimator
 (``contact.ground_tilt_std``: the sole lands level, gated, so that a floor sloped by more than
 a few ``dynamics.init_attitude_sigma`` is not forced level), as a sequential update after the
 tick's batch; the initial stance's anchors get it too, which corrects the levelling error of

@@ -20,9 +20,11 @@ forward kinematics (chain IMU <- torso <- base -> leg -> sole), whose covariance
 noise mapped through the relative Jacobian plus ``contact.kinematics_noise``. A foot entering
 contact (``ContactDetector``) is added to the state from the current estimate and the
 kinematics, with its cross-covariance, optionally with a flat-ground prior on its tilt and
-height; a foot leaving it is marginalised out. Updates are Joseph form with Cholesky solves and
-an NIS gate (the kinematic update in its kernel, the rare ground prior through
-``ekf.kalman_update``).
+height; a foot leaving it is marginalised out, and the slip of the single support that starts
+(``core.contact.support_variance``: world x, y and yaw, the directions leg-inertial odometry
+cannot observe) is added to the whole state as process noise. Updates are Joseph form with
+Cholesky solves and an NIS gate (the kinematic update in its kernel, the rare ground prior
+through ``ekf.kalman_update``).
 
 The output base twist uses the gyro fused with the angular rate implied by the stance legs
 (a stance sole does not rotate, up to ``contact.angular_rate_noise``), which removes most of the
@@ -242,7 +244,8 @@ class InsEstimator(Estimator):
         self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
         self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
-                             [float(config['contact.foot_orientation_walk']) ** 2] * 3]
+                             [float(config['contact.foot_orientation_walk']) ** 2] * 2,
+                             float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = support_variance(config)
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
                           [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]

@@ -21,9 +21,10 @@ Conventions (they match :class:`~humanoid_estimator.core.measurements.BaseState`
   first negative ``rho_k``), and judges consistency with that one. ``N_eff`` is itself an
   estimate; when it is a handful (an error that drifts slowly over the whole run) the band is
   wide and one run says little: compare several seeds.
-- The alignment makes the start error zero while the filter keeps its prior on the initial
-  position and yaw (``init.position_std``, ``init.yaw_std``): early position and yaw NEES are
-  lowered by that prior, by little when it is small against the drift.
+- The alignment makes the start error zero, as the estimators' odom frame does (REP 105: the
+  initial pose defines it, so their initial position and yaw priors, ``init.position_std``,
+  ``init.yaw_std``, are zero up to a micrometre and a microradian); a filter given a larger
+  prior there would look pessimistic early in the run, while nothing has happened yet.
 """
 
 from __future__ import annotations

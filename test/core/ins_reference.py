@@ -198,7 +198,8 @@ class ReferenceInsEstimator(Estimator):
         self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
         self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
-                             [float(config['contact.foot_orientation_walk']) ** 2] * 3]
+                             [float(config['contact.foot_orientation_walk']) ** 2] * 2,
+                             float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = np.array([float(config['contact.support_slip_std']) ** 2] * 2
                                      + [float(config['contact.support_twist_std']) ** 2])
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,

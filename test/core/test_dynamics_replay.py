@@ -36,7 +36,7 @@ def test_walk_accuracy(walk):
     assert m['tilt_rmse_deg'] <= 0.03      # measured 0.0073 deg
     assert m['yaw_rmse_deg'] <= 0.5
     # The dynamics EKF measures the base velocity and tilt better than the inertial-kinematic
-    # one (2.3 vs 6.3 mm/s, 0.0073 vs 0.011 deg measured).
+    # one (2.3 vs 6.3 mm/s, 0.0073 vs 0.0106 deg measured).
     assert m['linear_velocity_rmse_mps'] <= ins.metrics['linear_velocity_rmse_mps']
     assert m['tilt_rmse_deg'] <= ins.metrics['tilt_rmse_deg']
     assert m['angular_velocity_rmse_radps'] <= ins.metrics['angular_velocity_rmse_radps']

@@ -61,10 +61,10 @@ def test_sway_within_bounds(talos_config, talos):
 def _assert_near_band(nees):
     """Assert the mean pose NEES near its 95 % band and the position and yaw blocks sane.
 
-    Measured (config/talos.yaml): walk 3.67 [4.5, 7.7], sway 3.04 [4.7, 7.4]: a little below
+    Measured (config/talos.yaml): walk 4.04 [4.5, 7.7], sway 3.21 [4.6, 7.5]: a little below
     the band because height and tilt are conservative (the kinematics noise and the 0.5 mrad
-    flat-ground prior against a perfectly flat simulated floor); the position (walk 1.75,
-    sway 0.85) and orientation (1.36, 2.24) blocks, 3 dof each, are near their dof.
+    flat-ground prior against a perfectly flat simulated floor); the position (walk 2.08,
+    sway 1.16) and orientation (1.31, 2.13) blocks, 3 dof each, are near their dof.
     """
     lo, hi = nees['pose']['band']
     assert 0.55 * lo <= nees['pose']['mean'] <= 1.2 * hi, nees['pose']
