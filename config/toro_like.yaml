@@ -153,6 +153,8 @@ humanoid_estimator:
       anchor_yaw_walk: 0.0002
       # Dynamics EKF: joint encoders returning after a longer silence re-seed the joint positions and velocities (without encoders the forward dynamics of the joints drifts) [s] (range [0.001, 10.0]; default 0.05)
       encoder_gap: 0.05
+      # Dynamics EKF: random walk of the stance anchors' position while the joint encoders are silent (longer than dynamics.encoder_gap): the legs then follow the forward dynamics with held torques and drift, and anchors held as firmly as with encoders drive the state unstable [m/sqrt(s)] (range [0.0, 1.0]; default 0.001)
+      outage_anchor_walk: 0.001
       # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame: zero by definition, a micrometre keeps P positive definite) (range [0.0, 100.0]; default 1.0e-06)
       init_position_sigma: 1.0e-06
       # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (levelled by the accelerometer at rest: about imu.accel_bias_prior / g) (range [0.0, 3.2]; default 0.01)

@@ -220,6 +220,11 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.encoder_gap', 0.05, 'Dynamics EKF: joint encoders returning after a '
           'longer silence re-seed the joint positions and velocities (without encoders the '
           'forward dynamics of the joints drifts) [s]', 1.0e-3, 10.0),
+    Param('dynamics.outage_anchor_walk', 1.0e-3, 'Dynamics EKF: random walk of the stance '
+          'anchors\' position while the joint encoders are silent (longer than '
+          'dynamics.encoder_gap): the legs then follow the forward dynamics with held torques '
+          'and drift, and anchors held as firmly as with encoders drive the state unstable '
+          '[m/sqrt(s)]', 0.0, 1.0),
     Param('dynamics.init_position_sigma', 1.0e-6, 'Dynamics EKF: initial base position '
           'standard deviation [m] (init.position defines the odom frame: zero by definition, '
           'a micrometre keeps P positive definite)', 0.0, 100.0),

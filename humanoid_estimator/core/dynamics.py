@@ -573,6 +573,7 @@ class DynamicsEstimator(Estimator):
         self._att_var = float(c['dynamics.init_attitude_sigma']) ** 2
         self._vel_var = float(c['dynamics.init_velocity_sigma']) ** 2
         self.encoder_gap = float(c['dynamics.encoder_gap'])
+        self.outage_walk_var = float(c['dynamics.outage_anchor_walk']) ** 2
         self.use_foot_pose = bool(c['dynamics.foot_pose'])
         self.relinearise = bool(c['dynamics.relinearise_process'])
         self.init_duration = float(c['init.duration'])
@@ -1155,6 +1156,23 @@ class DynamicsEstimator(Estimator):
                 lifted = True
         if lifted:
             self._support_slip()
+        self._outage_compliance()
+
+    def _outage_compliance(self) -> None:
+        """Let the anchors follow the legs while the joint encoders are silent.
+
+        Without encoders the joints follow the forward dynamics with held torques and drift
+        within a second; the anchors' position then walks at ``dynamics.outage_anchor_walk``
+        (per IMU interval), until the encoders return and re-seed the legs and the anchors.
+        """
+        joints = self._joints
+        if joints is None or self.t - joints.t <= self.encoder_gap:
+            return
+        n, var = self.n, self.outage_walk_var * self._dt_imu
+        for i, foot in enumerate(FEET):
+            if self.anchors[foot] is not None:
+                k = self.nx + 6 * i
+                self.P.reshape(-1)[k * (n + 1):(k + 3) * (n + 1):n + 1] += var
 
     def _support_slip(self) -> None:
         """Add the slip of a single support to P (``core.contact.support_variance``).

@@ -189,6 +189,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 lifted = True
         if lifted:
             self._support_slip()
+        self._outage_compliance()
 
     def _fuse(self, groups: list[_Group], idx: np.ndarray) -> np.ndarray | None:
         """Gate each group on its marginal NIS, then apply one Joseph-form update.
