@@ -5,6 +5,13 @@ with the standard library's process pool (``--engine local``, the default), or o
 Ray (``--engine ray``: ``ray.init()`` joins the cluster named by ``RAY_ADDRESS``, or starts a local
 one); no scheduler of our own. Each bag's report is written to ``OUT/<name>.json`` and a summary
 table to ``OUT/summary.json``.
+
+With several bags of one scenario (e.g. simulator seeds: independent noise and bias draws) the
+summary also gives the ensemble pose NEES per setting, the Monte Carlo consistency test: one
+run's mean NEES has few effective samples for errors that stay constant over the run (a tilt
+from the accelerometer bias at rest is one draw per run), so a single run can pass or fail its
+band by chance; the mean over runs, weighted by their effective samples, against the band of
+their total (:func:`ensemble_nees`), does not.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import yaml
 
 from humanoid_estimator.core.config import load_config
 from humanoid_estimator.core.errors import ConfigError, EstimatorError
+from humanoid_estimator.replay.metrics import chi2_band
 
 SUMMARY_KEYS = ('ate_rmse_m', 'final_horizontal_drift_percent', 'tilt_rmse_deg',
                 'final_vertical_error_m', 'linear_velocity_rmse_mps')
@@ -54,6 +62,9 @@ def run_job(job: Job) -> dict[str, Any]:
     Path(job.report).write_text(json.dumps(report, indent=2, default=float))
     metrics = result.metrics or {}
     row.update({k: metrics.get(k) for k in SUMMARY_KEYS})
+    pose = metrics.get('nees', {}).get('pose', {})
+    row['pose_nees_mean'] = pose.get('mean')
+    row['pose_nees_effective_samples'] = pose.get('effective_samples')
     row['realtime_factor'] = report['timing']['realtime_factor']
     return row
 
@@ -116,6 +127,44 @@ def run_ray(jobs: list[Job]) -> list[dict[str, Any]]:
     return rows
 
 
+def ensemble_nees(rows: list[dict[str, Any]], dof: int = 6) -> list[dict[str, Any]]:
+    """Return the ensemble pose NEES of the runs of each setting (two or more runs).
+
+    The runs' mean NEES weighted by their effective samples N_i is the mean of sum N_i
+    independent chi-square(dof) values when the filter is consistent, so its 95 % band is
+    that of ``metrics.chi2_band(sum N_i, dof)``.
+
+    Args:
+        rows: Summary rows of :func:`run_job` (failed runs and runs without ground truth are
+            left out).
+        dof: Degrees of freedom of the pose error.
+
+    Returns:
+        One entry per setting (the ``overrides`` of its rows): ``overrides``, ``runs``,
+        ``mean``, ``effective_samples``, ``band`` and ``verdict``.
+
+    """
+    groups: dict[tuple[tuple[str, Any], ...], list[tuple[float, float]]] = {}
+    for row in rows:
+        mean, n_eff = row.get('pose_nees_mean'), row.get('pose_nees_effective_samples')
+        if 'error' in row or mean is None or not n_eff:
+            continue
+        key = tuple(sorted(row['overrides'].items()))
+        groups.setdefault(key, []).append((float(mean), float(n_eff)))
+    out = []
+    for key, runs in sorted(groups.items()):
+        if len(runs) < 2:
+            continue
+        total = sum(n for _, n in runs)
+        mean = sum(m * n for m, n in runs) / total
+        lo, hi = chi2_band(total, dof)
+        verdict = ('over-confident (covariance too small)' if mean > hi else
+                   'under-confident (covariance too large)' if mean < lo else 'consistent')
+        out.append({'overrides': dict(key), 'runs': len(runs), 'mean': mean,
+                    'effective_samples': total, 'band': [lo, hi], 'verdict': verdict})
+    return out
+
+
 def _print_row(row: dict[str, Any]) -> None:
     name = Path(row['bag']).name + ''.join(f' {k}={v}' for k, v in row['overrides'].items())
     if 'error' in row:
@@ -150,7 +199,15 @@ def run(args: argparse.Namespace) -> int:
     jobs = make_jobs(args.bags, args.config, args.estimator, args.sweep, args.out)
     rows = run_ray(jobs) if args.engine == 'ray' else run_local(jobs, max(1, args.jobs))
     rows.sort(key=lambda r: (r['bag'], sorted(r['overrides'].items())))
-    (args.out / 'summary.json').write_text(json.dumps(rows, indent=2, default=float))
+    ensembles = ensemble_nees(rows)
+    (args.out / 'summary.json').write_text(
+        json.dumps({'runs': rows, 'ensemble_nees': ensembles}, indent=2, default=float))
+    for e in ensembles:
+        setting = ' '.join(f'{k}={v}' for k, v in e['overrides'].items()) or 'config as given'
+        lo, hi = e['band']
+        print(f'ensemble pose NEES over {e["runs"]} runs ({setting}): {e["mean"]:.2f}, 95 % '
+              f'band [{lo:.2f}, {hi:.2f}] ({e["effective_samples"]:.0f} effective samples): '
+              f'{e["verdict"]}')
     print(f'{len(rows)} replays, {sum("error" in r for r in rows)} failed; '
           f'summary in {args.out / "summary.json"}')
     return 1 if any('error' in r for r in rows) else 0
