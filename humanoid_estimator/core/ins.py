@@ -20,9 +20,11 @@ forward kinematics (chain IMU <- torso <- base -> leg -> sole), whose covariance
 noise mapped through the relative Jacobian plus ``contact.kinematics_noise``. A foot entering
 contact (``ContactDetector``) is added to the state from the current estimate and the
 kinematics, with its cross-covariance, optionally with a flat-ground prior on its tilt and
-height; a foot leaving it is marginalised out. Updates are Joseph form with Cholesky solves and
-an NIS gate (the kinematic update in its kernel, the rare ground prior through
-``ekf.kalman_update``).
+height; a foot leaving it is marginalised out, and the slip of the single support that starts
+(``core.contact.support_variance``: world x, y and yaw, the directions leg-inertial odometry
+cannot observe) is added to the whole state as process noise. Updates are Joseph form with
+Cholesky solves and an NIS gate (the kinematic update in its kernel, the rare ground prior
+through ``ekf.kalman_update``).
 
 The output base twist uses the gyro fused with the angular rate implied by the stance legs
 (a stance sole does not rotate, up to ``contact.angular_rate_noise``), which removes most of the
@@ -62,7 +64,7 @@ import pinocchio as pin
 
 from humanoid_estimator.core import ins_kernels as _k
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.contact import ContactDetector, support_variance
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
@@ -242,7 +244,9 @@ class InsEstimator(Estimator):
         self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
         self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
-                             [float(config['contact.foot_orientation_walk']) ** 2] * 3]
+                             [float(config['contact.foot_orientation_walk']) ** 2] * 2,
+                             float(config['contact.foot_yaw_walk']) ** 2]
+        self._support_var = support_variance(config)
         kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
                           [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
         self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
@@ -598,7 +602,7 @@ class InsEstimator(Estimator):
                 else:
                     self._add_foot(foot, kin)
             elif active[k]:
-                self._remove_foot(foot)
+                self._lift_off(foot)
         if stance:
             # Feet added by this sample are in the state but not in this update.
             mask = self._stance_mask
@@ -665,6 +669,31 @@ class InsEstimator(Estimator):
         self.stats.record(info)
         if dx is not None and math.isfinite(float(dx.sum())):
             self._apply(dx)
+
+    def _lift_off(self, foot: str) -> None:
+        """Remove a foot that lifted off, then add the slip of the single support.
+
+        The slip (``core.contact.support_variance``) moves the whole state: IMU position and
+        stance soles by a horizontal translation, and everything by a rotation about the
+        vertical through the stance soles (position, velocity, orientation, soles).
+        """
+        self._remove_foot(foot)
+        stance = [(k, f) for k, f in enumerate(FEET) if self._active[k]]
+        if not stance:
+            return
+        pivot = np.mean([self.foot_p[f] for _, f in stance], axis=0)
+        G = np.zeros((NSTATE, 3))
+        G[IP:IP + 2, 0:2] = _I3[:2, :2]
+        G[IP:IP + 3, 2] = np.cross(_EZ, self.p - pivot)
+        G[ITH:ITH + 3, 2] = self.R.T @ _EZ
+        G[IV:IV + 3, 2] = np.cross(_EZ, self.v)
+        for _, f in stance:
+            slot = FOOT_SLOT[f]
+            G[slot:slot + 2, 0:2] = _I3[:2, :2]
+            G[slot:slot + 3, 2] = np.cross(_EZ, self.foot_p[f] - pivot)
+            G[slot + 3:slot + 6, 2] = self.foot_R[f].T @ _EZ
+        Q = (G * self._support_var) @ G.T
+        self.P += 0.5 * (Q + Q.T)
 
     def _remove_foot(self, foot: str) -> None:
         """Marginalise a foot leaving contact out of the state."""
@@ -788,7 +817,7 @@ class InsEstimator(Estimator):
             (t, f'{foot} foot contact {"on" if state else "off"} '
                 f'(normal force {force[2]:.1f} N)'))
         if not state and self._active[FEET.index(foot)]:
-            self._remove_foot(foot)
+            self._lift_off(foot)
 
     # ------------------------------------------------------------------ output
 
