@@ -140,7 +140,7 @@ humanoid_estimator:
       max_step: 0.002
       # Dynamics EKF: an IMU interval longer than this is bridged at constant velocity (torques and wrenches are stale) [s] (range [0.001, 10.0]; default 0.02)
       max_gap: 0.02
-      # Dynamics EKF: generalised-acceleration noise while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 2.0)
+      # Dynamics EKF: generalised-acceleration noise while bridging an IMU gap or a joint-encoder outage (also added to the accelerometer noise during an outage) [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 2.0)
       gap_accel_noise: 2.0
       # Dynamics EKF: random walk of a stance foot anchor position (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
       anchor_position_walk: 1.0e-05
@@ -148,7 +148,7 @@ humanoid_estimator:
       anchor_orientation_walk: 1.0e-05
       # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
       anchor_yaw_walk: 0.0002
-      # Dynamics EKF: joint encoders returning after a longer silence re-seed the joint positions and velocities (without encoders the forward dynamics of the joints drifts) [s] (range [0.001, 10.0]; default 0.05)
+      # Dynamics EKF: joint encoders silent for longer leave the dynamics without joint states and torques: it is bridged at constant velocity (dynamics.gap_accel_noise) until they return, and then re-seed the joint positions and velocities [s] (range [0.001, 10.0]; default 0.05)
       encoder_gap: 0.05
       # Dynamics EKF: random walk of the stance anchors' position while the joint encoders are silent (longer than dynamics.encoder_gap): the legs then follow the forward dynamics with held torques and drift, and anchors held as firmly as with encoders drive the state unstable [m/sqrt(s)] (range [0.0, 1.0]; default 0.001)
       outage_anchor_walk: 0.001

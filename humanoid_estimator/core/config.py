@@ -205,7 +205,8 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.max_gap', 0.02, 'Dynamics EKF: an IMU interval longer than this is '
           'bridged at constant velocity (torques and wrenches are stale) [s]', 1.0e-3, 10.0),
     Param('dynamics.gap_accel_noise', 2.0, 'Dynamics EKF: generalised-acceleration noise '
-          'while bridging a gap [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
+          'while bridging an IMU gap or a joint-encoder outage (also added to the '
+          'accelerometer noise during an outage) [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
     Param('dynamics.anchor_position_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
           'foot anchor position (slow creep; the slip of each single support is '
           'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
@@ -217,9 +218,10 @@ SCHEMA: tuple[Param, ...] = (
           'anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists '
           'more easily than it tilts; the twist of each single support is '
           'contact.support_twist_std) [rad/sqrt(s)]', 0.0, 1.0),
-    Param('dynamics.encoder_gap', 0.05, 'Dynamics EKF: joint encoders returning after a '
-          'longer silence re-seed the joint positions and velocities (without encoders the '
-          'forward dynamics of the joints drifts) [s]', 1.0e-3, 10.0),
+    Param('dynamics.encoder_gap', 0.05, 'Dynamics EKF: joint encoders silent for longer '
+          'leave the dynamics without joint states and torques: it is bridged at constant '
+          'velocity (dynamics.gap_accel_noise) until they return, and then re-seed the joint '
+          'positions and velocities [s]', 1.0e-3, 10.0),
     Param('dynamics.outage_anchor_walk', 1.0e-3, 'Dynamics EKF: random walk of the stance '
           'anchors\' position while the joint encoders are silent (longer than '
           'dynamics.encoder_gap): the legs then follow the forward dynamics with held torques '

@@ -41,8 +41,11 @@ the accelerometer's unknown bias.
 The accelerometer says little about tilt in this filter, because its prediction carries the
 torque noise through M^-1: the tilt comes from the anchors.
 
-Joint encoders that return after more than ``dynamics.encoder_gap`` of silence re-seed the
-joint coordinates (the forward dynamics of the joints drifts without them).
+While the joint encoders are silent for more than ``dynamics.encoder_gap`` the filter has no
+joint states and no torques (both come in JointState): the forward dynamics with held torques
+diverges within a second or two, so the interval is bridged at constant velocity, as an IMU
+gap is, and the accelerometer, whose prediction needs the joint accelerations, gets the gap's
+noise. When they return the encoders re-seed the joint coordinates.
 
 Every Jacobian comes from Pinocchio's analytic derivatives (computeABADerivatives with external
 forces, computeForwardKinematicsDerivatives, getFrame{Velocity,Acceleration}Derivatives,
@@ -652,6 +655,7 @@ class DynamicsEstimator(Estimator):
         for jid in range(len(self._fext)):
             self._fext[jid] = pin.Force.Zero()
         self._joints: JointSample | None = None
+        self._outage = False     # the joint encoders silent for over encoder_gap
         self._pending_imu: ImuSample | None = None
         self._pending_joints: JointSample | None = None
         self._dt_imu = 1e-3
@@ -681,11 +685,21 @@ class DynamicsEstimator(Estimator):
             # Whether P's diagonal is finite, when the propagation knows (else None).
             p_finite: bool | None = None
             steps = max(1, math.ceil(dt_total / self.max_dt - 1e-9))
-            if dt_total > self.max_gap:
-                # Torques and wrenches are stale: without them the dynamics of a standing
-                # robot is an unstable pendulum, so the gap is bridged at constant velocity.
-                self.stats.events.append((imu.t, f'IMU interval of {dt_total:.3f} s bridged '
-                                          'at constant velocity'))
+            outage = self._encoders_silent(imu.t)
+            if dt_total > self.max_gap or outage:
+                # Torques and wrenches are stale (an IMU gap), or the torques and the joint
+                # states are (the encoders' JointState is silent): without them the dynamics
+                # of a standing robot is an unstable pendulum, so the interval is bridged at
+                # constant velocity, with the gap's acceleration noise.
+                if dt_total > self.max_gap:
+                    self.stats.events.append((imu.t, f'IMU interval of {dt_total:.3f} s '
+                                              'bridged at constant velocity'))
+                elif not self._outage:
+                    self.stats.events.append(
+                        (imu.t, f'joint encoders silent for {imu.t - self._joints.t:.3f} s: '
+                                'the dynamics is bridged at constant velocity until they '
+                                'return'))
+                self._outage = outage
                 for _ in range(steps):
                     self._bridge(dt_total / steps)
                 self._lin = None
@@ -735,6 +749,10 @@ class DynamicsEstimator(Estimator):
                 self._reseed_joints(joints, joints.t - last.t)
             self._pending_joints = joints
 
+    def _encoders_silent(self, t: float) -> bool:
+        """Return whether the joint encoders have been silent at ``t`` for over encoder_gap."""
+        return self._joints is not None and t - self._joints.t > self.encoder_gap
+
     def _reseed_joints(self, joints: JointSample, silence: float) -> None:
         """Restart the joint coordinates from encoders that return after a silence.
 
@@ -766,6 +784,7 @@ class DynamicsEstimator(Estimator):
         # correct them instead of being gated out.
         P.reshape(-1)[3 * (self.n + 1):6 * (self.n + 1):self.n + 1] += self._att_var
         P.reshape(-1)[nv * (self.n + 1):(nv + 6) * (self.n + 1):self.n + 1] += self._vel_var
+        self._outage = False
         self.stats.events.append((joints.t, f'joint encoders back after {silence:.3f} s: '
                                   'joint positions and velocities re-seeded from them, feet '
                                   're-anchored'))
@@ -1044,6 +1063,10 @@ class DynamicsEstimator(Estimator):
             accel = np.ascontiguousarray(imu.accel, dtype=float)
             gyro_var = self.gyro_density ** 2 * rate + self.gyro_floor ** 2
             accel_var = self.accel_density ** 2 * rate + self.accel_model ** 2
+            if self._outage:
+                # The predicted specific force needs the joint accelerations, which the
+                # bridged dynamics does not know: the accelerometer says next to nothing.
+                accel_var += self.gap_noise ** 2 * rate
         else:
             gyro = accel = self._zero3
             gyro_var = accel_var = 0.0

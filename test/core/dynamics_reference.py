@@ -129,7 +129,8 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), H=H[:3]))
             f, H[3:, :nv], H[3:, nv:nx] = dyn.accel(lin)
             Ji = lin.imu_jac[:3]
-            var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2)
+            var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2
+                          + (self.gap_noise ** 2 * rate if self._outage else 0.0))
             # Input noise reaches the predicted specific force through M^-1 (full 3x3).
             self._q_in = _input_covariance(dyn, lin, self.torque_sigma, self.force_sigma,
                                               self.foot_torque_sigma)

@@ -54,8 +54,11 @@ def test_state_counters_and_diagnostics_match(replays):
             np.testing.assert_allclose(a.homogeneous, b.homogeneous, rtol=0.0, atol=TOL)
 
 
-def _feed(est, robot, ticks, seed):
-    """Run a standing robot with gated outliers and a lifted foot; return the estimates."""
+def _feed(est, robot, ticks, seed, outage=range(0)):
+    """Run a standing robot with gated outliers and a lifted foot; return the estimates.
+
+    No JointState is given on the ticks in ``outage``.
+    """
     rng = np.random.default_rng(seed)
     dyn = est.dyn
     q = standing_configuration(robot)
@@ -69,7 +72,9 @@ def _feed(est, robot, ticks, seed):
         gyro = rng.normal(0.0, 1e-3, 3) + (3.0 if k in (700, 701) else 0.0)
         jq = q[7:] + rng.normal(0, 1e-5, robot.nj) + (0.3 if k in (750, 900) else 0.0)
         est.process_imu(ImuSample(t, gyro, f_i + rng.normal(0, 1e-2, 3)))
-        est.process_joints(JointSample(t, jq, rng.normal(0, 1e-3, robot.nj), tau))
+        jv = rng.normal(0, 1e-3, robot.nj)
+        if k not in outage:
+            est.process_joints(JointSample(t, jq, jv, tau))
         for foot in ('left', 'right'):
             lifted = foot == 'right' and 800 <= k < 950
             w = (0.0 if lifted else 1.0) * wrenches[foot] + rng.normal(0.0, 1.0, 6)
@@ -90,5 +95,21 @@ def test_gated_groups_and_single_support_match(talos_config, talos):
     assert {'gyro', 'joint_position'} <= set(fast.stats.rejected)   # gated outliers
     assert any('lift-off' in text for _, text in fast.stats.events)
     assert a.shape == b.shape and len(a) > 500
+    np.testing.assert_allclose(a, b, rtol=0.0, atol=TOL)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=0.0, atol=TOL)
+
+
+def test_joint_encoder_outage_matches(talos_config, talos):
+    fast = DynamicsEstimator(talos, talos_config)
+    ref = ReferenceDynamicsEstimator(talos, talos_config)
+    # 150 ms without encoders: bridged from 50 ms on, then re-seeded. Much longer outages
+    # spread P over eleven decades (micrometres to decimetres), where the two formulations'
+    # rounding differs by a few 1e-9.
+    outage = range(1000, 1150)
+    a, b = _feed(fast, talos, 1400, 5, outage), _feed(ref, talos, 1400, 5, outage)
+    events = [text for _, text in fast.stats.events]
+    assert any('bridged at constant velocity until' in text for text in events)
+    assert any('joint encoders back after' in text for text in events)
+    assert a.shape == b.shape and len(a) > 1000
     np.testing.assert_allclose(a, b, rtol=0.0, atol=TOL)
     np.testing.assert_allclose(fast.P, ref.P, rtol=0.0, atol=TOL)

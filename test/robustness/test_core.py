@@ -19,7 +19,15 @@ from humanoid_estimator.core.errors import ConfigError
 from humanoid_estimator.core.measurements import ImuSample, JointSample, WrenchSample
 
 from ..conftest import CONFIG_DIR
-from .conftest import ESTIMATORS, assert_finite, position_error, run, tilt_error_deg
+from ..replay.synth import write_standing_bag
+from .conftest import (
+    ESTIMATORS,
+    Stream,
+    assert_finite,
+    position_error,
+    run,
+    tilt_error_deg,
+)
 
 # (stream, field) -> the estimator counter that a non-finite value in it increments
 FIELDS = {('imu', 'gyro'): 'imu_input', ('imu', 'accel'): 'imu_input',
@@ -184,10 +192,43 @@ def test_gap_of_seconds_in_one_stream(name, target, standing_long, talos, talos_
     assert tilt_error_deg(standing_long, after[-1]) < TILT[name]
     if (name, target) == ('dynamics', 'joints'):   # the joints drift without encoders
         assert [m for _, m in r.estimator.stats.events if 'joint encoders back after' in m]
+        # Bridged meanwhile, and the position covariance says so.
+        assert [m for _, m in r.estimator.stats.events if 'bridged at constant velocity until'
+                in m]
+        before = [s for s in r.states if s.t < gap[0]][-1]
+        assert during[-1].pose_covariance[0, 0] > 100 * before.pose_covariance[0, 0]
     if (name, target) == ('ins', 'joints'):   # no kinematics: the position covariance grows
         before = [s for s in r.states if s.t < gap[0]][-1]
         late_gap = during[-1]
         assert late_gap.pose_covariance[2, 2] > 2 * before.pose_covariance[2, 2]
+
+
+@pytest.fixture(scope='module')
+def standing_5s(tmp_path_factory, talos, talos_config):
+    bag = write_standing_bag(tmp_path_factory.mktemp('rb') / 'stand5', talos, duration=5.0,
+                             rate=1000.0, seed=11)
+    return Stream(bag, talos_config, talos)
+
+
+def test_dynamics_rides_out_a_long_joint_encoder_outage(standing_5s, talos, talos_config):
+    # Without JointState the dynamics filter has neither joint states nor torques: it bridges
+    # at constant velocity (its forward dynamics with held torques diverged within ~2 s).
+    t0 = standing_5s.samples[0].t
+    gap = (t0 + 0.8, t0 + 3.6)
+    samples = [s for s in standing_5s.samples
+               if not (stream(s) == 'joints' and gap[0] < s.t < gap[1])]
+    r = run('dynamics', talos, talos_config, samples)
+    assert_finite(r.states)
+    assert r.pipe.stats.health.divergences == 0
+    assert not [m for _, m in r.estimator.stats.events if 'reset' in m]
+    assert position_error(standing_5s, r.states) < 0.03
+    assert tilt_error_deg(standing_5s, r.states[-1]) < TILT['dynamics']
+    # The covariance covers the error during the outage (no silent over-confidence).
+    offset = r.states[0].position - standing_5s.truth_at(r.states[0].t).translation
+    for s in r.states:
+        if gap[0] + 0.1 < s.t < gap[1]:
+            e = s.position - offset - standing_5s.truth_at(s.t).translation
+            assert np.all(np.abs(e) < 3.0 * np.sqrt(np.diag(s.pose_covariance)[:3])), s.t
 
 
 @pytest.mark.parametrize('name', ESTIMATORS)
