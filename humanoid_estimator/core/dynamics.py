@@ -114,13 +114,16 @@ from humanoid_estimator.core.robot import FEET, RobotModel
 GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
 TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
 _LOCAL = pin.ReferenceFrame.LOCAL
-_SKEW_EZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])   # [e_z]x
 _ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 
 
 def skew(w: np.ndarray) -> np.ndarray:
     """Return the 3x3 cross-product matrix of ``w`` (skew(w) @ u == cross(w, u))."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+_EZ = np.array([0.0, 0.0, 1.0])
+_SKEW_EZ = skew(_EZ)
 
 
 @dataclass
@@ -686,6 +689,11 @@ class DynamicsEstimator(Estimator):
             p_finite: bool | None = None
             steps = max(1, math.ceil(dt_total / self.max_dt - 1e-9))
             outage = self._encoders_silent(imu.t)
+            if outage and not self._outage:
+                self.stats.events.append(
+                    (imu.t, f'joint encoders silent for {imu.t - self._joints.t:.3f} s: the '
+                            'dynamics is bridged at constant velocity until they return'))
+            self._outage = outage
             if dt_total > self.max_gap or outage:
                 # Torques and wrenches are stale (an IMU gap), or the torques and the joint
                 # states are (the encoders' JointState is silent): without them the dynamics
@@ -694,12 +702,6 @@ class DynamicsEstimator(Estimator):
                 if dt_total > self.max_gap:
                     self.stats.events.append((imu.t, f'IMU interval of {dt_total:.3f} s '
                                               'bridged at constant velocity'))
-                elif not self._outage:
-                    self.stats.events.append(
-                        (imu.t, f'joint encoders silent for {imu.t - self._joints.t:.3f} s: '
-                                'the dynamics is bridged at constant velocity until they '
-                                'return'))
-                self._outage = outage
                 for _ in range(steps):
                     self._bridge(dt_total / steps)
                 self._lin = None
@@ -784,7 +786,7 @@ class DynamicsEstimator(Estimator):
         # correct them instead of being gated out.
         P.reshape(-1)[3 * (self.n + 1):6 * (self.n + 1):self.n + 1] += self._att_var
         P.reshape(-1)[nv * (self.n + 1):(nv + 6) * (self.n + 1):self.n + 1] += self._vel_var
-        self._outage = False
+        self._outage = False     # the encoders are back: the accelerometer counts again
         self.stats.events.append((joints.t, f'joint encoders back after {silence:.3f} s: '
                                   'joint positions and velocities re-seeded from them, feet '
                                   're-anchored'))
@@ -1188,8 +1190,7 @@ class DynamicsEstimator(Estimator):
         within a second; the anchors' position then walks at ``dynamics.outage_anchor_walk``
         (per IMU interval), until the encoders return and re-seed the legs and the anchors.
         """
-        joints = self._joints
-        if joints is None or self.t - joints.t <= self.encoder_gap:
+        if not self._encoders_silent(self.t):
             return
         n, var = self.n, self.outage_walk_var * self._dt_imu
         for i, foot in enumerate(FEET):
@@ -1210,14 +1211,13 @@ class DynamicsEstimator(Estimator):
         if not stance:
             return
         pivot = np.mean([a.translation for _, a in stance], axis=0)
-        ez = np.array([0.0, 0.0, 1.0])
         G = np.zeros((self.n, 3))
         poses = [(0, pin.XYZQUATToSE3(self.q[:7]))]
         poses += [(self.nx + 6 * i, a) for i, a in stance]
         for k, M in poses:
             Rt = M.rotation.T
             G[k:k + 3, 0:2] = Rt[:, 0:2]
-            G[k:k + 3, 2] = Rt @ np.cross(ez, M.translation - pivot)
+            G[k:k + 3, 2] = Rt @ np.cross(_EZ, M.translation - pivot)
             G[k + 3:k + 6, 2] = Rt[:, 2]
         Q = (G * self.support_var) @ G.T
         self.P += 0.5 * (Q + Q.T)
