@@ -102,6 +102,7 @@ from humanoid_estimator.core.dynamics_kernels import (
 )
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.linalg import contiguous_pair
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
@@ -1060,9 +1061,7 @@ class DynamicsEstimator(Estimator):
         ms = lay.ms
         if imu is not None:
             rate = 1.0 / self._dt_imu
-            # One compiled version of the kernel: float64, contiguous.
-            gyro = np.ascontiguousarray(imu.gyro, dtype=float)
-            accel = np.ascontiguousarray(imu.accel, dtype=float)
+            gyro, accel = contiguous_pair(imu.gyro, imu.accel)   # one compiled kernel
             gyro_var = self.gyro_density ** 2 * rate + self.gyro_floor ** 2
             accel_var = self.accel_density ** 2 * rate + self.accel_model ** 2
             if self._outage:

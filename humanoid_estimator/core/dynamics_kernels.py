@@ -16,8 +16,8 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
 
 (:func:`force_norm` checks each foot wrench sample.) The arithmetic is BLAS's and LAPACK's:
 core/linalg.py's dgemm on row-contiguous views, dsyrk, dtrsm and dpotrf, plus two transposed
-twins (:func:`core.linalg.solve_columns`, :func:`_syrk_t_lower`: dtrsm from the right and dsyrk
-on a matrix stored as its transpose, so that the n x m factors of the update are m rows of n)
+twins (``solve_columns``, ``syrk_t_lower``: dtrsm from the right and dsyrk on a matrix stored
+as its transpose, so that the n x m factors of the update are m rows of n)
 and a Cholesky factorisation by 32-blocks of dpotrf, dtrsm and dsyrk above 32 rows, where one
 dpotrf call is slower; the loops here only copy, scale, gather and add. Every kernel takes
 float64 arrays (C order, or Pinocchio's column-major 3x3 rotations) and int64 index arrays,
@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
+from numba import njit
 
 from humanoid_estimator.core.linalg import (
     cholesky,
@@ -41,43 +41,13 @@ from humanoid_estimator.core.linalg import (
     symmetrise,
     symmetrise_lower,
     syrk_lower,
+    syrk_t_lower,
 )
-
-# BLAS dsyrk as core.linalg registered it with the JIT linker (Fortran signature, every
-# argument by pointer), for the transposed-layout variant below.
-_VP = types.voidptr
-_dsyrk = types.ExternalFunction('humanoid_estimator_dsyrk', types.void(*[_VP] * 10))
 
 STATUS_NONE = 0        # no group accepted: nothing changed
 STATUS_UPDATED = 1     # P updated, correction in dx
 STATUS_SINGULAR = -1   # a stage's S was not positive definite: nothing changed
 STATUS_NON_FINITE = 2  # P updated, correction in dx, but dx or P's diagonal not finite
-
-
-@njit(cache=True)
-def _syrk_t_lower(alpha: float, AT: np.ndarray, C: np.ndarray) -> None:
-    """Add alpha A A^T to the lower triangle of C, given AT = A^T (m, n) (BLAS dsyrk).
-
-    The transposed twin of core.linalg.syrk_lower (beta = 1); the strict upper triangle of C
-    is left untouched.
-    """
-    m, n = AT.shape
-    if n == 0 or m == 0:
-        return
-    ints = np.empty(4, np.int32)
-    ints[0] = n
-    ints[1] = m
-    ints[2] = max(AT.strides[0] // 8, n)
-    ints[3] = max(C.strides[0] // 8, n)
-    ch = np.empty(2, np.uint8)
-    # Column-major view: A (n, m) stored, C = A A^T: trans 'N'; upper of C^T = lower of C.
-    ch[0] = ord('U')
-    ch[1] = ord('N')
-    scal = np.empty(2)
-    scal[0] = alpha
-    scal[1] = 1.0
-    _dsyrk(ch[0:].ctypes, ch[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
-           AT.ctypes, ints[2:].ctypes, scal[1:].ctypes, C.ctypes, ints[3:].ctypes)
 
 
 @njit(cache=True)
@@ -384,7 +354,7 @@ def _cholesky(S: np.ndarray) -> int:
                 for b in range(m - e):
                     S21T[a, b] = S[e + b, j + a]
             solve_columns(S[j:e, j:e], S21T, True)     # L21 = S21 L11^-T
-            _syrk_t_lower(-1.0, S21T, S[e:, e:])     # S22 - L21 L21^T
+            syrk_t_lower(-1.0, S21T, S[e:, e:])     # S22 - L21 L21^T
             for a in range(e - j):
                 for b in range(m - e):
                     S[e + b, j + a] = S21T[a, b]
@@ -643,7 +613,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         if _cholesky(Sk) != 0:
             return STATUS_SINGULAR
         solve_columns(Sk, WT, True)           # W^T = (P H^T L^-T)^T
-        _syrk_t_lower(-1.0, WT, A)          # A = (I - K H) P = P - W W^T
+        syrk_t_lower(-1.0, WT, A)          # A = (I - K H) P = P - W W^T
         symmetrise_lower(A)
         solve_columns(Sk, WT, False)          # K^T = (W L^-1)^T
         KT = WT
@@ -693,7 +663,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         solve_columns(S2, W2T, True)
         # Only A's lower triangle is read until _joseph_lower mirrors it (the upper one of
         # its diagonal blocks is overwritten there): no symmetrising pass after dsyrk.
-        _syrk_t_lower(-1.0, W2T, A)
+        syrk_t_lower(-1.0, W2T, A)
         solve_columns(S2, W2T, False)
         K2T = W2T
         left2T = np.empty((m2, n))

@@ -67,6 +67,7 @@ from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector, support_variance
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.linalg import contiguous_pair
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
@@ -92,7 +93,6 @@ _RATE_GATE = 21.1   # chi-square 99.99 % quantile, 3 dof
 _NDARRAY = np.ndarray
 _F64 = np.dtype(np.float64)
 _SHAPE3 = (3,)
-_STRIDE = (8,)   # a contiguous float64 vector
 
 
 class Kinematics:
@@ -164,18 +164,6 @@ class Kinematics:
         for name in ('se3', 'jac', 'twist', 'rate'):
             getattr(out, name)[:] = getattr(self, name)
         return out
-
-
-def _contiguous_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``a`` and ``b`` as contiguous float64 vectors for the kernels (copies if needed).
-
-    Another layout would make numba compile another version of each kernel at run time.
-    """
-    if (a.__class__ is not _NDARRAY or b.__class__ is not _NDARRAY
-            or a.dtype is not _F64 or b.dtype is not _F64
-            or a.strides != _STRIDE or b.strides != _STRIDE):
-        return np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
-    return a, b
 
 
 class InsEstimator(Estimator):
@@ -394,7 +382,7 @@ class InsEstimator(Estimator):
         t = imu.t
         if t.__class__ is not float:
             t = float(t)
-        gyro, accel = _contiguous_pair(imu.gyro, imu.accel)
+        gyro, accel = contiguous_pair(imu.gyro, imu.accel)
         if not math.isfinite(t) or gyro.shape != _SHAPE3 or accel.shape != _SHAPE3:
             self._reject_input('imu_input', t, 'non-finite or malformed')
             return
@@ -577,7 +565,7 @@ class InsEstimator(Estimator):
         t = joints.t
         if t.__class__ is not float:
             t = float(t)
-        q, v = _contiguous_pair(joints.q, joints.v)
+        q, v = contiguous_pair(joints.q, joints.v)
         if (q.shape != self._nj_shape or v.shape != self._nj_shape or not math.isfinite(t)
                 or not _k.prepare_joints(q, v, self._q)):
             self._reject_input('joints_input', t,

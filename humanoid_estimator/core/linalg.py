@@ -41,6 +41,23 @@ _dtrsm = types.ExternalFunction('humanoid_estimator_dtrsm', types.void(*[_VP] * 
 _N, _T, _U, _L, _R = ord('N'), ord('T'), ord('U'), ord('L'), ord('R')
 
 
+_F64 = np.dtype(np.float64)
+_STRIDE = (8,)   # a contiguous float64 vector
+
+
+def contiguous_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``a`` and ``b`` as contiguous float64 vectors for the kernels (copies if needed).
+
+    Another layout (a strided view, a list, float32) would make numba compile another version
+    of each kernel at run time; arrays already in the kernels' layout are returned as they are.
+    """
+    if (a.__class__ is not np.ndarray or b.__class__ is not np.ndarray
+            or a.dtype is not _F64 or b.dtype is not _F64
+            or a.strides != _STRIDE or b.strides != _STRIDE):
+        return np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
+    return a, b
+
+
 @njit(cache=True, inline='always')
 def _ld(a: np.ndarray) -> int:
     """Return the leading dimension of a row-contiguous view (elements per row stride)."""
@@ -78,6 +95,30 @@ def cholesky(S: np.ndarray) -> int:
 
 
 @njit(cache=True)
+def _trsm(side: int, trans: int, L: np.ndarray, B: np.ndarray) -> None:
+    """Call dtrsm on a row-major B (n, m) with U = L^T as the Fortran triangle (alpha 1).
+
+    In BLAS's column-major view B is (m, n), whatever the side, so both solves below share it.
+    """
+    n, m = B.shape
+    if n == 0 or m == 0:
+        return
+    ints = np.empty(4, np.int32)
+    ints[0] = m
+    ints[1] = n
+    ints[2] = _ld(L)
+    ints[3] = _ld(B)
+    ch = np.empty(4, np.uint8)
+    ch[0] = side
+    ch[1] = _U
+    ch[2] = trans
+    ch[3] = _N
+    one = np.ones(1)
+    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
+           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, B.ctypes, ints[3:].ctypes)
+
+
+@njit(cache=True)
 def solve_right(L: np.ndarray, B: np.ndarray, transpose: bool) -> None:
     """Overwrite B with B L^-T (``transpose``) or B L^-1, L lower triangular (BLAS dtrsm).
 
@@ -89,24 +130,8 @@ def solve_right(L: np.ndarray, B: np.ndarray, transpose: bool) -> None:
         transpose: Solve X L^T = B when true, X L = B when false.
 
     """
-    n, m = B.shape
-    if n == 0 or m == 0:
-        return
-    ints = np.empty(4, np.int32)
-    ints[0] = m
-    ints[1] = n
-    ints[2] = _ld(L)
-    ints[3] = _ld(B)
-    ch = np.empty(4, np.uint8)
     # Fortran view: B^T (m, n) and U = L^T. X L^T = B  <=>  L X^T = B^T  <=>  U^T X^T = B^T.
-    ch[0] = _L
-    ch[1] = _U
-    ch[2] = _T if transpose else _N
-    ch[3] = _N
-    one = np.ones(1)
-    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
-           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, B.ctypes, ints[3:].ctypes)
-
+    _trsm(_L, _T if transpose else _N, L, B)
 
 
 @njit(cache=True)
@@ -124,23 +149,9 @@ def solve_columns(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
         transpose: Apply L^-1 to the columns when true, L^-T when false.
 
     """
-    m, n = BT.shape
-    if n == 0 or m == 0:
-        return
-    ints = np.empty(4, np.int32)
-    ints[0] = n
-    ints[1] = m
-    ints[2] = _ld(L)
-    ints[3] = _ld(BT)
-    ch = np.empty(4, np.uint8)
     # Column-major view: B (n, m), U = L^T upper. X L^T = B  <=>  X U = B; X L = B  <=>  X U^T.
-    ch[0] = _R
-    ch[1] = _U
-    ch[2] = _N if transpose else _T
-    ch[3] = _N
-    one = np.ones(1)
-    _dtrsm(ch[0:].ctypes, ch[1:].ctypes, ch[2:].ctypes, ch[3:].ctypes, ints[0:].ctypes,
-           ints[1:].ctypes, one.ctypes, L.ctypes, ints[2:].ctypes, BT.ctypes, ints[3:].ctypes)
+    _trsm(_R, _N if transpose else _T, L, BT)
+
 
 @njit(cache=True)
 def gemm(alpha: float, A: np.ndarray, trans_a: bool, B: np.ndarray, trans_b: bool,
@@ -187,6 +198,25 @@ def gemm(alpha: float, A: np.ndarray, trans_a: bool, B: np.ndarray, trans_b: boo
 
 
 @njit(cache=True)
+def _syrk(trans: int, n: int, k: int, alpha: float, A: np.ndarray, beta: float,
+          C: np.ndarray) -> None:
+    """Call dsyrk on the Fortran upper triangle of C^T, i.e. the lower triangle of C."""
+    ints = np.empty(4, np.int32)
+    ints[0] = n
+    ints[1] = k
+    ints[2] = _ld(A)
+    ints[3] = _ld(C)
+    ch = np.empty(2, np.uint8)
+    ch[0] = _U
+    ch[1] = trans
+    scal = np.empty(2)
+    scal[0] = alpha
+    scal[1] = beta
+    _dsyrk(ch[0:].ctypes, ch[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
+           A.ctypes, ints[2:].ctypes, scal[1:].ctypes, C.ctypes, ints[3:].ctypes)
+
+
+@njit(cache=True)
 def syrk_lower(alpha: float, A: np.ndarray, beta: float, C: np.ndarray) -> None:
     """Compute the lower triangle of C = alpha A A^T + beta C in place (BLAS dsyrk).
 
@@ -207,20 +237,23 @@ def syrk_lower(alpha: float, A: np.ndarray, beta: float, C: np.ndarray) -> None:
             for j in range(i + 1):
                 C[i, j] *= beta
         return
-    ints = np.empty(4, np.int32)
-    ints[0] = n
-    ints[1] = k
-    ints[2] = _ld(A)
-    ints[3] = _ld(C)
-    ch = np.empty(2, np.uint8)
-    # Fortran view: A^T (k, n) stored, C = (A^T)^T (A^T): trans 'T'; upper of C^T = lower of C.
-    ch[0] = _U
-    ch[1] = _T
-    scal = np.empty(2)
-    scal[0] = alpha
-    scal[1] = beta
-    _dsyrk(ch[0:].ctypes, ch[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes, scal[0:].ctypes,
-           A.ctypes, ints[2:].ctypes, scal[1:].ctypes, C.ctypes, ints[3:].ctypes)
+    # Fortran view: A^T (k, n) stored, C = (A^T)^T (A^T): trans 'T'.
+    _syrk(_T, n, k, alpha, A, beta, C)
+
+
+@njit(cache=True)
+def syrk_t_lower(alpha: float, AT: np.ndarray, C: np.ndarray) -> None:
+    """Add alpha A A^T to the lower triangle of C, given AT = A^T (m, n) (BLAS dsyrk).
+
+    The transposed twin of ``syrk_lower`` (beta = 1), for factors stored as their transpose
+    (the n x m factors of the Kalman updates, kept as m rows of n); the strict upper triangle
+    of C is left untouched.
+    """
+    m, n = AT.shape
+    if n == 0 or m == 0:
+        return
+    # Column-major view: A (n, m) stored, C = A A^T: trans 'N'.
+    _syrk(_N, n, m, alpha, AT, 1.0, C)
 
 
 @njit(cache=True)

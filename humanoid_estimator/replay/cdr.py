@@ -475,13 +475,8 @@ class OdometryEncoder:
                  pose_covariance: np.ndarray, linear: np.ndarray, angular: np.ndarray,
                  twist_covariance: np.ndarray) -> bytes:
         """Return the CDR bytes of one message (covariances row-major, 36 values)."""
-        v = self.values
-        v[0:3] = position
-        v[3:7] = quaternion
-        v[7:43] = pose_covariance
-        v[43:46] = linear
-        v[46:49] = angular
-        v[49:85] = twist_covariance
+        np.concatenate((position, quaternion, np.ravel(pose_covariance), linear, angular,
+                        np.ravel(twist_covariance)), out=self.values)
         return self.encode(sec, nanosec)
 
     def many(self, sec: np.ndarray, nanosec: np.ndarray, values: np.ndarray) -> list[bytes]:

@@ -8,7 +8,7 @@ import pytest
 
 from humanoid_estimator.core import dynamics_kernels as dk
 from humanoid_estimator.core.dynamics import DynamicsModel, Evaluation
-from humanoid_estimator.core.linalg import solve_columns
+from humanoid_estimator.core.linalg import solve_columns, syrk_t_lower
 from humanoid_estimator.core.robot import FEET
 
 TOL = 1e-10
@@ -47,7 +47,7 @@ def test_transposed_blas_variants():
     AT = rng.normal(size=(5, 13))
     C = spd(rng, 13)
     lower = np.tril(C - 0.5 * AT.T @ AT)
-    dk._syrk_t_lower(-0.5, AT, C)
+    syrk_t_lower(-0.5, AT, C)
     np.testing.assert_allclose(np.tril(C), lower, atol=1e-12)
 
 
