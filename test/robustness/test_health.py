@@ -70,15 +70,17 @@ def test_ins_corrupted_velocity_mid_walk_is_detected_and_recovered_at_the_final_
     assert r.pipe.stats.as_dict()['health']['divergences'] == 1
 
 
+def _nan_covariance(est):
+    """The fault: a NaN on P's diagonal."""
+    est.P[0, 0] = np.nan
+
+
 @pytest.mark.parametrize('name', ['ins', 'dynamics'])
 def test_non_finite_covariance_while_walking_waits_for_rest(name, walk_head, talos,
                                                             talos_config):
     t0 = walk_head.samples[0].t
-
-    def corrupt(est):
-        est.P[0, 0] = np.nan
-
-    r = feed_with_fault(Run(name, talos, talos_config), walk_head.samples, t0 + 1.5, corrupt)
+    r = feed_with_fault(Run(name, talos, talos_config), walk_head.samples, t0 + 1.5,
+                        _nan_covariance)
     health = r.pipe.stats.health
     assert health.divergences == 1 and health.reinitialisations == 0 and health.waiting
     t_div, why = health.events[0]
@@ -94,11 +96,9 @@ def test_divergence_at_rest_reinitialises_and_tracks_the_walk(name, walk_head, t
                                                               talos_config):
     t0 = walk_head.samples[0].t
 
-    def corrupt(est):
-        est.P[0, 0] = np.nan
-
     clean = Run(name, talos, talos_config).feed(walk_head.samples)
-    r = feed_with_fault(Run(name, talos, talos_config), walk_head.samples, t0 + 0.25, corrupt)
+    r = feed_with_fault(Run(name, talos, talos_config), walk_head.samples, t0 + 0.25,
+                        _nan_covariance)
     health = r.pipe.stats.health
     assert health.divergences == 1 and health.reinitialisations == 1
     t_back = health.events[1][0]
@@ -122,16 +122,13 @@ def test_divergence_and_recovery_are_those_of_the_reference_pipeline(name, walk_
     """The optimised Pipeline and HealthMonitor against their frozen straightforward copy."""
     t0 = walk_head.samples[0].t
 
-    def corrupt(est):
-        est.P[0, 0] = np.nan
-
     runs = []
     for cls in (None, pipeline_reference.Pipeline):
         r = Run(name, talos, talos_config)
         if cls is not None:
             r.pipe = cls(r.estimator, talos_config,
                          on_event=lambda level, msg, r=r: r.events.append((level, msg)))
-        runs.append(feed_with_fault(r, walk_head.samples, t0 + 0.25, corrupt))
+        runs.append(feed_with_fault(r, walk_head.samples, t0 + 0.25, _nan_covariance))
     new, old = runs
     assert new.events == old.events and new.pipe.stats.as_dict() == old.pipe.stats.as_dict()
     assert new.pipe.stats.health.reinitialisations == 1
