@@ -93,7 +93,7 @@ humanoid_estimator:
       foot_orientation_walk: 1.0e-05
       # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
       kinematics_noise: 0.002
-      # Extra noise of the sole orientation from leg kinematics (model error, sole compliance) [rad] (range [0.0, 1.0]; default 0.0005)
+      # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (ins): 1e-4 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 0.0001)
       kinematics_rotation_noise: 0.005
       # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)
       slip_timeout: 0.1
@@ -101,6 +101,10 @@ humanoid_estimator:
       angular_rate_noise: 0.01
       # Flat-ground prior: tilt of a sole at touchdown [rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.0005)
       ground_tilt_std: 0.0005
+      # Rotational compliance of a loaded sole about its x axis (rubber pad, soft contact) [rad/(N m)]: a ground-on-sole torque tau tilts the sole by -c tau about that axis, relative to the ground patch it stands on, and the leg kinematics are corrected by it (both estimators); 0: a rigid sole. The default is the simulated Talos sole, identified against its ground truth (range [0.0, 0.01]; default 2.0e-05)
+      sole_roll_compliance: 0.0
+      # Rotational compliance of a loaded sole about its y axis [rad/(N m)] (see contact.sole_roll_compliance) (range [0.0, 0.01]; default 7.6e-06)
+      sole_pitch_compliance: 0.0
       # Flat-ground prior: height of a sole at touchdown above the initial soles [m] (ins); 0 turns it off (range [0.0, 10.0]; default 0.0)
       ground_height_std: 0.0
       # Random walk of a stance foot about its sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std; ins) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)

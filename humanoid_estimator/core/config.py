@@ -155,8 +155,11 @@ SCHEMA: tuple[Param, ...] = (
     Param('init.duration', 0.2, 'Time at rest averaged to initialise tilt and biases [s]',
           0.0, 10.0),
     # --- keys added for the ins estimator (core/ins.py, core/contact.py) ---
-    Param('contact.kinematics_rotation_noise', 5.0e-4, 'Extra noise of the sole orientation '
-          'from leg kinematics (model error, sole compliance) [rad]', 0.0, 1.0),
+    Param('contact.kinematics_rotation_noise', 1.0e-4, 'Extra noise of the sole orientation '
+          'from leg kinematics (model error; the tilt under the sole torque is modelled, '
+          'contact.sole_*_compliance) [rad] (ins): 1e-4 on the simulated Talos, whose '
+          'compensated soles stay level within 0.01 mrad; raise it on hardware (flexible '
+          'joints, a compliance not identified)', 0.0, 1.0),
     Param('contact.slip_timeout', 0.1, 'Kinematic updates rejected for this long re-anchor the '
           'stance feet at their measured pose (slip) [s]', 0.0, 10.0),
     Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
@@ -166,6 +169,14 @@ SCHEMA: tuple[Param, ...] = (
           '[rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of '
           'more than a few tenths of a degree is not forced level; both estimators); 0 turns '
           'it off', 0.0, 1.0),
+    Param('contact.sole_roll_compliance', 2.0e-5, 'Rotational compliance of a loaded sole '
+          'about its x axis (rubber pad, soft contact) [rad/(N m)]: a ground-on-sole torque tau '
+          'tilts the sole by -c tau about that axis, relative to the ground patch it stands on, '
+          'and the leg kinematics are corrected by it (both estimators); 0: a rigid sole. '
+          'The default is the simulated Talos sole, identified against its ground truth',
+          0.0, 1.0e-2),
+    Param('contact.sole_pitch_compliance', 7.6e-6, 'Rotational compliance of a loaded sole '
+          'about its y axis [rad/(N m)] (see contact.sole_roll_compliance)', 0.0, 1.0e-2),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
           'above the initial soles [m] (ins); 0 turns it off', 0.0, 10.0),
     Param('contact.foot_yaw_walk', 2.0e-4, 'Random walk of a stance foot about its sole '

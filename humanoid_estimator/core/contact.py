@@ -8,7 +8,8 @@ weight for at least ``contact.min_dwell`` seconds, and leaves it when the force 
 (hysteresis), so noise around one threshold cannot make the state chatter.
 
 ``support_variance`` is the estimators' shared model of what a single support adds to the
-pose of the sole left in contact (``contact.support_*``).
+pose of the sole left in contact (``contact.support_*``), and ``SoleCompliance`` their
+model of a loaded sole's tilt under its torque (``contact.sole_*_compliance``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.measurements import WrenchSample
@@ -146,3 +148,45 @@ def support_variance(config: Config) -> np.ndarray:
     h2 = float(config['contact.support_slip_std']) ** 2
     y2 = float(config['contact.support_twist_std']) ** 2
     return np.array([h2, h2, y2])
+
+
+class SoleCompliance:
+    """Rotational compliance of a loaded sole: the tilt that the sole torque gives it.
+
+    A sole pressed onto the ground by a wrench with torque ``tau`` (ground on sole, sole
+    frame) tilts relative to the ground patch it stands on by ``delta = -c * tau`` about its
+    own x and y axes (``contact.sole_roll_compliance``, ``contact.sole_pitch_compliance``): the
+    side carrying more of the load sinks further into a rubber pad or a soft contact. Within
+    one stance the torque travels with the centre of pressure, so a model of a rigid sole sees
+    the sole rock by tenths of a milliradian and blames the base. Both estimators keep the
+    ground patch in their state (it is what stays still) and map the sole that the leg
+    kinematics give onto it: ``R_patch = R_sole exp3(c * tau)``.
+
+    Args:
+        config: Estimator config.
+
+    """
+
+    def __init__(self, config: Config):
+        self.c = np.array([float(config['contact.sole_roll_compliance']),
+                           float(config['contact.sole_pitch_compliance']), 0.0])
+        self.enabled = bool(self.c.any())
+        self._torque = {foot: np.zeros(3) for foot in FEET}
+        self._patch = {foot: np.eye(3) for foot in FEET}
+
+    def reset(self) -> None:
+        """Forget the torques: rigid soles until the next wrench of each foot."""
+        for foot in FEET:
+            self._torque[foot][:] = 0.0
+            self._patch[foot][:] = np.eye(3)
+
+    def set_torque(self, foot: str, torque: np.ndarray) -> None:
+        """Take the torque of an accepted (finite) wrench of ``foot`` [N m, sole frame]."""
+        t = self._torque[foot]
+        if not np.array_equal(t, torque):
+            t[:] = torque
+            self._patch[foot][:] = pin.exp3(self.c * t)
+
+    def patch_from_sole(self, foot: str) -> np.ndarray:
+        """Return the rotation ``X = exp3(c * tau)`` with ``R_patch = R_sole X`` (3, 3), a view."""
+        return self._patch[foot]

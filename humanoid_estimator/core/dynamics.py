@@ -88,7 +88,7 @@ import numpy as np
 import pinocchio as pin
 
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector, support_variance
+from humanoid_estimator.core.contact import ContactDetector, SoleCompliance, support_variance
 from humanoid_estimator.core.dynamics_kernels import (
     STATUS_NON_FINITE,
     STATUS_SINGULAR,
@@ -125,6 +125,7 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 _EZ = np.array([0.0, 0.0, 1.0])
 _SKEW_EZ = skew(_EZ)
+_ZERO3 = np.zeros(3)
 
 
 @dataclass
@@ -454,19 +455,27 @@ class DynamicsModel:
         return lin.foot_v[foot], lin.foot_v_dq[foot], lin.foot_jac[foot]
 
     @staticmethod
-    def foot_pose(lin: Linearisation, foot: str, anchor: pin.SE3
+    def foot_pose(lin: Linearisation, foot: str, anchor: pin.SE3, patch: pin.SE3 | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the sole pose in its anchor, log6(anchor^-1 oMf), and its Jacobians.
+
+        Args:
+            lin: Linearisation of the state.
+            foot: The stance foot.
+            anchor: Where the contact began (the ground patch under a compliant sole).
+            patch: Sole-to-patch placement X of a compliant sole (``SoleCompliance``): the
+                sole is predicted at anchor X^-1, so h = log6(X anchor^-1 oMf). None: X = I.
 
         Returns:
             h (6,) (translation [m], rotation [rad]), dh/dq (6, nv) and dh/d(anchor error)
             (6, 6), the anchor error being delta in anchor_true = anchor * exp6(delta).
 
         """
-        E = anchor.actInv(lin.oMf[foot])
+        E0 = anchor.actInv(lin.oMf[foot])
+        E = E0 if patch is None else patch * E0
         Jl = pin.Jlog6(E)
         return (pin.log6(E).vector, Jl @ lin.foot_jac[foot],
-                -Jl @ E.inverse().toActionMatrix())
+                -Jl @ E0.inverse().toActionMatrix())
 
     def static_torques(self, q: np.ndarray, feet: tuple[str, ...] = FEET
                        ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -548,6 +557,7 @@ class DynamicsEstimator(Estimator):
         super().__init__(robot, config)
         self.dyn = DynamicsModel(robot)
         self.contacts = ContactDetector(robot, config)
+        self.compliance = SoleCompliance(config)
         self.nv = robot.nv
         self.nx = 2 * robot.nv
         self.n = self.nx + 6 * len(FEET)
@@ -670,6 +680,7 @@ class DynamicsEstimator(Estimator):
         self._warned_tau = False
         self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
         self.contacts.reset()
+        self.compliance.reset()
         self.stats.contacts = dict(self.contacts.state)
 
     def process_imu(self, imu: ImuSample) -> None:
@@ -842,6 +853,8 @@ class DynamicsEstimator(Estimator):
             self.stats.rejected['wrench_input'] += 1
             return
         self.wrenches[wrench.foot] = w
+        if self.compliance.enabled:
+            self.compliance.set_torque(wrench.foot, w[3:])
         views = self._fext_views
         if views is not None:
             np.dot(self.dyn._sole_to_joint[wrench.foot], w, out=views[wrench.foot])
@@ -1055,9 +1068,13 @@ class DynamicsEstimator(Estimator):
             var[:2 * nj] = self._enc_var
         for k, foot in enumerate(pose_feet):
             E = anchors[foot].actInv(ev.oMf[foot])
+            self._pose_Ad[k] = E.toActionMatrixInverse()
+            if self.compliance.enabled:
+                # The anchor is the ground patch; the sole is tilted on it by its torque:
+                # predicted sole anchor X^-1, so E = X anchor^-1 oMf (and d/d anchor as above).
+                E = self._patch_se3(foot) * E
             self._pose_h[k] = pin.log6(E).vector
             self._pose_Jl[k] = pin.Jlog6(E)
-            self._pose_Ad[k] = E.toActionMatrixInverse()
         ms = lay.ms
         if imu is not None:
             rate = 1.0 / self._dt_imu
@@ -1166,7 +1183,8 @@ class DynamicsEstimator(Estimator):
                 continue
             k = nx + 6 * i
             if stance:
-                self.anchors[foot] = ev.oMf[foot].copy()
+                self.anchors[foot] = (ev.oMf[foot] * self._patch_se3(foot)
+                                      if self.compliance.enabled else ev.oMf[foot].copy())
                 # The anchor error is the sole-pose error now: delta = J dq.
                 T = ev.foot_jac[6 * i:6 * i + 6]
                 TP = T @ P[:self.nv, :]
@@ -1181,6 +1199,10 @@ class DynamicsEstimator(Estimator):
         if lifted:
             self._support_slip()
         self._outage_compliance()
+
+    def _patch_se3(self, foot: str) -> pin.SE3:
+        """Return the sole-to-ground-patch placement of a loaded sole (``SoleCompliance``)."""
+        return pin.SE3(self.compliance.patch_from_sole(foot), _ZERO3)
 
     def _outage_compliance(self) -> None:
         """Let the anchors follow the legs while the joint encoders are silent.

@@ -64,7 +64,7 @@ import pinocchio as pin
 
 from humanoid_estimator.core import ins_kernels as _k
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector, support_variance
+from humanoid_estimator.core.contact import ContactDetector, SoleCompliance, support_variance
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.linalg import contiguous_pair
@@ -194,6 +194,7 @@ class InsEstimator(Estimator):
         self.model = robot.model
         self.data = robot.create_data()
         self.contacts = ContactDetector(robot, config)
+        self.compliance = SoleCompliance(config)
         self._gate = float(config['filter.nis_gate'])
         self._max_dt = float(config['time.max_dt'])
         self._sg2 = float(config['imu.gyro_noise']) ** 2
@@ -341,6 +342,7 @@ class InsEstimator(Estimator):
     def reset(self) -> None:
         """Forget the state; the filter re-initialises from the next samples at rest."""
         self.contacts.reset()
+        self.compliance.reset()
         self.stats.contacts = self.contacts.state
         self.initialised = False
         self.t: float | None = None
@@ -547,6 +549,11 @@ class InsEstimator(Estimator):
             update(model, data, self._base_id)
         _k.kinematics(self._Jw, *self._frame_arrays, v, self._masks, self._cols, self._sqd2,
                       self._rate2, kin.se3, kin.jac, kin.twist, kin.rate)
+        if self.compliance.enabled:
+            # The state holds the ground patches under the soles: R_patch = R_sole exp3(c tau).
+            se3, patch = kin.se3, self.compliance.patch_from_sole
+            se3[1, :3] = se3[1, :3] @ patch('left')
+            se3[2, :3] = se3[2, :3] @ patch('right')
         kin.t = t
         return kin
 
@@ -797,6 +804,12 @@ class InsEstimator(Estimator):
                 or not math.isfinite(float(force.dot(force)))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
+        if self.compliance.enabled:
+            torque = np.asarray(wrench.torque, dtype=float)
+            if torque.shape != _SHAPE3 or not math.isfinite(float(torque.dot(torque))):
+                self._reject_input('wrench_input', t, 'non-finite or malformed torque')
+                return
+            self.compliance.set_torque(foot, torque)
         if not self.contacts.update(wrench):
             return
         state = self.contacts.in_contact(foot)

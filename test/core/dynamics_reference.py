@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 from scipy.linalg.blas import dtrsm
 from scipy.linalg.lapack import dpotrf, dpotrs
 
@@ -154,7 +155,8 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 for k, foot in enumerate(active):
                     rows = slice(6 * k, 6 * k + 6)
                     h, H[rows, :nv], H[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
-                        lin, foot, self.anchors[foot])
+                        lin, foot, self.anchors[foot],
+                        self._patch_se3(foot) if self.compliance.enabled else None)
                     res[rows] = -h
                 groups.append(_Group('foot_pose', res, np.tile(self.foot_pose_var,
                                                                len(active)), H=H))
@@ -176,7 +178,9 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             k = nx + 6 * i
             stance = self.contacts.in_contact(foot)
             if stance and self.anchors[foot] is None:
-                self.anchors[foot] = lin.oMf[foot].copy()
+                # A compliant sole's anchor is the ground patch under it.
+                self.anchors[foot] = lin.oMf[foot] * pin.SE3(
+                    self.compliance.patch_from_sole(foot), np.zeros(3))
                 # The anchor error is the sole-pose error now: delta = J dq.
                 T = lin.foot_jac[foot]
                 TP = T @ P[:self.nv, :]

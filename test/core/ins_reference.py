@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.contact import ContactDetector, SoleCompliance
 from humanoid_estimator.core.ekf import kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.measurements import (
@@ -46,20 +46,24 @@ class Kinematics:
         t: Stamp of the joint sample [s].
         v: Joint velocities [rad/s] (nj,).
         iMb: IMU-from-base placement.
-        iMf: IMU-from-sole placement per foot.
+        iMf: IMU-from-sole placement per foot (the ground patch under a compliant sole).
+        iMs: IMU-from-sole placement per foot as the joints give it (the Jacobians' frames).
         Ji: 6 x nj local Jacobian of the IMU frame relative to the base.
         Jf: 6 x nj local Jacobian of each sole relative to the base.
 
     """
 
-    __slots__ = ('t', 'v', 'iMb', 'iMf', 'Ji', 'Jf', '_J', '_Jm', '_imu_rate', '_twist')
+    __slots__ = ('t', 'v', 'iMb', 'iMf', 'iMs', 'Ji', 'Jf', '_J', '_Jm', '_imu_rate',
+                 '_twist')
 
     def __init__(self, t: float, v: np.ndarray, iMb: pin.SE3, iMf: dict[str, pin.SE3],
-                 Ji: np.ndarray, Jf: dict[str, np.ndarray]):
+                 Ji: np.ndarray, Jf: dict[str, np.ndarray],
+                 iMs: dict[str, pin.SE3] | None = None):
         self.t = t
         self.v = v
         self.iMb = iMb
         self.iMf = iMf
+        self.iMs = iMf if iMs is None else iMs
         self.Ji = Ji
         self.Jf = Jf
         # Relative sole Jacobians, stacked in FEET order (rows 0:6 left, 6:12 right).
@@ -76,7 +80,7 @@ class Kinematics:
         """
         J = self._Jm.get(foot)
         if J is None:
-            M = self.iMf[foot]
+            M = self.iMs[foot]
             o = 6 * FEET.index(foot)
             J = self._J[o:o + 6]
             # Sole twist relative to the IMU, in the sole frame, per joint velocity.
@@ -134,7 +138,7 @@ class Kinematics:
                 Jr = self.foot_jacobian(foot)[3:]
                 flat = Jr.reshape(-1)
                 w = 1.0 / (joint_velocity_var * float(flat @ flat) / 3.0 + rate_var)
-                total += self.iMf[foot].rotation @ (Jr @ -self.v) * w
+                total += self.iMs[foot].rotation @ (Jr @ -self.v) * w
                 info += w
             out = (total / info, 1.0 / info)
             self._imu_rate[stance] = out
@@ -165,6 +169,7 @@ class ReferenceInsEstimator(Estimator):
         self.model = robot.model
         self.data = robot.create_data()
         self.contacts = ContactDetector(robot, config)
+        self.compliance = SoleCompliance(config)
         self._gravity = np.array([0.0, 0.0, -robot.gravity])
         self._gate = float(config['filter.nis_gate'])
         self._max_dt = float(config['time.max_dt'])
@@ -229,6 +234,7 @@ class ReferenceInsEstimator(Estimator):
     def reset(self) -> None:
         """Forget the state; the filter re-initialises from the next samples at rest."""
         self.contacts.reset()
+        self.compliance.reset()
         self.stats.contacts = self.contacts.state
         self.initialised = False
         self.t: float | None = None
@@ -430,12 +436,16 @@ class ReferenceInsEstimator(Estimator):
         pin.updateFramePlacements(model, data)
         iMo = data.oMf[self._imu_id].inverse()
         Ji = pin.getFrameJacobian(model, data, self._imu_id, pin.LOCAL)[:, 6:]
-        iMf = {}
+        iMs = {}
         Jf = {}
         for foot, fid in self._foot_ids.items():
-            iMf[foot] = iMo * data.oMf[fid]
+            iMs[foot] = iMo * data.oMf[fid]
             Jf[foot] = pin.getFrameJacobian(model, data, fid, pin.LOCAL)[:, 6:]
-        return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf)
+        iMf = iMs
+        if self.compliance.enabled:   # the ground patches under compliant soles
+            iMf = {foot: M * pin.SE3(self.compliance.patch_from_sole(foot), np.zeros(3))
+                   for foot, M in iMs.items()}
+        return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf, iMs)
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply the leg-kinematics update of every stance foot at the current filter time.
@@ -652,6 +662,12 @@ class ReferenceInsEstimator(Estimator):
                 or not math.isfinite(float(force @ force))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
+        if self.compliance.enabled:
+            torque = np.asarray(wrench.torque, dtype=float)
+            if torque.shape != (3,) or not math.isfinite(float(torque @ torque)):
+                self._reject_input('wrench_input', t, 'non-finite or malformed torque')
+                return
+            self.compliance.set_torque(wrench.foot, torque)
         if not self.contacts.update(wrench):
             return
         state = self.contacts.in_contact(wrench.foot)

@@ -126,24 +126,27 @@ def test_accel_is_specific_force(talos, dyn):
     assert f[2] < -0.9 * talos.gravity
 
 
-def test_foot_pose_jacobians(talos, dyn, state):
+@pytest.mark.parametrize('compliant', (False, True))
+def test_foot_pose_jacobians(talos, dyn, state, compliant):
     q, v, tau, w = state
     rng = np.random.default_rng(7)
     lin = dyn.linearise(q, v, tau, w)
     for foot in ('left', 'right'):
         anchor = lin.oMf[foot] * pin.exp6(rng.normal(0.0, 0.05, 6))
+        # A compliant sole tilted on its patch (SoleCompliance), much more than a real one.
+        patch = pin.SE3(pin.exp3(rng.normal(0.0, 0.05, 3)), np.zeros(3)) if compliant else None
 
-        def h(qq, vv, foot=foot, anchor=anchor):
-            return dyn.foot_pose(dyn.linearise(qq, vv, tau, w), foot, anchor)[0]
+        def h(qq, vv, foot=foot, anchor=anchor, patch=patch):
+            return dyn.foot_pose(dyn.linearise(qq, vv, tau, w), foot, anchor, patch)[0]
 
-        _, hq, ha = dyn.foot_pose(lin, foot, anchor)
+        _, hq, ha = dyn.foot_pose(lin, foot, anchor, patch)
         H = np.hstack([hq, np.zeros((6, talos.nv))])
         assert rel_err(H, fd_jacobian(talos, h, q, v)) <= TOL
         cols = []
         for i in range(6):
             e = np.zeros(6)
             e[i] = EPS
-            hp = dyn.foot_pose(lin, foot, anchor * pin.exp6(e))[0]
-            hm = dyn.foot_pose(lin, foot, anchor * pin.exp6(-e))[0]
+            hp = dyn.foot_pose(lin, foot, anchor * pin.exp6(e), patch)[0]
+            hm = dyn.foot_pose(lin, foot, anchor * pin.exp6(-e), patch)[0]
             cols.append((hp - hm) / (2 * EPS))
         assert rel_err(ha, np.column_stack(cols)) <= TOL
