@@ -89,9 +89,9 @@ humanoid_estimator:
       foot_position_walk: 1.0e-05
       # Random walk of a stance foot tilt (roll and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts (range [0.0, 1.0]; default 1.0e-05)
       foot_orientation_walk: 1.0e-05
-      # Extra noise of the foot pose from leg kinematics (model error, sole compliance) [m]; rotational part in rad (range [0.0, 1.0]; default 0.0005)
+      # Extra noise of the foot pose from leg kinematics (model error, sole creep) [m]; the rotational part is contact.kinematics_rotation_noise (range [0.0, 1.0]; default 0.0005)
       kinematics_noise: 0.0005
-      # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (ins): 1e-4 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 0.0001)
+      # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (both estimators): 1e-4 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 0.0001)
       kinematics_rotation_noise: 0.0001
       # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)
       slip_timeout: 0.1

@@ -143,7 +143,8 @@ SCHEMA: tuple[Param, ...] = (
           'and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks '
           'elastically (and returns) rather than drifts', 0.0, 1.0),
     Param('contact.kinematics_noise', 5.0e-4, 'Extra noise of the foot pose from leg kinematics '
-          '(model error, sole compliance) [m]; rotational part in rad', 0.0, 1.0),
+          '(model error, sole creep) [m]; the rotational part is '
+          'contact.kinematics_rotation_noise', 0.0, 1.0),
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
           'whose NIS exceeds the quantile is rejected and counted', 0.5, 1.0),
@@ -157,7 +158,7 @@ SCHEMA: tuple[Param, ...] = (
     # --- keys added for the ins estimator (core/ins.py, core/contact.py) ---
     Param('contact.kinematics_rotation_noise', 1.0e-4, 'Extra noise of the sole orientation '
           'from leg kinematics (model error; the tilt under the sole torque is modelled, '
-          'contact.sole_*_compliance) [rad] (ins): 1e-4 on the simulated Talos, whose '
+          'contact.sole_*_compliance) [rad] (both estimators): 1e-4 on the simulated Talos, whose '
           'compensated soles stay level within 0.01 mrad; raise it on hardware (flexible '
           'joints, a compliance not identified)', 0.0, 1.0),
     Param('contact.slip_timeout', 0.1, 'Kinematic updates rejected for this long re-anchor the '

@@ -579,8 +579,8 @@ class DynamicsEstimator(Estimator):
         self.jv_sigma = float(c['joints.velocity_noise'])
         self.foot_v_sd = np.array([c['dynamics.foot_velocity_noise']] * 3
                                   + [c['dynamics.foot_angular_velocity_noise']] * 3)
-        kin = float(c['contact.kinematics_noise'])
-        self.foot_pose_var = np.full(6, kin ** 2)
+        self.foot_pose_var = np.array([c['contact.kinematics_noise'] ** 2] * 3
+                                      + [c['contact.kinematics_rotation_noise'] ** 2] * 3)
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 3
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_yaw_walk'] ** 2])

@@ -185,7 +185,8 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     C['accel'] = _rows(hq, hv, n, nv) / sd
     vsd = np.array([c['dynamics.foot_velocity_noise']] * 3
                    + [c['dynamics.foot_angular_velocity_noise']] * 3)
-    psd = np.full(6, c['contact.kinematics_noise'])
+    psd = np.array([c['contact.kinematics_noise']] * 3
+                   + [c['contact.kinematics_rotation_noise']] * 3)
     vel, pose = [], []
     poses = dict(anchor_poses) if anchor_poses is not None else {
         foot: lin.oMf[foot].copy() for foot in stance}
