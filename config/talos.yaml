@@ -83,6 +83,8 @@ humanoid_estimator:
       on_threshold: 0.02
       # Normal force to leave contact, as a fraction of the robot weight [-] (below on_threshold: hysteresis) (range [0.0, 2.0]; default 0.01)
       off_threshold: 0.01
+      # Normal force from which a foot in contact starts a stance anchor, as a fraction of the robot weight [-] (both estimators): a sole touching down rolls flat while its load builds up, so the kinematics take it as a fixed ground patch only from this load on (the contact state itself switches at contact.on_threshold) (range [0.0, 2.0]; default 0.1)
+      anchor_threshold: 0.1
       # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.005)
       min_dwell: 0.005
       # Random walk of a stance foot position (slow creep of a loaded sole; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
@@ -103,6 +105,10 @@ humanoid_estimator:
       sole_roll_compliance: 2.0e-05
       # Rotational compliance of a loaded sole about its y axis [rad/(N m)] (see contact.sole_roll_compliance) (range [0.0, 0.01]; default 7.6e-06)
       sole_pitch_compliance: 7.6e-06
+      # Creep of a loaded sole under the tangential ground force [m/s per N]: the sole slides at -k f_t in its plane (viscous friction of a rubber pad or a soft contact), and both estimators move their stance soles so (what remains is contact.support_slip_std and the random walks); 0: no creep. The default is the simulated Talos sole (MuJoCo), identified against its ground truth (range [0.0, 1.0]; default 3.13e-05)
+      sole_creep: 3.13e-05
+      # Creep of a loaded sole about its normal under the ground torque about it [rad/s per N m] (see contact.sole_creep) (range [0.0, 10.0]; default 0.00194)
+      sole_twist_creep: 0.00194
       # Flat-ground prior: height of a sole at touchdown above the initial soles [m] (ins); 0 turns it off (range [0.0, 10.0]; default 0.0)
       ground_height_std: 0.0
       # Random walk of a stance foot about its sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std; ins) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)

@@ -33,9 +33,11 @@ ICUB_VALUES = {
     'joints.velocity_noise': 0.05,
     'contact.kinematics_noise': 2.0e-3,
     'contact.kinematics_rotation_noise': 5.0e-3,
-    # Its feet measure the normal force only: no sole torque to correct the kinematics with.
+    # Its feet measure the normal force only: no sole torque or tangential force to use.
     'contact.sole_roll_compliance': 0.0,
     'contact.sole_pitch_compliance': 0.0,
+    'contact.sole_creep': 0.0,
+    'contact.sole_twist_creep': 0.0,
 }
 
 

@@ -134,6 +134,11 @@ SCHEMA: tuple[Param, ...] = (
           'robot weight [-]', 0.0, 2.0),
     Param('contact.off_threshold', 0.01, 'Normal force to leave contact, as a fraction of the '
           'robot weight [-] (below on_threshold: hysteresis)', 0.0, 2.0),
+    Param('contact.anchor_threshold', 0.1, 'Normal force from which a foot in contact starts '
+          'a stance anchor, as a fraction of the robot weight [-] (both estimators): a sole '
+          'touching down rolls flat while its load builds up, so the kinematics take it as a '
+          'fixed ground patch only from this load on (the contact state itself switches at '
+          'contact.on_threshold)', 0.0, 2.0),
     Param('contact.min_dwell', 0.005, 'Time a threshold crossing must persist before the '
           'contact state changes [s]', 0.0, 1.0),
     Param('contact.foot_position_walk', 1.0e-5, 'Random walk of a stance foot position (slow '
@@ -178,6 +183,14 @@ SCHEMA: tuple[Param, ...] = (
           0.0, 1.0e-2),
     Param('contact.sole_pitch_compliance', 7.6e-6, 'Rotational compliance of a loaded sole '
           'about its y axis [rad/(N m)] (see contact.sole_roll_compliance)', 0.0, 1.0e-2),
+    Param('contact.sole_creep', 3.13e-5, 'Creep of a loaded sole under the tangential '
+          'ground force [m/s per N]: the sole slides at -k f_t in its plane (viscous friction '
+          'of a rubber pad or a soft contact), and both estimators move their stance soles so '
+          '(what remains is contact.support_slip_std and the random walks); 0: no creep. The '
+          'default is the simulated Talos sole (MuJoCo), identified against its ground truth',
+          0.0, 1.0),
+    Param('contact.sole_twist_creep', 1.94e-3, 'Creep of a loaded sole about its normal under '
+          'the ground torque about it [rad/s per N m] (see contact.sole_creep)', 0.0, 10.0),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
           'above the initial soles [m] (ins); 0 turns it off', 0.0, 10.0),
     Param('contact.foot_yaw_walk', 2.0e-4, 'Random walk of a stance foot about its sole '

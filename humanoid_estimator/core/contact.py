@@ -47,6 +47,8 @@ class ContactDetector:
         on_force: Normal force above which a foot enters contact [N].
         off_force: Normal force below which a foot leaves contact [N].
         min_dwell: Time a crossing must persist before the state changes [s].
+        anchor_force: Normal force from which a foot in contact is loaded enough to anchor
+            the estimators' kinematics (``loaded``) [N].
         rejected: Wrenches ignored (non-finite force or time, or a stamp older than the
             foot's previous one).
 
@@ -57,6 +59,7 @@ class ContactDetector:
         self.on_force = float(config['contact.on_threshold']) * weight
         self.off_force = float(config['contact.off_threshold']) * weight
         self.min_dwell = float(config['contact.min_dwell'])
+        self.anchor_force = float(config['contact.anchor_threshold']) * weight
         self.rejected = 0
         self._feet = {foot: _FootTrigger() for foot in FEET}
         self._state = {foot: False for foot in FEET}
@@ -69,6 +72,17 @@ class ContactDetector:
     def in_contact(self, foot: str) -> bool:
         """Return True when ``foot`` is in contact."""
         return self._feet[foot].state
+
+    def loaded(self, foot: str) -> bool:
+        """Return True when ``foot`` is in contact and carries at least ``anchor_force``.
+
+        A foot touches down heel or toe first and rolls flat while its load builds up: the
+        contact state (early, what the robot's controller wants) is not yet a sole that stays
+        put. The estimators start a stance anchor only once the foot is loaded, and keep it
+        until the contact ends.
+        """
+        trig = self._feet[foot]
+        return trig.state and trig.force >= self.anchor_force
 
     def normal_force(self, foot: str) -> float:
         """Return the last accepted normal force of ``foot`` [N] (0 before any wrench)."""
@@ -151,16 +165,22 @@ def support_variance(config: Config) -> np.ndarray:
 
 
 class SoleCompliance:
-    """Rotational compliance of a loaded sole: the tilt that the sole torque gives it.
+    """What a loaded sole does under its wrench: it tilts (compliance) and slides (creep).
 
-    A sole pressed onto the ground by a wrench with torque ``tau`` (ground on sole, sole
-    frame) tilts relative to the ground patch it stands on by ``delta = -c * tau`` about its
-    own x and y axes (``contact.sole_roll_compliance``, ``contact.sole_pitch_compliance``): the
-    side carrying more of the load sinks further into a rubber pad or a soft contact. Within
-    one stance the torque travels with the centre of pressure, so a model of a rigid sole sees
-    the sole rock by tenths of a milliradian and blames the base. Both estimators keep the
-    ground patch in their state (it is what stays still) and map the sole that the leg
-    kinematics give onto it: ``R_patch = R_sole exp3(c * tau)``.
+    - Compliance: a sole pressed onto the ground by a wrench with torque ``tau`` (ground on
+      sole, sole frame) tilts relative to the ground patch it stands on by ``-c * tau`` about
+      its own x and y axes (``contact.sole_roll_compliance``, ``contact.sole_pitch_compliance``):
+      the side carrying more of the load sinks further into a rubber pad or a soft contact.
+      Within one stance the torque travels with the centre of pressure, so a model of a rigid
+      sole sees the sole rock by tenths of a milliradian and blames the base. Both estimators
+      keep the ground patch in their state and map the sole that the leg kinematics give onto
+      it: ``R_patch = R_sole exp3(c * tau)``.
+    - Creep: under the tangential force ``f_t`` and the torque about its normal ``tau_z`` the
+      patch itself slides, at ``-k f_t`` in the sole plane and turns at ``-k_z tau_z`` about the
+      normal (``contact.sole_creep``, ``contact.sole_twist_creep``): the viscous part of a
+      rubber pad's friction, and exactly how MuJoCo's soft friction constraints behave. The
+      estimators move their stance soles by this twist every step; what is left is the slip
+      noise (``contact.support_*``, the random walks).
 
     Args:
         config: Estimator config.
@@ -170,15 +190,20 @@ class SoleCompliance:
     def __init__(self, config: Config):
         self.c = np.array([float(config['contact.sole_roll_compliance']),
                            float(config['contact.sole_pitch_compliance']), 0.0])
+        self.k = float(config['contact.sole_creep'])
+        self.k_z = float(config['contact.sole_twist_creep'])
         self.enabled = bool(self.c.any())
+        self.creep_enabled = self.k > 0.0 or self.k_z > 0.0
         self._torque = {foot: np.zeros(3) for foot in FEET}
         self._patch = {foot: np.eye(3) for foot in FEET}
+        self._creep = {foot: np.zeros(6) for foot in FEET}
 
     def reset(self) -> None:
-        """Forget the torques: rigid soles until the next wrench of each foot."""
+        """Forget the wrenches: rigid, still soles until the next wrench of each foot."""
         for foot in FEET:
             self._torque[foot][:] = 0.0
             self._patch[foot][:] = np.eye(3)
+            self._creep[foot][:] = 0.0
 
     def set_torque(self, foot: str, torque: np.ndarray) -> None:
         """Take the torque of an accepted (finite) wrench of ``foot`` [N m, sole frame]."""
@@ -187,6 +212,20 @@ class SoleCompliance:
             t[:] = torque
             self._patch[foot][:] = pin.exp3(self.c * t)
 
+    def set_wrench(self, foot: str, force: np.ndarray, torque: np.ndarray) -> None:
+        """Take an accepted (finite) wrench of ``foot`` [N, N m, sole frame]."""
+        if self.enabled:
+            self.set_torque(foot, torque)
+        if self.creep_enabled:
+            w = self._creep[foot]
+            w[0] = -self.k * force[0]
+            w[1] = -self.k * force[1]
+            w[5] = -self.k_z * torque[2]
+
     def patch_from_sole(self, foot: str) -> np.ndarray:
         """Return the rotation ``X = exp3(c * tau)`` with ``R_patch = R_sole X`` (3, 3), a view."""
         return self._patch[foot]
+
+    def creep(self, foot: str) -> np.ndarray:
+        """Return the patch's creep twist (linear [m/s], angular [rad/s], its frame), a view."""
+        return self._creep[foot]

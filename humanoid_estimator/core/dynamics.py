@@ -853,8 +853,8 @@ class DynamicsEstimator(Estimator):
             self.stats.rejected['wrench_input'] += 1
             return
         self.wrenches[wrench.foot] = w
-        if self.compliance.enabled:
-            self.compliance.set_torque(wrench.foot, w[3:])
+        if self.compliance.enabled or self.compliance.creep_enabled:
+            self.compliance.set_wrench(wrench.foot, w[:3], w[3:])
         views = self._fext_views
         if views is not None:
             np.dot(self.dyn._sole_to_joint[wrench.foot], w, out=views[wrench.foot])
@@ -992,6 +992,8 @@ class DynamicsEstimator(Estimator):
         self.q = pin.integrate(dyn.model, q, u)
         self.v = v1
         self._lin = None
+        if self.compliance.creep_enabled:
+            self._creep_anchors(dt)
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
         return finite
@@ -1036,6 +1038,19 @@ class DynamicsEstimator(Estimator):
             if self.anchors[foot] is not None:
                 k = nx + 6 * i
                 P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+        if self.compliance.creep_enabled:
+            self._creep_anchors(dt)
+
+    def _creep_anchors(self, dt: float) -> None:
+        """Move the stance anchors by their soles' creep over ``dt`` [s] (``SoleCompliance``).
+
+        A known input in the anchor's own frame, anchor <- anchor exp6(creep dt): the anchor
+        error (a right perturbation) is carried along, so P is left as it is.
+        """
+        for foot in FEET:
+            anchor = self.anchors[foot]
+            if anchor is not None:
+                self.anchors[foot] = anchor * pin.exp6(self.compliance.creep(foot) * dt)
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
@@ -1050,7 +1065,7 @@ class DynamicsEstimator(Estimator):
         self._update_anchors(ev)
         anchors = self.anchors
         active = [f for f in FEET if anchors[f] is not None]
-        stance = [f for f in FEET if self.contacts.in_contact(f)]
+        stance = active       # the anchored soles are the ones held still
         pose_feet = active if stance and self.use_foot_pose else []
         key = (joints is not None, imu is not None, tuple(stance), tuple(active),
                len(pose_feet))
@@ -1094,6 +1109,12 @@ class DynamicsEstimator(Estimator):
                 ev.foot_v_dq, ev.foot_jac, lay.stance, lay.pose_feet, lay.pose_col,
                 self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
                 self.foot_pose_var, self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv)
+        if self.compliance.creep_enabled:
+            # A stance sole's measured velocity is its creep, not zero.
+            o = ms + (6 if imu is not None else 0)
+            for f in lay.stance.tolist():
+                r[o:o + 6] += self.compliance.creep(FEET[f])
+                o += 6
         if imu is not None:
             # Input noise of this state, for the next propagation (with the ABA derivatives).
             self._q_in = self._q_in_buf
@@ -1177,9 +1198,13 @@ class DynamicsEstimator(Estimator):
         """
         nx, P = self.nx, self.P
         lifted = False
+        contacts = self.contacts
         for i, foot in enumerate(FEET):
-            stance = self.contacts.in_contact(foot)
-            if stance == (self.anchors[foot] is not None):
+            # An anchor starts once the foot is loaded (ContactDetector.loaded) and stays
+            # while the foot is in contact.
+            anchored = self.anchors[foot] is not None
+            stance = contacts.in_contact(foot) and (anchored or contacts.loaded(foot))
+            if stance == anchored:
                 continue
             k = nx + 6 * i
             if stance:

@@ -414,7 +414,25 @@ class InsEstimator(Estimator):
         # kernel checks the samples' finiteness before changing anything; it keeps the gyro
         # sample and the step for the output.
         w = (gyro - self.bg) * dt
-        return _k.propagate(self._buf, gyro, accel, dt, steps, _exp3(w), _jexp3(w))
+        if not _k.propagate(self._buf, gyro, accel, dt, steps, _exp3(w), _jexp3(w)):
+            return False
+        if self.compliance.creep_enabled and (self._active[0] or self._active[1]):
+            self._creep(dt_total)
+        return True
+
+    def _creep(self, dt: float) -> None:
+        """Move the stance soles by their creep over ``dt`` [s] (``SoleCompliance``).
+
+        A known input: the covariance is left as it is (the creep's dependence on the sole's
+        own orientation error is of the order of a micrometre per radian).
+        """
+        creep = self.compliance.creep
+        for k, foot in enumerate(FEET):
+            if self._active[k]:
+                twist = creep(foot)
+                Rf = self.foot_R[foot]
+                self.foot_p[foot] += Rf @ (twist[:3] * dt)
+                Rf[:] = Rf @ _exp3(twist[3:] * dt)
 
     def _imu_before_propagation(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Handle a sample that is not propagated: first, out of order, or before init."""
@@ -583,15 +601,18 @@ class InsEstimator(Estimator):
         if not self.initialised:
             return
         active = self._active
-        in_contact = self.contacts.in_contact
-        if in_contact('left') == active[0] and in_contact('right') == active[1]:
-            # No contact change: every foot in the state is in stance (the stance mask).
+        contacts = self.contacts
+        # A foot joins the state once loaded (ContactDetector.loaded), and stays while in contact.
+        left = contacts.in_contact('left') and (active[0] or contacts.loaded('left'))
+        right = contacts.in_contact('right') and (active[1] or contacts.loaded('right'))
+        if left == active[0] and right == active[1]:
+            # No change: every foot in the state is in stance (the stance mask).
             if active[0] or active[1]:
                 self._kinematic_update(6 * (active[0] + active[1]), kin)
             return
         stance = []
-        for k, foot in enumerate(FEET):
-            if in_contact(foot):
+        for k, (foot, anchored) in enumerate(zip(FEET, (left, right), strict=True)):
+            if anchored:
                 if active[k]:
                     stance.append(k)
                 else:
@@ -804,12 +825,13 @@ class InsEstimator(Estimator):
                 or not math.isfinite(float(force.dot(force)))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
-        if self.compliance.enabled:
+        sole = self.compliance
+        if sole.enabled or sole.creep_enabled:
             torque = np.asarray(wrench.torque, dtype=float)
             if torque.shape != _SHAPE3 or not math.isfinite(float(torque.dot(torque))):
                 self._reject_input('wrench_input', t, 'non-finite or malformed torque')
                 return
-            self.compliance.set_torque(foot, torque)
+            sole.set_wrench(foot, force, torque)
         if not self.contacts.update(wrench):
             return
         state = self.contacts.in_contact(foot)

@@ -97,6 +97,8 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             if self.anchors[foot] is not None:
                 k = nx + 6 * i
                 P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+        if self.compliance.creep_enabled:
+            self._creep_anchors(dt)
         self._lin = None
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
@@ -139,14 +141,14 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             Ra[np.diag_indices(3)] += var
             groups.append(_Group('accel', imu.accel - f, np.diag(Ra).copy(), H=H[3:],
                                  R_full=Ra))
-        stance = [f for f in FEET if self.contacts.in_contact(f)]
+        stance = [f for f in FEET if self.anchors[f] is not None]
         if stance:
             H = np.zeros((6 * len(stance), n_act))
             res = np.empty(6 * len(stance))
             for k, foot in enumerate(stance):
                 h, H[6 * k:6 * k + 6, :nv], H[6 * k:6 * k + 6, nv:nx] = dyn.foot_velocity(
                     lin, foot)
-                res[6 * k:6 * k + 6] = -h
+                res[6 * k:6 * k + 6] = self.compliance.creep(foot) - h   # the sole creeps
             groups.append(_Group('foot_velocity', res, np.tile(self.foot_v_sd ** 2,
                                                                len(stance)), H=H))
             if self.use_foot_pose and active:
@@ -176,7 +178,8 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         lifted = False
         for i, foot in enumerate(FEET):
             k = nx + 6 * i
-            stance = self.contacts.in_contact(foot)
+            stance = self.contacts.in_contact(foot) and (self.anchors[foot] is not None
+                                                         or self.contacts.loaded(foot))
             if stance and self.anchors[foot] is None:
                 # A compliant sole's anchor is the ground patch under it.
                 self.anchors[foot] = lin.oMf[foot] * pin.SE3(

@@ -301,6 +301,14 @@ class ReferenceInsEstimator(Estimator):
         dt = dt_total / steps
         for _ in range(steps):
             self._propagate(gyro, accel, dt)
+        if self.compliance.creep_enabled:
+            # Stance soles creep under their tangential load (a known input, P unchanged).
+            for foot in FEET:
+                if self.active[foot]:
+                    twist = self.compliance.creep(foot)
+                    Rf = self.foot_R[foot]
+                    self.foot_p[foot] += Rf @ (twist[:3] * dt_total)
+                    self.foot_R[foot] = Rf @ pin.exp3(twist[3:] * dt_total)
         self.t = t
         self._gyro = gyro
         self._last_dt = dt
@@ -473,7 +481,9 @@ class ReferenceInsEstimator(Estimator):
             return
         stance = []
         for foot in FEET:
-            if self.contacts.in_contact(foot):
+            # A foot joins the state once loaded, and stays while in contact.
+            if self.contacts.in_contact(foot) and (self.active[foot]
+                                                   or self.contacts.loaded(foot)):
                 if self.active[foot]:
                     stance.append(foot)
                 else:
@@ -662,12 +672,12 @@ class ReferenceInsEstimator(Estimator):
                 or not math.isfinite(float(force @ force))):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
-        if self.compliance.enabled:
+        if self.compliance.enabled or self.compliance.creep_enabled:
             torque = np.asarray(wrench.torque, dtype=float)
             if torque.shape != (3,) or not math.isfinite(float(torque @ torque)):
                 self._reject_input('wrench_input', t, 'non-finite or malformed torque')
                 return
-            self.compliance.set_torque(wrench.foot, torque)
+            self.compliance.set_wrench(wrench.foot, force, torque)
         if not self.contacts.update(wrench):
             return
         state = self.contacts.in_contact(wrench.foot)

@@ -22,6 +22,7 @@ from humanoid_estimator.replay.run import run_bag
 from ..conftest import BAG_DIR
 
 RIGID = {'contact.sole_roll_compliance': 0.0, 'contact.sole_pitch_compliance': 0.0}
+STILL = {'contact.sole_creep': 0.0, 'contact.sole_twist_creep': 0.0}
 
 
 def test_patch_is_the_sole_turned_back_by_its_torque(talos_config):
@@ -46,7 +47,7 @@ def test_ins_rejects_a_non_finite_torque_when_it_uses_the_torque(talos_config, t
                                     np.array([math.nan, 0.0, 0.0])))
     assert est.stats.rejected['wrench_input'] == 1
     np.testing.assert_array_equal(est.compliance.patch_from_sole('left'), np.eye(3))
-    rigid = InsEstimator(talos, talos_config.replace(**RIGID))
+    rigid = InsEstimator(talos, talos_config.replace(**RIGID, **STILL))
     rigid.process_wrench(WrenchSample(0.0, 'left', np.array([0.0, 0.0, 400.0]),
                                       np.array([math.nan, 0.0, 0.0])))
     assert rigid.stats.rejected['wrench_input'] == 0     # the torque is not read then
