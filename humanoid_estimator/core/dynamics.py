@@ -581,6 +581,10 @@ class DynamicsEstimator(Estimator):
                                   + [c['dynamics.foot_angular_velocity_noise']] * 3)
         self.foot_pose_var = np.array([c['contact.kinematics_noise'] ** 2] * 3
                                       + [c['contact.kinematics_rotation_noise'] ** 2] * 3)
+        # While the encoders are silent the soles come from bridged legs: the rotation rows are
+        # then no better than the translation ones (the kinematic model error of the legs).
+        self._outage_pose_var = np.maximum(self.foot_pose_var,
+                                           float(c['contact.kinematics_noise']) ** 2)
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 3
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_yaw_walk'] ** 2])
@@ -1108,7 +1112,8 @@ class DynamicsEstimator(Estimator):
                 ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac, ev.a_dq, ev.a_dv, ev.minv,
                 ev.foot_v_dq, ev.foot_jac, lay.stance, lay.pose_feet, lay.pose_col,
                 self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
-                self.foot_pose_var, self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv)
+                self._outage_pose_var if self._outage else self.foot_pose_var,
+                self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv)
         if self.compliance.creep_enabled:
             # A stance sole's measured velocity is its creep, not zero.
             o = ms + (6 if imu is not None else 0)

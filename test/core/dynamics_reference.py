@@ -160,8 +160,8 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                         lin, foot, self.anchors[foot],
                         self._patch_se3(foot) if self.compliance.enabled else None)
                     res[rows] = -h
-                groups.append(_Group('foot_pose', res, np.tile(self.foot_pose_var,
-                                                               len(active)), H=H))
+                var = self._outage_pose_var if self._outage else self.foot_pose_var
+                groups.append(_Group('foot_pose', res, np.tile(var, len(active)), H=H))
         t2 = self.clock()
         dx = self._fuse(groups, idx)
         t3 = self.clock()

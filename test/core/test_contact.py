@@ -94,3 +94,21 @@ def test_reset_and_set_state(detector):
     assert detector.state == {'left': False, 'right': True}
     detector.reset()
     assert detector.state == {'left': False, 'right': False}
+
+
+def test_a_foot_is_loaded_from_the_anchor_threshold_until_the_contact_ends(talos, talos_config):
+    det = ContactDetector(talos, talos_config.replace(**{
+        'contact.on_threshold': 0.02, 'contact.off_threshold': 0.01,
+        'contact.anchor_threshold': 0.1, 'contact.min_dwell': 0.0}))
+    weight = talos.mass * talos.gravity
+    assert det.anchor_force == pytest.approx(0.1 * weight)
+    det.update(wrench(0.0, 0.05 * weight))          # touching, not loaded yet
+    assert det.in_contact('left') and not det.loaded('left')
+    det.update(wrench(0.001, 0.5 * weight))
+    assert det.loaded('left')
+    det.update(wrench(0.002, 0.05 * weight))        # unloading: still in contact
+    assert det.in_contact('left') and not det.loaded('left')
+    det.update(wrench(0.003, 0.5 * weight))
+    det.update(wrench(0.004, 0.0))                  # lift-off
+    assert not det.in_contact('left') and not det.loaded('left')
+    assert not det.loaded('right')

@@ -1,11 +1,15 @@
-"""The sole compliance model (core.contact.SoleCompliance) and what it buys both estimators.
+"""The sole model (core.contact.SoleCompliance: compliance and creep) and what it buys.
 
 The simulated Talos' soles tilt under their torque: a regression of the true sole tilt
 (from the true base pose and joints) on the measured sole torque over the loaded part of
 every stance of a walk gives -2.0e-5 rad/(N m) about x and -7.6e-6 about y (correlation
 0.9-0.99), and the soles so corrected stay level within 0.01 mrad, where uncorrected they rock
 by 0.2-0.3 mrad within a stance. Measured on the bundled bags (config/talos.yaml), tilt RMSE
-without / with the model: ins walk 0.0085 / 0.0059 deg, dynamics sway 0.0042 / 0.0018 deg.
+without / with the model: ins walk 0.0082 / 0.0054 deg, dynamics sway 0.0042 / 0.0017 deg.
+
+They also creep: the sole velocity is -3.13e-5 (m/s)/N times the tangential ground force and its
+yaw rate -1.94e-3 (rad/s)/(N m) times the torque about the normal (correlation -1.00). ATE on the
+bundled bags without / with the creep: ins walk 0.61 / 0.10 mm, dynamics sway 0.10 / 0.05 mm.
 """
 
 import math
@@ -41,6 +45,19 @@ def test_patch_is_the_sole_turned_back_by_its_torque(talos_config):
     assert not SoleCompliance(talos_config.replace(**RIGID)).enabled
 
 
+def test_creep_is_the_viscous_slide_of_the_sole(talos_config):
+    comp = SoleCompliance(talos_config)
+    assert comp.creep_enabled
+    k, k_z = talos_config['contact.sole_creep'], talos_config['contact.sole_twist_creep']
+    comp.set_wrench('right', np.array([20.0, -5.0, 700.0]), np.array([3.0, -8.0, 0.5]))
+    np.testing.assert_allclose(comp.creep('right'),
+                               [-20.0 * k, 5.0 * k, 0.0, 0.0, 0.0, -0.5 * k_z], rtol=1e-15)
+    np.testing.assert_array_equal(comp.creep('left'), np.zeros(6))
+    comp.reset()
+    np.testing.assert_array_equal(comp.creep('right'), np.zeros(6))
+    assert not SoleCompliance(talos_config.replace(**STILL)).creep_enabled
+
+
 def test_ins_rejects_a_non_finite_torque_when_it_uses_the_torque(talos_config, talos):
     est = InsEstimator(talos, talos_config)
     est.process_wrench(WrenchSample(0.0, 'left', np.array([0.0, 0.0, 400.0]),
@@ -62,6 +79,18 @@ def test_the_model_lowers_the_tilt_error(talos_config, talos, estimator, bag, ga
     for name, config in (('compliant', talos_config), ('rigid', talos_config.replace(**RIGID))):
         m = run_bag(BAG_DIR / bag, config, estimator, robot=talos).metrics
         tilt[name] = m['tilt_rmse_deg']
-    # Measured: ins 0.0059 / 0.0085 (0.69), dynamics 0.0018 / 0.0042 (0.43). A model with the
+    # Measured: ins 0.0054 / 0.0082 (0.66), dynamics 0.0017 / 0.0042 (0.40). A model with the
     # wrong sign makes it worse than rigid (ins: 0.0148 with 5e-4 rad of rotation noise).
     assert tilt['compliant'] < gain * tilt['rigid'], tilt
+
+
+@pytest.mark.parametrize(('estimator', 'bag', 'gain'), [('ins', 'walk', 0.4),
+                                                        ('dynamics', 'sway', 0.75)])
+def test_the_creep_lowers_the_position_error(talos_config, talos, estimator, bag, gain):
+    if not (BAG_DIR / bag).is_dir():
+        pytest.skip(f'bags/{bag} is not in the checkout')
+    ate = {}
+    for name, config in (('creeping', talos_config), ('still', talos_config.replace(**STILL))):
+        ate[name] = run_bag(BAG_DIR / bag, config, estimator, robot=talos).metrics['ate_rmse_m']
+    # Measured: ins 0.10 / 0.61 mm (0.16), dynamics 0.050 / 0.103 mm (0.49).
+    assert ate['creeping'] < gain * ate['still'], ate
