@@ -70,27 +70,20 @@ def test_ins_rejects_a_non_finite_torque_when_it_uses_the_torque(talos_config, t
     assert rigid.stats.rejected['wrench_input'] == 0     # the torque is not read then
 
 
-@pytest.mark.parametrize(('estimator', 'bag', 'gain'), [('ins', 'walk', 0.85),
-                                                        ('dynamics', 'sway', 0.7)])
-def test_the_model_lowers_the_tilt_error(talos_config, talos, estimator, bag, gain):
-    if not (BAG_DIR / bag).is_dir():
-        pytest.skip(f'bags/{bag} is not in the checkout')
-    tilt = {}
-    for name, config in (('compliant', talos_config), ('rigid', talos_config.replace(**RIGID))):
-        m = run_bag(BAG_DIR / bag, config, estimator, robot=talos).metrics
-        tilt[name] = m['tilt_rmse_deg']
-    # Measured: ins 0.0054 / 0.0082 (0.66), dynamics 0.0017 / 0.0042 (0.40). A model with the
-    # wrong sign makes it worse than rigid (ins: 0.0148 with 5e-4 rad of rotation noise).
-    assert tilt['compliant'] < gain * tilt['rigid'], tilt
+# (what the model is switched off with, the metric, estimator, bag, largest ratio on/off).
+# Measured: compliance, tilt: ins 0.0054 / 0.0082 deg (0.66), dynamics 0.0017 / 0.0042
+# (0.40); a compliance of the wrong sign makes it worse than rigid (ins: 0.0148 with 5e-4 rad
+# of rotation noise). Creep, ATE: ins 0.10 / 0.61 mm (0.16), dynamics 0.050 / 0.103 mm (0.49).
+GAINS = [(RIGID, 'tilt_rmse_deg', 'ins', 'walk', 0.85),
+         (RIGID, 'tilt_rmse_deg', 'dynamics', 'sway', 0.7),
+         (STILL, 'ate_rmse_m', 'ins', 'walk', 0.4),
+         (STILL, 'ate_rmse_m', 'dynamics', 'sway', 0.75)]
 
 
-@pytest.mark.parametrize(('estimator', 'bag', 'gain'), [('ins', 'walk', 0.4),
-                                                        ('dynamics', 'sway', 0.75)])
-def test_the_creep_lowers_the_position_error(talos_config, talos, estimator, bag, gain):
+@pytest.mark.parametrize(('off', 'metric', 'estimator', 'bag', 'gain'), GAINS)
+def test_the_sole_model_lowers_the_error(talos_config, talos, off, metric, estimator, bag, gain):
     if not (BAG_DIR / bag).is_dir():
         pytest.skip(f'bags/{bag} is not in the checkout')
-    ate = {}
-    for name, config in (('creeping', talos_config), ('still', talos_config.replace(**STILL))):
-        ate[name] = run_bag(BAG_DIR / bag, config, estimator, robot=talos).metrics['ate_rmse_m']
-    # Measured: ins 0.10 / 0.61 mm (0.16), dynamics 0.050 / 0.103 mm (0.49).
-    assert ate['creeping'] < gain * ate['still'], ate
+    on, without = (run_bag(BAG_DIR / bag, config, estimator, robot=talos).metrics[metric]
+                   for config in (talos_config, talos_config.replace(**off)))
+    assert on < gain * without, (metric, on, without)
