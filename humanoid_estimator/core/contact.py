@@ -194,38 +194,56 @@ class SoleCompliance:
         self.k_z = float(config['contact.sole_twist_creep'])
         self.enabled = bool(self.c.any())
         self.creep_enabled = self.k > 0.0 or self.k_z > 0.0
-        self._torque = {foot: np.zeros(3) for foot in FEET}
-        self._patch = {foot: np.eye(3) for foot in FEET}
+        # Per foot, as floats (a wrench arrives every tick): the torque about x and y whose
+        # patch rotation is pending, and the creep rates (v_x, v_y [m/s], w_z [rad/s]).
+        self._tilt = {foot: (0.0, 0.0) for foot in FEET}
+        self._stale = {foot: False for foot in FEET}
+        self.patches = np.tile(np.eye(3), (len(FEET), 1, 1))    # X per foot, FEET order
+        self._patch = {foot: self.patches[k] for k, foot in enumerate(FEET)}
+        self.rates = {foot: (0.0, 0.0, 0.0) for foot in FEET}
         self._creep = {foot: np.zeros(6) for foot in FEET}
+        self._work = np.zeros(3)
 
     def reset(self) -> None:
         """Forget the wrenches: rigid, still soles until the next wrench of each foot."""
         for foot in FEET:
-            self._torque[foot][:] = 0.0
+            self._tilt[foot] = (0.0, 0.0)
+            self._stale[foot] = False
             self._patch[foot][:] = np.eye(3)
-            self._creep[foot][:] = 0.0
+            self.rates[foot] = (0.0, 0.0, 0.0)
 
     def set_torque(self, foot: str, torque: np.ndarray) -> None:
         """Take the torque of an accepted (finite) wrench of ``foot`` [N m, sole frame]."""
-        t = self._torque[foot]
-        if not np.array_equal(t, torque):
-            t[:] = torque
-            self._patch[foot][:] = pin.exp3(self.c * t)
+        tilt = (float(torque[0]), float(torque[1]))
+        if tilt != self._tilt[foot]:
+            self._tilt[foot] = tilt
+            self._stale[foot] = True
 
     def set_wrench(self, foot: str, force: np.ndarray, torque: np.ndarray) -> None:
         """Take an accepted (finite) wrench of ``foot`` [N, N m, sole frame]."""
         if self.enabled:
             self.set_torque(foot, torque)
         if self.creep_enabled:
-            w = self._creep[foot]
-            w[0] = -self.k * force[0]
-            w[1] = -self.k * force[1]
-            w[5] = -self.k_z * torque[2]
+            k = self.k
+            self.rates[foot] = (-k * float(force[0]), -k * float(force[1]),
+                                -self.k_z * float(torque[2]))
 
     def patch_from_sole(self, foot: str) -> np.ndarray:
         """Return the rotation ``X = exp3(c * tau)`` with ``R_patch = R_sole X`` (3, 3), a view."""
-        return self._patch[foot]
+        patch = self._patch[foot]
+        if self._stale[foot]:
+            w = self._work
+            w[0] = self.c[0] * self._tilt[foot][0]
+            w[1] = self.c[1] * self._tilt[foot][1]
+            patch[:] = pin.exp3(w)
+            self._stale[foot] = False
+        return patch
 
     def creep(self, foot: str) -> np.ndarray:
-        """Return the patch's creep twist (linear [m/s], angular [rad/s], its frame), a view."""
-        return self._creep[foot]
+        """Return the patch's creep twist (linear [m/s], angular [rad/s], its frame) (6,).
+
+        A view, valid until the next call for the same foot.
+        """
+        twist = self._creep[foot]
+        twist[0], twist[1], twist[5] = self.rates[foot]
+        return twist

@@ -195,6 +195,11 @@ class InsEstimator(Estimator):
         self.data = robot.create_data()
         self.contacts = ContactDetector(robot, config)
         self.compliance = SoleCompliance(config)
+        self._patch_mask = np.zeros(len(FEET), np.int64)
+        self._drift = np.zeros((len(FEET), 3))   # creep per foot to apply (x, y [m], yaw [rad])
+        self._drifting = False
+        self._drift_work = np.zeros(3)
+        self._turns = np.tile(np.eye(3), (len(FEET), 1, 1))
         self._gate = float(config['filter.nis_gate'])
         self._max_dt = float(config['time.max_dt'])
         self._sg2 = float(config['imu.gyro_noise']) ** 2
@@ -343,6 +348,8 @@ class InsEstimator(Estimator):
         """Forget the state; the filter re-initialises from the next samples at rest."""
         self.contacts.reset()
         self.compliance.reset()
+        self._drift[:] = 0.0
+        self._drifting = False
         self.stats.contacts = self.contacts.state
         self.initialised = False
         self.t: float | None = None
@@ -416,23 +423,36 @@ class InsEstimator(Estimator):
         w = (gyro - self.bg) * dt
         if not _k.propagate(self._buf, gyro, accel, dt, steps, _exp3(w), _jexp3(w)):
             return False
-        if self.compliance.creep_enabled and (self._active[0] or self._active[1]):
-            self._creep(dt_total)
+        if self.compliance.creep_enabled:
+            active = self._active
+            if active[0] or active[1]:
+                # The stance soles creep (SoleCompliance): summed here, applied by _flush_creep
+                # before the soles are next used.
+                rates, d = self.compliance.rates, self._drift
+                for k, foot in enumerate(FEET):
+                    if active[k]:
+                        vx, vy, wz = rates[foot]
+                        d[k, 0] += vx * dt_total
+                        d[k, 1] += vy * dt_total
+                        d[k, 2] += wz * dt_total
+                self._drifting = True
         return True
 
-    def _creep(self, dt: float) -> None:
-        """Move the stance soles by their creep over ``dt`` [s] (``SoleCompliance``).
+    def _flush_creep(self) -> None:
+        """Move the stance soles by the creep summed since the last call (``SoleCompliance``).
 
-        A known input: the covariance is left as it is (the creep's dependence on the sole's
-        own orientation error is of the order of a micrometre per radian).
+        A known input, in each sole's own frame: the covariance is left as it is (the creep's
+        dependence on the sole's orientation error is of the order of a micrometre per radian).
+        Summing over the IMU steps between two uses of the soles instead of applying each
+        differs by the creep turned by the yaw crept meanwhile: below 1e-12 m per millisecond.
         """
-        creep = self.compliance.creep
-        for k, foot in enumerate(FEET):
+        self._drifting = False
+        w, turns, d = self._drift_work, self._turns, self._drift
+        for k in range(len(FEET)):
             if self._active[k]:
-                twist = creep(foot)
-                Rf = self.foot_R[foot]
-                self.foot_p[foot] += Rf @ (twist[:3] * dt)
-                Rf[:] = Rf @ _exp3(twist[3:] * dt)
+                w[2] = d[k, 2]
+                turns[k] = _exp3(w)
+        _k.creep_soles(self._buf, d, turns, self._act)
 
     def _imu_before_propagation(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Handle a sample that is not propagated: first, out of order, or before init."""
@@ -567,11 +587,18 @@ class InsEstimator(Estimator):
             update(model, data, self._base_id)
         _k.kinematics(self._Jw, *self._frame_arrays, v, self._masks, self._cols, self._sqd2,
                       self._rate2, kin.se3, kin.jac, kin.twist, kin.rate)
-        if self.compliance.enabled:
-            # The state holds the ground patches under the soles: R_patch = R_sole exp3(c tau).
-            se3, patch = kin.se3, self.compliance.patch_from_sole
-            se3[1, :3] = se3[1, :3] @ patch('left')
-            se3[2, :3] = se3[2, :3] @ patch('right')
+        sole = self.compliance
+        if sole.enabled:
+            # The state holds the ground patches under the soles in contact:
+            # R_patch = R_sole exp3(c tau) (the others are not used).
+            mask, in_contact = self._patch_mask, self.contacts.in_contact
+            mask[0] = in_contact('left')
+            mask[1] = in_contact('right')
+            if mask[0]:
+                sole.patch_from_sole('left')     # refreshes X from the last torque
+            if mask[1]:
+                sole.patch_from_sole('right')
+            _k.patch_soles(kin.se3, sole.patches, mask)
         kin.t = t
         return kin
 
@@ -600,6 +627,8 @@ class InsEstimator(Estimator):
         self._kin = kin
         if not self.initialised:
             return
+        if self._drifting:
+            self._flush_creep()
         active = self._active
         contacts = self.contacts
         # A foot joins the state once loaded (ContactDetector.loaded), and stays while in contact.
@@ -639,6 +668,7 @@ class InsEstimator(Estimator):
         """Add a foot entering contact: its world pose from the estimate and the kinematics."""
         k = FEET.index(foot)
         slot = FOOT_SLOT[foot]
+        self._drift[k] = 0.0
         t_if, R_if = kin.se3[1 + k, 3], kin.se3[1 + k, :3]
         R = self.R
         self.foot_p[foot][:] = self.p + R @ t_if
@@ -693,6 +723,8 @@ class InsEstimator(Estimator):
         stance soles by a horizontal translation, and everything by a rotation about the
         vertical through the stance soles (position, velocity, orientation, soles).
         """
+        if self._drifting:
+            self._flush_creep()
         self._remove_foot(foot)
         stance = [(k, f) for k, f in enumerate(FEET) if self._active[k]]
         if not stance:
@@ -734,6 +766,8 @@ class InsEstimator(Estimator):
             sole, measured minus predicted) and its Jacobian w.r.t. the error state.
 
         """
+        if self._drifting:
+            self._flush_creep()
         mask = np.array([foot in stance for foot in FEET], np.int64)
         r = np.empty(12)
         H = np.empty((12, NSTATE))
@@ -827,8 +861,13 @@ class InsEstimator(Estimator):
             return
         sole = self.compliance
         if sole.enabled or sole.creep_enabled:
-            torque = np.asarray(wrench.torque, dtype=float)
-            if torque.shape != _SHAPE3 or not math.isfinite(float(torque.dot(torque))):
+            torque = wrench.torque
+            try:
+                tx, ty, tz = torque
+                finite = math.isfinite(tx + ty + tz)
+            except (TypeError, ValueError):
+                finite = False
+            if not finite:
                 self._reject_input('wrench_input', t, 'non-finite or malformed torque')
                 return
             sole.set_wrench(foot, force, torque)
@@ -874,5 +913,7 @@ class InsEstimator(Estimator):
 
     def foot_poses(self) -> dict[str, pin.SE3]:
         """Return the world poses of the feet currently in the state (diagnostics)."""
+        if self._drifting:
+            self._flush_creep()
         return {foot: pin.SE3(self.foot_R[foot].copy(), self.foot_p[foot].copy())
                 for k, foot in enumerate(FEET) if self._active[k]}

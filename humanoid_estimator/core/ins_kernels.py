@@ -749,3 +749,55 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
         for j in range(3):
             total_sum += Rob[i, j]
     return math.isfinite(total_sum)
+
+
+@njit(cache=True)
+def patch_soles(kse3: np.ndarray, patches: np.ndarray, mask: np.ndarray) -> None:
+    """Turn the kinematic soles onto the ground patches under them: R_if <- R_if X.
+
+    The sole compliance (``core.contact.SoleCompliance``): ``patches`` (2, 3, 3) holds each
+    foot's X = exp3(c tau) (by ``pin.exp3``); only the feet with ``mask`` (int64, 2) set are
+    turned. ``kse3`` is a joint sample's kinematics (3, 4, 3).
+    """
+    R = np.empty((3, 3))
+    for f in range(2):
+        if mask[f]:
+            for i in range(3):
+                for j in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += kse3[1 + f, i, k] * patches[f, k, j]
+                    R[i, j] = s
+            for i in range(3):
+                for j in range(3):
+                    kse3[1 + f, i, j] = R[i, j]
+
+
+@njit(cache=True)
+def creep_soles(buf: np.ndarray, drift: np.ndarray, turns: np.ndarray, mask: np.ndarray
+                ) -> None:
+    """Move the stance soles by their summed creep, then zero it.
+
+    In each sole's frame: p_f += R_f (dx, dy, 0) and R_f <- R_f Z, with ``drift`` (2, 3) the
+    summed (dx [m], dy [m], yaw [rad]) and ``turns`` (2, 3, 3) each foot's Z = exp3(0, 0, yaw)
+    (by ``pin.exp3``); only the feet with ``mask`` (int64, 2) set move.
+    """
+    rot = buf[B_ROT:B_ROT + 27].reshape(3, 3, 3)
+    x = buf[B_X:B_X + NSTATE]
+    R = np.empty((3, 3))
+    for f in range(2):
+        if mask[f]:
+            slot = NCORE + 6 * f
+            for i in range(3):
+                x[slot + i] += rot[1 + f, i, 0] * drift[f, 0] + rot[1 + f, i, 1] * drift[f, 1]
+            for i in range(3):
+                for j in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += rot[1 + f, i, k] * turns[f, k, j]
+                    R[i, j] = s
+            for i in range(3):
+                for j in range(3):
+                    rot[1 + f, i, j] = R[i, j]
+        for i in range(3):
+            drift[f, i] = 0.0
