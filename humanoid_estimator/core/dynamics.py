@@ -23,8 +23,12 @@ minus gravity, in the IMU frame; it depends on a(q, v, tau, fext), so its Jacobi
 ABA derivatives), ``foot_velocity`` (zero spatial velocity of a stance sole) and ``foot_pose``
 (a stance sole stays where its contact began).
 
-Foot anchors: at contact onset the sole pose of the current estimate is stored as the foot's
-anchor. The anchor is uncertain (it inherits the estimate's error at onset), so it is kept as an
+Foot anchors: once a foot in contact is loaded (``ContactDetector.loaded``: a sole touching
+down rolls flat while its load builds up) the pose of the ground patch under its sole in the
+current estimate is stored as the foot's anchor (``core.contact.SoleCompliance``: the sole is
+predicted at anchor exp3(c tau)^-1, tilted by its torque, and the anchor moves by the creep
+the tangential load drives, a known input; the stance sole's velocity is measured as that
+creep). The anchor is uncertain (it inherits the estimate's error at onset), so it is kept as an
 estimated constant with its own 6-d error (a slow random walk ``dynamics.anchor_*_walk``: creep
 and elastic twist of a loaded sole) and its cross-covariance with x; treating it as exactly
 known would make world x, y, z and yaw look observable and the covariance overconfident after

@@ -17,10 +17,14 @@ velocity and position rows of the transition). A foot out of contact has zero ro
 in P. Prediction integrates the IMU with exp3 (gravity along -z from the robot model).
 Each joint sample gives the pose of every stance sole relative to the IMU frame by Pinocchio
 forward kinematics (chain IMU <- torso <- base -> leg -> sole), whose covariance is the encoder
-noise mapped through the relative Jacobian plus ``contact.kinematics_noise``. A foot entering
-contact (``ContactDetector``) is added to the state from the current estimate and the
-kinematics, with its cross-covariance, optionally with a flat-ground prior on its tilt and
-height; a foot leaving it is marginalised out, and the slip of the single support that starts
+noise mapped through the relative Jacobian plus ``contact.kinematics_noise``. The foot pose in
+the state is the ground patch under the sole (``core.contact.SoleCompliance``): the kinematic
+sole is turned onto it by the tilt its torque gives a compliant sole, and the patch creeps
+under the tangential load (a known input, applied before the soles are next used). A foot in
+contact (``ContactDetector``) is added to the state once it is loaded (``loaded``: a sole
+rolls flat while its load builds), from the current estimate and the kinematics, with its
+cross-covariance, optionally with a flat-ground prior on its tilt and height; a foot leaving
+contact is marginalised out, and the slip of the single support that starts
 (``core.contact.support_variance``: world x, y and yaw, the directions leg-inertial odometry
 cannot observe) is added to the whole state as process noise. Updates are Joseph form with
 Cholesky solves and an NIS gate (the kinematic update in its kernel, the rare ground prior
