@@ -203,6 +203,7 @@ class SoleCompliance:
         self.rates = {foot: (0.0, 0.0, 0.0) for foot in FEET}
         self._creep = {foot: np.zeros(6) for foot in FEET}
         self._work = np.zeros(3)
+        self._cx, self._cy = float(self.c[0]), float(self.c[1])
 
     def reset(self) -> None:
         """Forget the wrenches: rigid, still soles until the next wrench of each foot."""
@@ -233,9 +234,10 @@ class SoleCompliance:
         patch = self._patch[foot]
         if self._stale[foot]:
             w = self._work
-            w[0] = self.c[0] * self._tilt[foot][0]
-            w[1] = self.c[1] * self._tilt[foot][1]
-            patch[:] = pin.exp3(w)
+            tx, ty = self._tilt[foot]
+            w[0] = self._cx * tx
+            w[1] = self._cy * ty
+            np.copyto(patch, pin.exp3(w))
             self._stale[foot] = False
         return patch
 
