@@ -188,11 +188,11 @@ class SoleCompliance:
     """
 
     def __init__(self, config: Config):
-        self.c = np.array([float(config['contact.sole_roll_compliance']),
-                           float(config['contact.sole_pitch_compliance']), 0.0])
+        self._cx = float(config['contact.sole_roll_compliance'])
+        self._cy = float(config['contact.sole_pitch_compliance'])
         self.k = float(config['contact.sole_creep'])
         self.k_z = float(config['contact.sole_twist_creep'])
-        self.enabled = bool(self.c.any())
+        self.enabled = self._cx > 0.0 or self._cy > 0.0
         self.creep_enabled = self.k > 0.0 or self.k_z > 0.0
         # Per foot, as floats (a wrench arrives every tick): the torque about x and y whose
         # patch rotation is pending, and the creep rates (v_x, v_y [m/s], w_z [rad/s]).
@@ -203,7 +203,6 @@ class SoleCompliance:
         self.rates = {foot: (0.0, 0.0, 0.0) for foot in FEET}
         self._creep = {foot: np.zeros(6) for foot in FEET}
         self._work = np.zeros(3)
-        self._cx, self._cy = float(self.c[0]), float(self.c[1])
 
     def reset(self) -> None:
         """Forget the wrenches: rigid, still soles until the next wrench of each foot."""

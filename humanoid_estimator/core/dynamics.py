@@ -129,7 +129,6 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 _EZ = np.array([0.0, 0.0, 1.0])
 _SKEW_EZ = skew(_EZ)
-_ZERO3 = np.zeros(3)
 
 
 @dataclass
@@ -1236,7 +1235,7 @@ class DynamicsEstimator(Estimator):
 
     def _patch_se3(self, foot: str) -> pin.SE3:
         """Return the sole-to-ground-patch placement of a loaded sole (``SoleCompliance``)."""
-        return pin.SE3(self.compliance.patch_from_sole(foot), _ZERO3)
+        return pin.SE3(self.compliance.patch_from_sole(foot), self._zero3)
 
     def _outage_compliance(self) -> None:
         """Let the anchors follow the legs while the joint encoders are silent.

@@ -751,7 +751,18 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     return math.isfinite(total_sum)
 
 
-@njit(cache=True)
+
+@njit(**_FAST)
+def _turn_soles(rot: np.ndarray, first: int, turns: np.ndarray, mask: np.ndarray) -> None:
+    """Right-multiply the sole rotations ``rot[first + f]`` of the feet in ``mask`` by turns[f]."""
+    R = np.empty((3, 3))
+    for f in range(2):
+        if mask[f]:
+            _matmul3(rot[first + f, :3], turns[f], R)
+            rot[first + f, :3] = R
+
+
+@njit(**_FAST)
 def patch_soles(kse3: np.ndarray, patches: np.ndarray, mask: np.ndarray) -> None:
     """Turn the kinematic soles onto the ground patches under them: R_if <- R_if X.
 
@@ -759,21 +770,10 @@ def patch_soles(kse3: np.ndarray, patches: np.ndarray, mask: np.ndarray) -> None
     foot's X = exp3(c tau) (by ``pin.exp3``); only the feet with ``mask`` (int64, 2) set are
     turned. ``kse3`` is a joint sample's kinematics (3, 4, 3).
     """
-    R = np.empty((3, 3))
-    for f in range(2):
-        if mask[f]:
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for k in range(3):
-                        s += kse3[1 + f, i, k] * patches[f, k, j]
-                    R[i, j] = s
-            for i in range(3):
-                for j in range(3):
-                    kse3[1 + f, i, j] = R[i, j]
+    _turn_soles(kse3, 1, patches, mask)
 
 
-@njit(cache=True)
+@njit(**_FAST)
 def creep_soles(buf: np.ndarray, drift: np.ndarray, turns: np.ndarray, mask: np.ndarray
                 ) -> None:
     """Move the stance soles by their summed creep, then zero it.
@@ -784,20 +784,10 @@ def creep_soles(buf: np.ndarray, drift: np.ndarray, turns: np.ndarray, mask: np.
     """
     rot = buf[B_ROT:B_ROT + 27].reshape(3, 3, 3)
     x = buf[B_X:B_X + NSTATE]
-    R = np.empty((3, 3))
     for f in range(2):
         if mask[f]:
             slot = NCORE + 6 * f
             for i in range(3):
                 x[slot + i] += rot[1 + f, i, 0] * drift[f, 0] + rot[1 + f, i, 1] * drift[f, 1]
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for k in range(3):
-                        s += rot[1 + f, i, k] * turns[f, k, j]
-                    R[i, j] = s
-            for i in range(3):
-                for j in range(3):
-                    rot[1 + f, i, j] = R[i, j]
-        for i in range(3):
-            drift[f, i] = 0.0
+    _turn_soles(rot, 1, turns, mask)
+    drift[:] = 0.0
