@@ -100,6 +100,8 @@ humanoid_estimator:
       kinematics_rotation_noise: 0.0001
       # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)
       slip_timeout: 0.1
+      # In double stance, kinematic updates rejected for this long are tried sole by sole: when one sole alone passes the gate and the other does not, the other slipped and is re-anchored at once (ins) [s]; shorter rejections (an encoder glitch) are only rejected (range [0.0, 10.0]; default 0.002)
+      slip_confirm: 0.002
       # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
       angular_rate_noise: 0.01
       # Flat-ground prior: tilt of a sole at touchdown [rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.0005)

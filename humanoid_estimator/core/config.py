@@ -168,6 +168,10 @@ SCHEMA: tuple[Param, ...] = (
           'joints, a compliance not identified)', 0.0, 1.0),
     Param('contact.slip_timeout', 0.1, 'Kinematic updates rejected for this long re-anchor the '
           'stance feet at their measured pose (slip) [s]', 0.0, 10.0),
+    Param('contact.slip_confirm', 0.002, 'In double stance, kinematic updates rejected for this '
+          'long are tried sole by sole: when one sole alone passes the gate and the other does '
+          'not, the other slipped and is re-anchored at once (ins) [s]; shorter rejections '
+          '(an encoder glitch) are only rejected', 0.0, 10.0),
     Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
           'the output twist, which fuses the gyro with the rate the stance legs imply '
           '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),

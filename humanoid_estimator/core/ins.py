@@ -214,6 +214,7 @@ class InsEstimator(Estimator):
         self._sqd2 = float(config['joints.velocity_noise']) ** 2
         self._rate2 = float(config['contact.angular_rate_noise']) ** 2
         self._slip_timeout = float(config['contact.slip_timeout'])
+        self._slip_confirm = float(config['contact.slip_confirm']) - 1e-9   # stamps in float
         self._ground_tilt2 = float(config['contact.ground_tilt_std']) ** 2
         self._ground_height2 = float(config['contact.ground_height_std']) ** 2
         self._init_duration = float(config['init.duration'])
@@ -809,9 +810,55 @@ class InsEstimator(Estimator):
         stats.last['kinematics'] = UpdateInfo('kinematics', r, S, nis, accepted)
         if accepted:
             self._rejected_since = None
+        elif (m == 12 and self._rejected_since is not None
+              and kin.t - self._rejected_since >= self._slip_confirm and self._isolate_slip(kin)):
+            self._rejected_since = None
         else:
             mask = self._stance_mask
             self._handle_rejection(tuple(f for k, f in enumerate(FEET) if mask[k]), kin)
+
+    def _isolate_slip(self, kin: Kinematics) -> bool:
+        """After double-stance updates rejected for contact.slip_confirm, find a slipped sole.
+
+        A sole that slides at touchdown (a foot landing with speed left) makes the stacked
+        update fail the gate although the other sole still holds the base. Each sole's update
+        alone is tried on a copy of the state; when one passes the gate and the other does not,
+        the failing sole is re-anchored at its measured pose (it slipped), and the holding
+        sole's update is applied. Without this the filter would run on the IMU alone until
+        contact.slip_timeout re-anchors both soles and gives up their position information.
+
+        Returns:
+            Whether a slipping sole was found (its update was then applied).
+
+        """
+        mask = self._stance_mask
+        buf, ibuf = self._buf.copy(), self._ibuf.copy()
+        trials = []
+        for k in range(len(FEET)):      # k: the sole kept
+            mask[:] = 0
+            mask[k] = 1
+            status, nis, _, _ = self._kinematic_step(6)
+            trials.append((status == 0, nis))
+            self._buf[:] = buf
+            self._ibuf[:] = ibuf
+        if trials[0][0] == trials[1][0]:
+            return False                # both hold or both fail: nothing to single out
+        held = 0 if trials[0][0] else 1
+        slipped = FEET[1 - held]
+        stats = self.stats
+        stats.rejected['slip'] += 1
+        if stats.rejected['slip'] <= 10:
+            stats.events.append((kin.t, f'{slipped} foot slipped (its kinematics alone fail the '
+                                        f'gate): re-anchored on the {FEET[held]} foot'))
+        self._remove_foot(slipped)
+        self._add_foot(slipped, kin)
+        mask[:] = 0
+        mask[held] = 1
+        status, nis, r, S = self._kinematic_step(6)
+        mask[:] = self._act
+        (stats.accepted if status == 0 else stats.rejected)['kinematics'] += 1
+        stats.last['kinematics'] = UpdateInfo('kinematics', r, S, nis, status == 0)
+        return True
 
     def _handle_rejection(self, stance: tuple[str, ...], kin: Kinematics) -> None:
         """Re-anchor the stance feet after rejected updates lasting contact.slip_timeout."""

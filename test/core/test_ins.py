@@ -243,8 +243,33 @@ def test_gated_outlier_is_rejected_and_counted(talos, cfg, standing):
 
 
 def test_sustained_rejection_re_anchors_the_feet(talos, cfg, standing):
-    # A 0.05 rad knee offset lasting 0.5 s looks like a foot that slid by centimetres: the
-    # kinematic updates are gated, then the stance feet are re-anchored at their measured pose.
+    # A 0.05 rad offset on both knees lasting 0.5 s looks like both feet sliding by
+    # centimetres: the kinematic updates are gated (each sole alone fails too), then the
+    # stance feet are re-anchored at their measured pose.
+    est = InsEstimator(talos, cfg)
+    knees = [talos.joint_index[f'leg_{side}_4_joint'] for side in ('left', 'right')]
+
+    def offset(k, joints):
+        if 1500 <= k < 2000:
+            q = joints.q.copy()
+            q[knees] += 0.05
+            return JointSample(joints.t, q, joints.v, None)
+        return joints
+
+    states = run(est, standing, offset)
+    texts = [text for _, text in est.stats.events]
+    assert any('re-anchored (slip)' in x for x in texts)
+    assert est.stats.rejected['slip'] == 0
+    assert est.stats.rejected['kinematics'] >= 0.1 * RATE * cfg['contact.slip_timeout']
+    assert est.stats.last['kinematics'].accepted
+    pos, tilt, _, _ = errors(states, standing)
+    assert np.isfinite(pos).all() and np.abs(pos).max() < 0.05
+
+
+def test_one_slipping_sole_is_re_anchored_at_once(talos, cfg, standing):
+    # The same offset on the left knee only: the right sole alone passes the gate, so the
+    # left one slipped. It is re-anchored at once and the right sole keeps holding the base,
+    # so the base does not run on the IMU alone for contact.slip_timeout.
     est = InsEstimator(talos, cfg)
     knee = talos.joint_index['leg_left_4_joint']
 
@@ -257,11 +282,15 @@ def test_sustained_rejection_re_anchors_the_feet(talos, cfg, standing):
 
     states = run(est, standing, offset)
     texts = [text for _, text in est.stats.events]
-    assert any('re-anchored (slip)' in x for x in texts)
-    assert est.stats.rejected['kinematics'] >= 0.1 * RATE * cfg['contact.slip_timeout']
+    assert any('left foot slipped' in x and 'on the right foot' in x for x in texts)
+    assert not any('re-anchored (slip)' in x for x in texts)
+    assert 1 <= est.stats.rejected['slip'] <= 4      # at the offset's start and end
+    # contact.slip_confirm (2 ms) of rejected updates before each re-anchoring
+    assert est.stats.rejected['kinematics'] <= 4 * (1 + RATE * cfg['contact.slip_confirm'])
     assert est.stats.last['kinematics'].accepted
     pos, tilt, _, _ = errors(states, standing)
-    assert np.isfinite(pos).all() and np.abs(pos).max() < 0.05
+    assert np.abs(pos).max() < 2e-3
+    assert np.degrees(np.abs(tilt).max()) < 0.1
 
 
 def test_non_finite_input_never_propagates(talos, cfg, standing):
