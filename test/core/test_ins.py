@@ -242,21 +242,25 @@ def test_gated_outlier_is_rejected_and_counted(talos, cfg, standing):
     assert np.abs(pos[1990:2010]).max() < 5e-3
 
 
+def _knee_offset(talos, sides, offset=0.05, ticks=(1500, 2000)):
+    """Return a joint-sample filter adding ``offset`` [rad] to these knees over ``ticks``."""
+    knees = [talos.joint_index[f'leg_{side}_4_joint'] for side in sides]
+
+    def corrupt(k, joints):
+        if ticks[0] <= k < ticks[1]:
+            q = joints.q.copy()
+            q[knees] += offset
+            return JointSample(joints.t, q, joints.v, None)
+        return joints
+    return corrupt
+
+
 def test_sustained_rejection_re_anchors_the_feet(talos, cfg, standing):
     # A 0.05 rad offset on both knees lasting 0.5 s looks like both feet sliding by
     # centimetres: the kinematic updates are gated (each sole alone fails too), then the
     # stance feet are re-anchored at their measured pose.
     est = InsEstimator(talos, cfg)
-    knees = [talos.joint_index[f'leg_{side}_4_joint'] for side in ('left', 'right')]
-
-    def offset(k, joints):
-        if 1500 <= k < 2000:
-            q = joints.q.copy()
-            q[knees] += 0.05
-            return JointSample(joints.t, q, joints.v, None)
-        return joints
-
-    states = run(est, standing, offset)
+    states = run(est, standing, _knee_offset(talos, ('left', 'right')))
     texts = [text for _, text in est.stats.events]
     assert any('re-anchored (slip)' in x for x in texts)
     assert est.stats.rejected['slip'] == 0
@@ -271,16 +275,7 @@ def test_one_slipping_sole_is_re_anchored_at_once(talos, cfg, standing):
     # left one slipped. It is re-anchored at once and the right sole keeps holding the base,
     # so the base does not run on the IMU alone for contact.slip_timeout.
     est = InsEstimator(talos, cfg)
-    knee = talos.joint_index['leg_left_4_joint']
-
-    def offset(k, joints):
-        if 1500 <= k < 2000:
-            q = joints.q.copy()
-            q[knee] += 0.05
-            return JointSample(joints.t, q, joints.v, None)
-        return joints
-
-    states = run(est, standing, offset)
+    states = run(est, standing, _knee_offset(talos, ('left',)))
     texts = [text for _, text in est.stats.events]
     assert any('left foot slipped' in x and 'on the right foot' in x for x in texts)
     assert not any('re-anchored (slip)' in x for x in texts)
