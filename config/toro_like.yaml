@@ -90,22 +90,22 @@ humanoid_estimator:
       anchor_threshold: 0.1
       # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.005)
       min_dwell: 0.005
-      # Random walk of a stance foot position (slow creep of a loaded sole; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
-      foot_position_walk: 1.0e-05
-      # Random walk of a stance foot tilt (roll and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts (range [0.0, 1.0]; default 1.0e-05)
-      foot_orientation_walk: 1.0e-05
-      # Extra noise of the foot pose from leg kinematics (model error, sole creep) [m]; the rotational part is contact.kinematics_rotation_noise (range [0.0, 1.0]; default 0.0005)
-      kinematics_noise: 0.0005
-      # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (both estimators): 1e-4 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 0.0001)
-      kinematics_rotation_noise: 0.0001
+      # Random walk of a stance foot position (what the creep model, contact.sole_creep, leaves of a loaded sole's slide; the slip of each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of the contact noise keys are the simulated Talos's, fitted against its ground truth (README, "Consistency"); config/icub.yaml shows hardware margins (range [0.0, 1.0]; default 1.5e-05)
+      foot_position_walk: 1.5e-05
+      # Random walk of a stance foot tilt (roll and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts (range [0.0, 1.0]; default 1.0e-06)
+      foot_orientation_walk: 1.0e-06
+      # Extra noise of the foot pose from leg kinematics (model error: link lengths, joint offsets, the sole sinking under its load) [m], on top of the encoder noise through the leg Jacobians; the rotational part is contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm) (range [0.0, 1.0]; default 5.0e-05)
+      kinematics_noise: 5.0e-05
+      # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (both estimators): 2e-5 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 2.0e-05)
+      kinematics_rotation_noise: 2.0e-05
       # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)
       slip_timeout: 0.1
       # In double stance, kinematic updates rejected for this long are tried sole by sole: when one sole alone passes the gate and the other does not, the other slipped and is re-anchored at once (ins) [s]; shorter rejections (an encoder glitch) are only rejected (range [0.0, 10.0]; default 0.002)
       slip_confirm: 0.002
       # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
       angular_rate_noise: 0.01
-      # Flat-ground prior: tilt of a sole at touchdown [rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.0005)
-      ground_tilt_std: 0.0005
+      # Flat-ground prior: tilt of a sole at touchdown [rad] (the flatness of the floor and the settling of a sole landing on it: 5e-5 on the simulated level floor, some 5e-4 on a real one; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 5.0e-05)
+      ground_tilt_std: 5.0e-05
       # Rotational compliance of a loaded sole about its x axis (rubber pad, soft contact) [rad/(N m)]: a ground-on-sole torque tau tilts the sole by -c tau about that axis, relative to the ground patch it stands on, and the leg kinematics are corrected by it (both estimators); 0: a rigid sole. The default is the simulated Talos sole, identified against its ground truth (range [0.0, 0.01]; default 2.0e-05)
       sole_roll_compliance: 2.0e-05
       # Rotational compliance of a loaded sole about its y axis [rad/(N m)] (see contact.sole_roll_compliance) (range [0.0, 0.01]; default 7.6e-06)
@@ -116,12 +116,12 @@ humanoid_estimator:
       sole_twist_creep: 0.00194
       # Flat-ground prior: height of a sole at touchdown above the initial soles [m] (ins); 0 turns it off (range [0.0, 10.0]; default 0.0)
       ground_height_std: 0.0
-      # Random walk of a stance foot about its sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std; ins) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
-      foot_yaw_walk: 0.0002
-      # Horizontal creep of a sole over one single support (the other foot lifted: this sole alone carries the lateral force), added to the variance of its position at the lift-off [m]; 0 turns it off (range [0.0, 1.0]; default 0.00015)
-      support_slip_std: 0.00015
-      # Twist of a sole about its normal over one single support (the torque of the swing), added to the variance of its yaw at the other foot's lift-off [rad]; 0 turns it off (range [0.0, 1.0]; default 0.0003)
-      support_twist_std: 0.0003
+      # Random walk of a stance foot about its sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std; ins) [rad/sqrt(s)] (range [0.0, 1.0]; default 2.0e-05)
+      foot_yaw_walk: 2.0e-05
+      # Horizontal creep of a sole over one single support (the other foot lifted: this sole alone carries the lateral force), added to the variance of its position at the lift-off [m]; 0 turns it off (range [0.0, 1.0]; default 1.0e-05)
+      support_slip_std: 1.0e-05
+      # Twist of a sole about its normal over one single support (the torque of the swing), added to the variance of its yaw at the other foot's lift-off [rad]; 0 turns it off (range [0.0, 1.0]; default 2.0e-05)
+      support_twist_std: 2.0e-05
     filter:
       # Chi-square probability of the innovation gate; an update whose NIS exceeds the quantile is rejected and counted (range [0.5, 1.0]; default 0.9999)
       nis_gate: 0.9999
@@ -159,10 +159,10 @@ humanoid_estimator:
       gap_accel_noise: 2.0
       # Dynamics EKF: random walk of a stance foot anchor position (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
       anchor_position_walk: 1.0e-05
-      # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts, and the anchors are where this filter's tilt comes from (range [0.0, 1.0]; default 1.0e-05)
-      anchor_orientation_walk: 1.0e-05
-      # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
-      anchor_yaw_walk: 0.0002
+      # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts, and the anchors are where this filter's tilt comes from (range [0.0, 1.0]; default 1.0e-06)
+      anchor_orientation_walk: 1.0e-06
+      # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 2.0e-05)
+      anchor_yaw_walk: 2.0e-05
       # Dynamics EKF: joint encoders silent for longer leave the dynamics without joint states and torques: it is bridged at constant velocity (dynamics.gap_accel_noise) until they return, and then re-seed the joint positions and velocities [s] (range [0.001, 10.0]; default 0.05)
       encoder_gap: 0.05
       # Dynamics EKF: random walk of the stance anchors' position while the joint encoders are silent (longer than dynamics.encoder_gap): the legs then follow the forward dynamics with held torques and drift, and anchors held as firmly as with encoders drive the state unstable [m/sqrt(s)] (range [0.0, 1.0]; default 0.001)

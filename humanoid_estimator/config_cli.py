@@ -33,6 +33,16 @@ ICUB_VALUES = {
     'joints.velocity_noise': 0.05,
     'contact.kinematics_noise': 2.0e-3,
     'contact.kinematics_rotation_noise': 5.0e-3,
+    # Hardware margins the simulated Talos's defaults leave out: a real floor is not flat to
+    # 0.05 mrad, and a real sole slides and twists more than the creep model says.
+    'contact.ground_tilt_std': 5.0e-4,
+    'contact.foot_position_walk': 1.0e-5,
+    'contact.foot_orientation_walk': 1.0e-5,
+    'contact.foot_yaw_walk': 2.0e-4,
+    'contact.support_slip_std': 1.5e-4,
+    'contact.support_twist_std': 3.0e-4,
+    'dynamics.anchor_orientation_walk': 1.0e-5,
+    'dynamics.anchor_yaw_walk': 2.0e-4,
     # Its feet measure the normal force only: no sole torque or tangential force to use.
     'contact.sole_roll_compliance': 0.0,
     'contact.sole_pitch_compliance': 0.0,

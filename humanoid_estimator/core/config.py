@@ -141,15 +141,19 @@ SCHEMA: tuple[Param, ...] = (
           'contact.on_threshold)', 0.0, 2.0),
     Param('contact.min_dwell', 0.005, 'Time a threshold crossing must persist before the '
           'contact state changes [s]', 0.0, 1.0),
-    Param('contact.foot_position_walk', 1.0e-5, 'Random walk of a stance foot position (slow '
-          'creep of a loaded sole; the slip of each single support is '
-          'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
-    Param('contact.foot_orientation_walk', 1.0e-5, 'Random walk of a stance foot tilt (roll '
+    Param('contact.foot_position_walk', 1.5e-5, 'Random walk of a stance foot position (what '
+          'the creep model, contact.sole_creep, leaves of a loaded sole\'s slide; the slip of '
+          'each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of '
+          'the contact noise keys are the simulated Talos\'s, fitted against its ground truth '
+          '(README, "Consistency"); config/icub.yaml shows hardware margins', 0.0, 1.0),
+    Param('contact.foot_orientation_walk', 1.0e-6, 'Random walk of a stance foot tilt (roll '
           'and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks '
           'elastically (and returns) rather than drifts', 0.0, 1.0),
-    Param('contact.kinematics_noise', 5.0e-4, 'Extra noise of the foot pose from leg kinematics '
-          '(model error, sole creep) [m]; the rotational part is '
-          'contact.kinematics_rotation_noise', 0.0, 1.0),
+    Param('contact.kinematics_noise', 5.0e-5, 'Extra noise of the foot pose from leg kinematics '
+          '(model error: link lengths, joint offsets, the sole sinking under its load) [m], on '
+          'top of the encoder noise through the leg Jacobians; the rotational part is '
+          'contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm)',
+          0.0, 1.0),
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
           'whose NIS exceeds the quantile is rejected and counted', 0.5, 1.0),
@@ -161,9 +165,9 @@ SCHEMA: tuple[Param, ...] = (
     Param('init.duration', 0.2, 'Time at rest averaged to initialise tilt and biases [s]',
           0.0, 10.0),
     # --- keys added for the ins estimator (core/ins.py, core/contact.py) ---
-    Param('contact.kinematics_rotation_noise', 1.0e-4, 'Extra noise of the sole orientation '
+    Param('contact.kinematics_rotation_noise', 2.0e-5, 'Extra noise of the sole orientation '
           'from leg kinematics (model error; the tilt under the sole torque is modelled, '
-          'contact.sole_*_compliance) [rad] (both estimators): 1e-4 on the simulated Talos, whose '
+          'contact.sole_*_compliance) [rad] (both estimators): 2e-5 on the simulated Talos, whose '
           'compensated soles stay level within 0.01 mrad; raise it on hardware (flexible '
           'joints, a compliance not identified)', 0.0, 1.0),
     Param('contact.slip_timeout', 0.1, 'Kinematic updates rejected for this long re-anchor the '
@@ -175,8 +179,9 @@ SCHEMA: tuple[Param, ...] = (
     Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
           'the output twist, which fuses the gyro with the rate the stance legs imply '
           '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),
-    Param('contact.ground_tilt_std', 5.0e-4, 'Flat-ground prior: tilt of a sole at touchdown '
-          '[rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of '
+    Param('contact.ground_tilt_std', 5.0e-5, 'Flat-ground prior: tilt of a sole at touchdown '
+          '[rad] (the flatness of the floor and the settling of a sole landing on it: 5e-5 on '
+          'the simulated level floor, some 5e-4 on a real one; gated: a sole on a slope of '
           'more than a few tenths of a degree is not forced level; both estimators); 0 turns '
           'it off', 0.0, 1.0),
     Param('contact.sole_roll_compliance', 2.0e-5, 'Rotational compliance of a loaded sole '
@@ -197,15 +202,15 @@ SCHEMA: tuple[Param, ...] = (
           'the ground torque about it [rad/s per N m] (see contact.sole_creep)', 0.0, 10.0),
     Param('contact.ground_height_std', 0.0, 'Flat-ground prior: height of a sole at touchdown '
           'above the initial soles [m] (ins); 0 turns it off', 0.0, 10.0),
-    Param('contact.foot_yaw_walk', 2.0e-4, 'Random walk of a stance foot about its sole '
+    Param('contact.foot_yaw_walk', 2.0e-5, 'Random walk of a stance foot about its sole '
           'normal (elastic twist of a loaded sole: a flat sole twists more easily than it '
           'tilts; the twist of each single support is contact.support_twist_std; ins) '
           '[rad/sqrt(s)]', 0.0, 1.0),
     # --- single-support slip (both estimators: core/contact.py support_variance) ---
-    Param('contact.support_slip_std', 1.5e-4, 'Horizontal creep of a sole over one single '
+    Param('contact.support_slip_std', 1.0e-5, 'Horizontal creep of a sole over one single '
           'support (the other foot lifted: this sole alone carries the lateral force), added '
           'to the variance of its position at the lift-off [m]; 0 turns it off', 0.0, 1.0),
-    Param('contact.support_twist_std', 3.0e-4, 'Twist of a sole about its normal over one '
+    Param('contact.support_twist_std', 2.0e-5, 'Twist of a sole about its normal over one '
           'single support (the torque of the swing), added to the variance of its yaw at the '
           "other foot's lift-off [rad]; 0 turns it off", 0.0, 1.0),
     Param('init.position_std', 1.0e-6, 'Initial base position standard deviation [m]: the '
@@ -239,11 +244,11 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.anchor_position_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
           'foot anchor position (slow creep; the slip of each single support is '
           'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
-    Param('dynamics.anchor_orientation_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
+    Param('dynamics.anchor_orientation_walk', 1.0e-6, 'Dynamics EKF: random walk of a stance '
           'foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole '
           'rocks elastically (and returns) rather than drifts, and the anchors are where this '
           "filter's tilt comes from", 0.0, 1.0),
-    Param('dynamics.anchor_yaw_walk', 2.0e-4, 'Dynamics EKF: random walk of a stance foot '
+    Param('dynamics.anchor_yaw_walk', 2.0e-5, 'Dynamics EKF: random walk of a stance foot '
           'anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists '
           'more easily than it tilts; the twist of each single support is '
           'contact.support_twist_std) [rad/sqrt(s)]', 0.0, 1.0),

@@ -59,19 +59,18 @@ def test_sway_within_bounds(talos_config, talos):
 
 
 def _assert_near_band(nees):
-    """Assert the mean pose NEES never over-confident, and conservative within reason.
+    """Assert the mean pose NEES inside its 95 % band (with a fifth of slack either side).
 
-    Measured (config/talos.yaml): walk 0.52 [4.9, 7.2] (position 0.17, orientation 0.25),
-    sway 0.85 [4.9, 7.2] (0.63, 0.21). The filter is conservative: its flat-ground tilt prior
-    and kinematic model error are margins for a real floor and robot, which the simulation (a
-    level floor, exact kinematics, soles whose tilt and creep the filter models) does not use.
-    Over-confidence (above 1.2 times the band) fails, and so does a covariance 10 times too
-    wide in sigma (below 0.05 times the band, or 0.05 per 3-dof block).
+    Measured (config/talos.yaml): walk 5.29 [4.9, 7.2], sway 7.02 [4.0, 8.4]. The defaults are
+    the simulated Talos's noise (README, "Consistency"): with the margins a real floor and
+    robot need (config/icub.yaml's) the filter was 10 times too conservative (walk 0.52), and
+    that fails here, as does over-confidence. The 3-dof blocks are bounded loosely (1/6 to 3
+    times their expected 3).
     """
     lo, hi = nees['pose']['band']
-    assert 0.05 * lo <= nees['pose']['mean'] <= 1.2 * hi, nees['pose']
+    assert 0.8 * lo <= nees['pose']['mean'] <= 1.2 * hi, nees['pose']
     for block in ('position', 'orientation'):
-        assert 0.05 <= nees[block]['mean'] <= 6.0, (block, nees[block])
+        assert 0.5 <= nees[block]['mean'] <= 9.0, (block, nees[block])
 
 
 @pytest.mark.parametrize('name', ['walk', 'sway'])
