@@ -215,6 +215,23 @@ SCHEMA: tuple[Param, ...] = (
     Param('dynamics.accel_model_noise', 0.5, 'Dynamics EKF: error of the IMU acceleration '
           'predicted by the dynamics model (mass, friction, compliance), added to the '
           'accelerometer noise [m/s^2]', 0.0, 100.0),
+    Param('dynamics.anchor_at_rest', True, 'Dynamics EKF: a loaded sole (contact.'
+          'anchor_threshold) starts its stance anchor only once it is at rest, its predicted '
+          'velocity within the filter.nis_gate of the stance velocity constraint: a sole '
+          'landing hard crosses the threshold in the impact while it still rolls or bounces '
+          '(a millirad within tens of milliseconds), and an anchor taken then holds the legs '
+          'and the base to a pose the sole leaves; false anchors at the threshold'),
+    Param('dynamics.anchor_settle_time', 0.01, 'Dynamics EKF (with dynamics.anchor_at_rest): '
+          'time a sole must stay loaded and at rest before its stance anchor starts [s]: a '
+          'sole landing hard bounces on its heel edge, its load dipping under contact.'
+          'anchor_threshold and its rate through zero, before it settles flat; 0 anchors at '
+          'the first update at rest', 0.0, 1.0),
+    Param('dynamics.anchor_release_threshold', 0.05, 'Dynamics EKF: normal force below which '
+          'a stance anchor ends, as a fraction of the robot weight [-] (below contact.'
+          'anchor_threshold): an unloading sole rolls onto its toe and lifts a dozen '
+          'milliseconds before its force stays under contact.off_threshold, and a stance '
+          'constraint held meanwhile pulls the legs and the base; 0 keeps the anchor for as '
+          'long as the contact', 0.0, 2.0),
     Param('dynamics.foot_velocity_noise', 0.003, 'Dynamics EKF: linear velocity noise of a '
           'stance sole (the zero-velocity constraint) [m/s]', 1.0e-6, 10.0),
     Param('dynamics.foot_angular_velocity_noise', 0.006, 'Dynamics EKF: angular velocity '

@@ -24,13 +24,19 @@ ABA derivatives), ``foot_velocity`` (zero spatial velocity of a stance sole) and
 (a stance sole stays where its contact began).
 
 Foot anchors: once a foot in contact is loaded (``ContactDetector.loaded``: a sole touching
-down rolls flat while its load builds up) the pose of the ground patch under its sole in the
-current estimate is stored as the foot's anchor (``core.contact.SoleCompliance``: the sole is
-predicted at anchor exp3(c tau)^-1, tilted by its torque, and the anchor moves by the creep
-the tangential load drives, a known input; the stance sole's velocity is measured as that
-creep). The anchor is uncertain (it inherits the estimate's error at onset), so it is kept as an
-estimated constant with its own 6-d error (a slow random walk ``dynamics.anchor_*_walk``: creep
-and elastic twist of a loaded sole) and its cross-covariance with x; treating it as exactly
+down rolls flat while its load builds up) and its sole has been at rest for
+``dynamics.anchor_settle_time`` (``dynamics.anchor_at_rest``: a sole landing hard crosses the
+load threshold in the impact and bounces on its heel edge for tens of milliseconds; at rest
+means that its estimated velocity passes the gate of the stance velocity constraint), the pose
+of the ground patch under its sole in the current estimate is stored as the foot's anchor
+(``core.contact.SoleCompliance``: the sole is predicted at anchor exp3(c tau)^-1, tilted by its
+torque, and the anchor moves by the creep the tangential load drives, a known input; the
+stance sole's velocity is measured as that creep). The anchor ends with the contact, or when
+the load falls below ``dynamics.anchor_release_threshold`` (an unloading sole rolls onto its
+toe a dozen milliseconds before its force leaves the contact threshold). The anchor is
+uncertain (it inherits the estimate's error at onset), so it is kept as an estimated constant
+with its own 6-d error (a slow random walk ``dynamics.anchor_*_walk``: creep and elastic twist
+of a loaded sole) and its cross-covariance with x; treating it as exactly
 known would make world x, y, z and yaw look observable and the covariance overconfident after
 every step (see core/observability.py). The walk is smaller in tilt than about the sole normal
 (a flat sole twists more easily than it rocks). The slip of a single support, when one sole
@@ -90,6 +96,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import solve_triangular
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector, SoleCompliance, support_variance
@@ -599,6 +606,13 @@ class DynamicsEstimator(Estimator):
         self.encoder_gap = float(c['dynamics.encoder_gap'])
         self.outage_walk_var = float(c['dynamics.outage_anchor_walk']) ** 2
         self.use_foot_pose = bool(c['dynamics.foot_pose'])
+        # A stance anchor starts once the loaded sole is at rest (its foot_velocity NIS).
+        self.anchor_at_rest = bool(c['dynamics.anchor_at_rest'])
+        self._rest_gate = chi2_gate(self.gate, 6)
+        self.settle_time = float(c['dynamics.anchor_settle_time'])
+        # Below this normal force a stance anchor ends (the sole rolls onto its toe).
+        self.release_force = (float(c['dynamics.anchor_release_threshold']) * robot.mass
+                              * robot.gravity)
         self.relinearise = bool(c['dynamics.relinearise_process'])
         self.init_duration = float(c['init.duration'])
         nv, nj = robot.nv, robot.nj
@@ -669,6 +683,9 @@ class DynamicsEstimator(Estimator):
         self.P = np.zeros((self.n, self.n))
         self.t = -math.inf
         self.anchors: dict[str, pin.SE3 | None] = {f: None for f in FEET}
+        # Loaded soles found at rest after the last update (dynamics.anchor_at_rest).
+        self._at_rest = dict.fromkeys(FEET, False)
+        self._rest_since: dict[str, float | None] = dict.fromkeys(FEET)
         self.tau = np.zeros(self.robot.nj)
         self._have_tau = False   # no initialisation before the first measured torques
         self.wrenches = {f: np.zeros(6) for f in FEET}
@@ -949,6 +966,9 @@ class DynamicsEstimator(Estimator):
         self.P = np.diag(var)
         self.t = t
         self.anchors = {f: None for f in FEET}
+        # The robot stood still over init.duration: its loaded soles have settled.
+        self._at_rest = dict.fromkeys(FEET, True)
+        self._rest_since = dict.fromkeys(FEET, -math.inf)
         self._pending_imu = None
         self._pending_joints = None
         self.stats.events.append((t, 'initialised at rest'))
@@ -1145,6 +1165,8 @@ class DynamicsEstimator(Estimator):
         t3 = self.clock()
         if status == STATUS_UPDATED or status == STATUS_NON_FINITE:
             self._apply(dx[:lay.idx.size], active, status == STATUS_UPDATED)
+        if self.anchor_at_rest and self.q is not None:
+            self._check_rest(ev.foot_v_dq, ev.foot_jac)
         phases['dynamics_derivatives'] += t1 - t0
         phases['measurement_jacobians'] += t2 - t1
         phases['linear_algebra'] += t3 - t2
@@ -1212,6 +1234,10 @@ class DynamicsEstimator(Estimator):
             # while the foot is in contact.
             anchored = self.anchors[foot] is not None
             stance = contacts.in_contact(foot) and (anchored or contacts.loaded(foot))
+            if stance and not anchored and self.anchor_at_rest:
+                stance = self._at_rest[foot]
+            elif stance and anchored and contacts.normal_force(foot) < self.release_force:
+                stance = False      # unloading: the sole rolls onto its toe and lifts
             if stance == anchored:
                 continue
             k = nx + 6 * i
@@ -1232,6 +1258,63 @@ class DynamicsEstimator(Estimator):
         if lifted:
             self._support_slip()
         self._outage_compliance()
+
+    def _check_rest(self, v_dq: np.ndarray, jac: np.ndarray) -> None:
+        """Note, after an update, which loaded soles without an anchor are at rest.
+
+        The next update starts their anchors (``_update_anchors``). The test runs on the
+        posterior: before the update, the swing leg's joint velocities carry a tick of
+        process noise through the light links' M^-1 (a tenth of a rad/s at the sole), and
+        the encoders take it out.
+
+        Args:
+            v_dq: d (sole velocity) / d q of every foot, stacked in FEET order (6 k, nv).
+            jac: Sole frame Jacobians, stacked (6 k, nv).
+
+        """
+        contacts, since = self.contacts, self._rest_since
+        for i, foot in enumerate(FEET):
+            if (self.anchors[foot] is None and contacts.loaded(foot)
+                    and self._sole_at_rest(foot, v_dq[6 * i:6 * i + 6], jac[6 * i:6 * i + 6])):
+                if since[foot] is None:
+                    since[foot] = self.t
+                self._at_rest[foot] = self.t - since[foot] >= self.settle_time - 1e-9
+            else:
+                since[foot] = None
+                self._at_rest[foot] = False
+
+    def _sole_at_rest(self, foot: str, v_dq: np.ndarray, jac: np.ndarray) -> bool:
+        """Return whether a loaded sole is at rest: its velocity passes the foot_velocity gate.
+
+        A sole that lands hard crosses contact.anchor_threshold in the impact while it still
+        rolls or bounces (a millirad of tilt that settles within tens of milliseconds); an
+        anchor started then holds the sole, the base and the legs to a pose the sole leaves at
+        once. So the anchor waits until the sole's predicted velocity (its creep when the
+        sole model is on; zero otherwise) is consistent with the stance constraint that will
+        hold it: the NIS of the sole's velocity in the current (posterior) estimate,
+        S = H P H^T + R with R the dynamics.foot_*velocity_noise, below the filter.nis_gate
+        quantile (6 dof), for dynamics.anchor_settle_time.
+
+        Args:
+            foot: The foot.
+            v_dq: d (sole velocity) / d q (6, nv) at the state.
+            jac: Sole frame Jacobian (6, nv) (= d (sole velocity) / d v).
+
+        """
+        r = -(jac @ self.v)
+        if self.compliance.creep_enabled:
+            r += self.compliance.creep(foot)
+        H = np.hstack((v_dq, jac))
+        cols = np.flatnonzero(np.any(H != 0.0, axis=0))
+        Hc = H[:, cols]
+        S = Hc @ self.P[np.ix_(cols, cols)] @ Hc.T
+        S[np.diag_indices(6)] += self._foot_v_var
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            return False
+        z = solve_triangular(L, r, lower=True)
+        return float(z @ z) <= self._rest_gate
 
     def _patch_se3(self, foot: str) -> pin.SE3:
         """Return the sole-to-ground-patch placement of a loaded sole (``SoleCompliance``)."""

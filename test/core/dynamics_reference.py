@@ -167,6 +167,9 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         t3 = self.clock()
         if dx is not None:
             self._apply(dx, active)
+        if self.anchor_at_rest and self.q is not None:
+            self._check_rest(np.vstack([lin.foot_v_dq[f] for f in FEET]),
+                             np.vstack([lin.foot_jac[f] for f in FEET]))
         phases['dynamics_derivatives'] += t1 - t0
         phases['measurement_jacobians'] += t2 - t1
         phases['linear_algebra'] += t3 - t2
@@ -180,6 +183,11 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             k = nx + 6 * i
             stance = self.contacts.in_contact(foot) and (self.anchors[foot] is not None
                                                          or self.contacts.loaded(foot))
+            if stance and self.anchors[foot] is None and self.anchor_at_rest:
+                stance = self._at_rest[foot]     # the loaded sole has settled
+            elif (stance and self.anchors[foot] is not None
+                  and self.contacts.normal_force(foot) < self.release_force):
+                stance = False                   # the unloading sole rolls onto its toe
             if stance and self.anchors[foot] is None:
                 # A compliant sole's anchor is the ground patch under it.
                 self.anchors[foot] = lin.oMf[foot] * pin.SE3(
