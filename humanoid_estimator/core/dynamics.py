@@ -686,8 +686,6 @@ class DynamicsEstimator(Estimator):
         # Loaded soles found at rest after the last update (dynamics.anchor_at_rest).
         self._at_rest = dict.fromkeys(FEET, False)
         self._rest_since: dict[str, float | None] = dict.fromkeys(FEET)
-        # Anchors released by an unloading sole still in contact (its lift-off is to come).
-        self._released = dict.fromkeys(FEET, False)
         self.tau = np.zeros(self.robot.nj)
         self._have_tau = False   # no initialisation before the first measured torques
         self.wrenches = {f: np.zeros(6) for f in FEET}
@@ -971,7 +969,6 @@ class DynamicsEstimator(Estimator):
         # The robot stood still over init.duration: its loaded soles have settled.
         self._at_rest = dict.fromkeys(FEET, True)
         self._rest_since = dict.fromkeys(FEET, -math.inf)
-        self._released = dict.fromkeys(FEET, False)
         self._pending_imu = None
         self._pending_joints = None
         self.stats.events.append((t, 'initialised at rest'))
@@ -1227,23 +1224,16 @@ class DynamicsEstimator(Estimator):
     def _update_anchors(self, ev: Evaluation) -> None:
         """Start anchors at touch-down (from the current estimate) and drop them at lift-off.
 
-        A lift-off adds the slip of the single support that starts (``_support_slip``); an
-        anchor released by the unloading sole (dynamics.anchor_release_threshold) adds it when
-        that foot's contact ends, not before: a sway that unloads a foot without lifting it
-        starts no single support.
+        A lift-off adds the slip of the single support that starts (``_support_slip``).
         """
         nx, P = self.nx, self.P
         lifted = False
-        contacts, released = self.contacts, self._released
+        contacts = self.contacts
         for i, foot in enumerate(FEET):
             # An anchor starts once the foot is loaded (ContactDetector.loaded) and stays
             # while the foot is in contact.
             anchored = self.anchors[foot] is not None
-            in_contact = contacts.in_contact(foot)
-            if released[foot] and not in_contact:
-                released[foot] = False
-                lifted = True
-            stance = in_contact and (anchored or contacts.loaded(foot))
+            stance = contacts.in_contact(foot) and (anchored or contacts.loaded(foot))
             if stance and not anchored and self.anchor_at_rest:
                 stance = self._at_rest[foot]
             elif stance and anchored and contacts.normal_force(foot) < self.release_force:
@@ -1264,10 +1254,7 @@ class DynamicsEstimator(Estimator):
                 self.anchors[foot] = None
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
-                if in_contact:
-                    released[foot] = True
-                else:
-                    lifted = True
+                lifted = True
         if lifted:
             self._support_slip()
         self._outage_compliance()

@@ -181,12 +181,8 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         lifted = False
         for i, foot in enumerate(FEET):
             k = nx + 6 * i
-            in_contact = self.contacts.in_contact(foot)
-            if self._released[foot] and not in_contact:
-                self._released[foot] = False     # the lift-off of a released sole
-                lifted = True
-            stance = in_contact and (self.anchors[foot] is not None
-                                     or self.contacts.loaded(foot))
+            stance = self.contacts.in_contact(foot) and (self.anchors[foot] is not None
+                                                         or self.contacts.loaded(foot))
             if stance and self.anchors[foot] is None and self.anchor_at_rest:
                 stance = self._at_rest[foot]     # the loaded sole has settled
             elif (stance and self.anchors[foot] is not None
@@ -206,8 +202,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 self.anchors[foot] = None
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
-                self._released[foot] = in_contact
-                lifted = lifted or not in_contact
+                lifted = True
         if lifted:
             self._support_slip()
         self._outage_compliance()

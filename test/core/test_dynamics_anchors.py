@@ -141,20 +141,3 @@ def test_the_initial_stance_anchors_at_once(talos, config):
         k += 1
     feed(sim, est, k)     # the first update after the initialisation
     assert all(est.anchors[f] is not None for f in FEET)
-
-
-def test_the_single_support_slip_comes_with_the_lift_off_not_the_release(talos, config):
-    """A released sole still in contact starts no single support; its lift-off does."""
-    slip = 1e-3
-    cfg = config.replace(**{'contact.support_slip_std': slip})
-    sim, est = standing(talos, cfg, seed=4)
-    var_x = est.P[0, 0]
-    k0 = unload(sim, est, 400, talos)
-    assert est.anchors['left'] is None
-    assert est.P[0, 0] - var_x < 0.1 * slip ** 2      # a sway: no slip added
-    inputs = static_inputs(talos, sim.q, 0.0)
-    var_x = est.P[0, 0]
-    for k in range(k0, k0 + 20):
-        feed(sim, est, k, inputs)
-    assert not est.contacts.in_contact('left')
-    assert est.P[0, 0] - var_x > 0.5 * slip ** 2      # the lift-off: the slip of a support
