@@ -817,6 +817,10 @@ class DynamicsEstimator(Estimator):
                 k = nx + 6 * i
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
+            # The soles stood still under the silent legs: no impact to wait out, the loaded
+            # ones anchor again at the next update (dynamics.anchor_at_rest).
+            self._at_rest[foot] = True
+            self._rest_since[foot] = -math.inf
         # The base followed those legs too: its attitude and twist get their initial
         # uncertainty back, so that the new anchors' ground prior and the encoders can
         # correct them instead of being gated out.
