@@ -43,18 +43,21 @@ def test_dynamics_at_least_as_good_on_velocity_and_tilt(scored):
     name, metrics = scored
     ins, dyn = metrics['ins'], metrics['dynamics']
     assert dyn['linear_velocity_rmse_mps'] <= ins['linear_velocity_rmse_mps'], name
-    # Measured: turn 0.0023 (dynamics) vs 0.0053 deg (ins); heavier 0.0090 vs 0.0090 deg
-    # (0.0147 vs 0.0133 when the anchors started at the first 2 % of the weight, before the
-    # sole had rolled flat: contact.anchor_threshold).
+    # Measured: turn 0.0023 (dynamics) vs 0.0053 deg (ins); heavier 0.0019 vs 0.0090 deg
+    # (dynamics 0.0090 before its anchors waited for the sole to settle after the impact and
+    # ended as it unloads, dynamics.anchor_*; 0.0147 vs 0.0133 when the anchors started at the
+    # first 2 % of the weight, before the sole had rolled flat: contact.anchor_threshold).
     assert dyn['tilt_rmse_deg'] < 0.012 and ins['tilt_rmse_deg'] < 0.012, name
     worst = 1.0 if name == 'turn' else 1.1
     assert dyn['tilt_rmse_deg'] <= worst * ins['tilt_rmse_deg'], name
 
 
 # Mean pose NEES against its 95 % band (effective samples), measured: turn ins 1.08
-# [4.2, 8.1], dynamics 0.34 [4.1, 8.2]; heavier ins 2.19 [3.5, 9.1], dynamics 2.78
-# [3.4, 9.3] (it was over-confident, 17.2, before the sole compliance, creep and loaded
-# anchors). Conservative, as on the bundled bags (test/replay/test_sample_bags.py).
+# [4.2, 8.1], dynamics 0.22 [4.6, 7.6]; heavier ins 2.19 [3.5, 9.1], dynamics 0.24
+# [4.5, 7.8] (it was over-confident, 17.2, before the sole compliance, creep and loaded
+# anchors; 0.34 and 2.78 before the settled anchors, whose smaller errors leave the turn just
+# under the floor below with the margins of config/talos.yaml). Conservative, as on the
+# bundled bags (test/replay/test_sample_bags.py).
 
 
 def test_pose_covariance_is_not_over_confident(scored):

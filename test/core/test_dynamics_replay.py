@@ -33,11 +33,11 @@ def test_walk_accuracy(walk):
     assert m['distance_m'] > 1.0
     assert m['final_horizontal_drift_percent'] <= 1.0
     assert m['ate_rmse_m'] <= 0.01
-    assert m['ate_rmse_m'] <= 3e-4         # measured 0.08 mm (0.46 mm without the sole creep)
-    assert m['tilt_rmse_deg'] <= 0.01      # measured 0.0020 deg
+    assert m['ate_rmse_m'] <= 3e-4         # measured 0.058 mm (0.46 mm without the sole creep)
+    assert m['tilt_rmse_deg'] <= 0.01      # measured 0.0019 deg
     assert m['yaw_rmse_deg'] <= 0.5
     # The dynamics EKF measures the base velocity and tilt better than the inertial-kinematic
-    # one (1.1 vs 5.8 mm/s, 0.0020 vs 0.0054 deg measured).
+    # one (1.06 vs 5.8 mm/s, 0.0019 vs 0.0054 deg measured).
     assert m['linear_velocity_rmse_mps'] <= ins.metrics['linear_velocity_rmse_mps']
     assert m['tilt_rmse_deg'] <= ins.metrics['tilt_rmse_deg']
     assert m['angular_velocity_rmse_radps'] <= ins.metrics['angular_velocity_rmse_radps']
@@ -65,7 +65,8 @@ def _assert_consistent(result):
 
 
 def test_walk_consistency(walk):
-    # Measured: pose NEES 0.62 [3.3, 9.5] (position 0.17, orientation 0.07, velocity 0.41).
+    # Measured: pose NEES 0.35 [3.7, 8.9] (position 0.10, orientation 0.06, velocity 0.35);
+    # 0.62 [3.3, 9.5] before the anchors waited for the sole to settle (dynamics.anchor_*).
     _assert_consistent(walk[0])
 
 
