@@ -2,10 +2,10 @@
 # IMU on torso_2_link (imu_link, mounted upside down); soles left_sole_link / right_sole_link.
 # The schema defaults are the Talos values: regenerate with `humanoid-estimator config regenerate`.
 # Candidate for the dynamics estimator on the simulated Talos (branch dyn-consistency): the lead's
-# tight contact keys (notes/tight.yaml) except contact.ground_tilt_std 1.5e-5 (was 5e-5: the
-# compensated simulated soles land level within ~1e-5 rad), plus dynamics.anchor_position_walk
-# 6e-6 (was 1e-5) and the anchor timing keys dynamics.anchor_at_rest, anchor_settle_time,
-# anchor_release_threshold (their schema defaults).
+# tight contact keys (notes/tight.yaml) except contact.ground_tilt_std 2e-5 (was 5e-5: the
+# compensated simulated soles land level within ~1e-5 rad; with 5e-5 the dynamics filter's tilt
+# NEES is 0.44 per axis), plus the anchor timing keys dynamics.anchor_at_rest,
+# anchor_settle_time, anchor_release_threshold (their schema defaults).
 humanoid_estimator:
   ros__parameters:
     # Robot URDF: a path (relative to the config file) or package://PKG/... resolved against installed packages (read-only; default package://example-robot-data/robots/talos_data/robots/talos_reduced.urdf)
@@ -105,7 +105,7 @@ humanoid_estimator:
       # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
       angular_rate_noise: 0.01
       # Flat-ground prior: tilt of a sole at touchdown [rad] (the settling of a sole landing on a flat floor; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 0.0005)
-      ground_tilt_std: 1.5e-05
+      ground_tilt_std: 2.0e-05
       # Rotational compliance of a loaded sole about its x axis (rubber pad, soft contact) [rad/(N m)]: a ground-on-sole torque tau tilts the sole by -c tau about that axis, relative to the ground patch it stands on, and the leg kinematics are corrected by it (both estimators); 0: a rigid sole. The default is the simulated Talos sole, identified against its ground truth (range [0.0, 0.01]; default 2.0e-05)
       sole_roll_compliance: 2.0e-05
       # Rotational compliance of a loaded sole about its y axis [rad/(N m)] (see contact.sole_roll_compliance) (range [0.0, 0.01]; default 7.6e-06)
@@ -164,7 +164,7 @@ humanoid_estimator:
       # Dynamics EKF: generalised-acceleration noise while bridging an IMU gap or a joint-encoder outage (also added to the accelerometer noise during an outage) [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 2.0)
       gap_accel_noise: 2.0
       # Dynamics EKF: random walk of a stance foot anchor position (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
-      anchor_position_walk: 6.0e-06
+      anchor_position_walk: 1.0e-05
       # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts, and the anchors are where this filter's tilt comes from (range [0.0, 1.0]; default 1.0e-05)
       anchor_orientation_walk: 1.0e-06
       # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 0.0002)
