@@ -104,8 +104,8 @@ humanoid_estimator:
       slip_confirm: 0.002
       # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s]; 0 uses the gyro alone (range [0.0, 10.0]; default 0.01)
       angular_rate_noise: 0.01
-      # Flat-ground prior: tilt of a sole at touchdown [rad] (the flatness of the floor and the settling of a sole landing on it: 5e-5 on the simulated level floor, some 5e-4 on a real one; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 5.0e-05)
-      ground_tilt_std: 5.0e-05
+      # Flat-ground prior: tilt of a sole at touchdown [rad] (the flatness of the floor and the settling of a sole landing on it: the simulated soles land level within about 1e-5, a real floor wants some 5e-4; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 2.0e-05)
+      ground_tilt_std: 2.0e-05
       # Rotational compliance of a loaded sole about its x axis (rubber pad, soft contact) [rad/(N m)]: a ground-on-sole torque tau tilts the sole by -c tau about that axis, relative to the ground patch it stands on, and the leg kinematics are corrected by it (both estimators); 0: a rigid sole. The default is the simulated Talos sole, identified against its ground truth (range [0.0, 0.01]; default 2.0e-05)
       sole_roll_compliance: 2.0e-05
       # Rotational compliance of a loaded sole about its y axis [rad/(N m)] (see contact.sole_roll_compliance) (range [0.0, 0.01]; default 7.6e-06)
@@ -173,6 +173,8 @@ humanoid_estimator:
       encoder_gap: 0.05
       # Dynamics EKF: random walk of the stance anchors' position while the joint encoders are silent (longer than dynamics.encoder_gap): the legs then follow the forward dynamics with held torques and drift, and anchors held as firmly as with encoders drive the state unstable [m/sqrt(s)] (range [0.0, 1.0]; default 0.001)
       outage_anchor_walk: 0.001
+      # Dynamics EKF: noise of the stance sole pose rows (position [m] and rotation [rad]) while the joint encoders are silent (longer than dynamics.encoder_gap): the soles then come from legs bridged at constant velocity, not from the encoders, and pose rows as firm as contact.kinematics_noise pull the bridged legs and the base off (range [0.0, 1.0]; default 0.0005)
+      outage_pose_noise: 0.0005
       # Dynamics EKF: initial base position standard deviation [m] (init.position defines the odom frame: zero by definition, a micrometre keeps P positive definite) (range [0.0, 100.0]; default 1.0e-06)
       init_position_sigma: 1.0e-06
       # Dynamics EKF: initial base tilt (roll, pitch) standard deviation [rad] (levelled by the accelerometer at rest: about imu.accel_bias_prior / g) (range [0.0, 3.2]; default 0.01)

@@ -179,9 +179,10 @@ SCHEMA: tuple[Param, ...] = (
     Param('contact.angular_rate_noise', 0.01, 'Angular rate of a stance sole (rocking) for '
           'the output twist, which fuses the gyro with the rate the stance legs imply '
           '[rad/s]; 0 uses the gyro alone', 0.0, 10.0),
-    Param('contact.ground_tilt_std', 5.0e-5, 'Flat-ground prior: tilt of a sole at touchdown '
-          '[rad] (the flatness of the floor and the settling of a sole landing on it: 5e-5 on '
-          'the simulated level floor, some 5e-4 on a real one; gated: a sole on a slope of '
+    Param('contact.ground_tilt_std', 2.0e-5, 'Flat-ground prior: tilt of a sole at touchdown '
+          '[rad] (the flatness of the floor and the settling of a sole landing on it: the '
+          'simulated soles land level within about 1e-5, a real floor wants some 5e-4; gated: '
+          'a sole on a slope of '
           'more than a few tenths of a degree is not forced level; both estimators); 0 turns '
           'it off', 0.0, 1.0),
     Param('contact.sole_roll_compliance', 2.0e-5, 'Rotational compliance of a loaded sole '
@@ -278,6 +279,11 @@ SCHEMA: tuple[Param, ...] = (
           'dynamics.encoder_gap): the legs then follow the forward dynamics with held torques '
           'and drift, and anchors held as firmly as with encoders drive the state unstable '
           '[m/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.outage_pose_noise', 5.0e-4, 'Dynamics EKF: noise of the stance sole pose '
+          'rows (position [m] and rotation [rad]) while the joint encoders are silent (longer '
+          'than dynamics.encoder_gap): the soles then come from legs bridged at constant '
+          'velocity, not from the encoders, and pose rows as firm as contact.kinematics_noise '
+          'pull the bridged legs and the base off', 0.0, 1.0),
     Param('dynamics.init_position_sigma', 1.0e-6, 'Dynamics EKF: initial base position '
           'standard deviation [m] (init.position defines the odom frame: zero by definition, '
           'a micrometre keeps P positive definite)', 0.0, 100.0),

@@ -591,10 +591,9 @@ class DynamicsEstimator(Estimator):
                                   + [c['dynamics.foot_angular_velocity_noise']] * 3)
         self.foot_pose_var = np.array([c['contact.kinematics_noise'] ** 2] * 3
                                       + [c['contact.kinematics_rotation_noise'] ** 2] * 3)
-        # While the encoders are silent the soles come from bridged legs: the rotation rows are
-        # then no better than the translation ones (the kinematic model error of the legs).
+        # While the encoders are silent the soles come from bridged legs, not from encoders.
         self._outage_pose_var = np.maximum(self.foot_pose_var,
-                                           float(c['contact.kinematics_noise']) ** 2)
+                                           float(c['dynamics.outage_pose_noise']) ** 2)
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 3
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_yaw_walk'] ** 2])
