@@ -721,7 +721,7 @@ class InsEstimator(Estimator):
         if dx is not None and math.isfinite(float(dx.sum())):
             self._apply(dx)
 
-    def _lift_off(self, foot: str) -> None:
+    def _lift_off(self, foot: str, slip_var: np.ndarray | None = None) -> None:
         """Remove a foot that lifted off, then add the slip of the single support.
 
         The slip (``core.contact.support_variance``) moves the whole state: IMU position and
@@ -745,7 +745,7 @@ class InsEstimator(Estimator):
             G[slot:slot + 2, 0:2] = _I3[:2, :2]
             G[slot:slot + 3, 2] = np.cross(_EZ, self.foot_p[f] - pivot)
             G[slot + 3:slot + 6, 2] = self.foot_R[f].T @ _EZ
-        Q = (G * self._support_var) @ G.T
+        Q = (G * (self._support_var if slip_var is None else slip_var)) @ G.T
         self.P += 0.5 * (Q + Q.T)
 
     def _remove_foot(self, foot: str) -> None:
@@ -837,8 +837,8 @@ class InsEstimator(Estimator):
         for k in range(len(FEET)):      # k: the sole kept
             mask[:] = 0
             mask[k] = 1
-            status, nis, _, _ = self._kinematic_step(6)
-            trials.append((status == 0, nis))
+            status, nis, r, _ = self._kinematic_step(6)
+            trials.append((status == 0, r.copy()))
             self._buf[:] = buf
             self._ibuf[:] = ibuf
         if trials[0][0] == trials[1][0]:
@@ -850,7 +850,12 @@ class InsEstimator(Estimator):
         if stats.rejected['slip'] <= 10:
             stats.events.append((kin.t, f'{slipped} foot slipped (its kinematics alone fail the '
                                         f'gate): re-anchored on the {FEET[held]} foot'))
-        self._remove_foot(slipped)
+        # What the gate saw of the slip (world x, y and yaw) has partly gone into the base
+        # before the gate failed: it is added as the slip of this single support.
+        r = trials[1 - held][1]
+        dx, dy, _ = self.R @ r[:3]
+        dyaw = float((self.foot_R[slipped] @ r[3:6])[2])
+        self._lift_off(slipped, np.maximum(self._support_var, np.array([dx, dy, dyaw]) ** 2))
         self._add_foot(slipped, kin)
         mask[:] = 0
         mask[held] = 1

@@ -79,12 +79,17 @@ def test_node_with_joint_names_the_urdf_lacks_rejects_them_and_says_so(procs, tm
 
 def test_node_reports_a_divergence_and_the_reinitialisation_in_diagnostics(procs, tmp_path,
                                                                           talos):
-    """A long run of wrong kinematics (a knee encoder oscillating by 0.2 rad for 1 s)."""
-    knee = list(talos.joint_names).index('leg_left_4_joint')
+    """A long run of wrong kinematics (both knee encoders oscillating by 0.2 rad for 1 s).
+
+    Both legs: with one, the other sole holds the base and the wrong one is re-anchored as
+    slipping (InsEstimator._isolate_slip), which is no divergence.
+    """
+    knees = [list(talos.joint_names).index(f'leg_{side}_4_joint') for side in ('left', 'right')]
 
     def wrong_kinematics(topic, k, msg):
         if topic == '/joint_states' and RATE <= k < 2 * RATE:
-            msg.position[knee] += 0.2 * np.sin(2.0 * np.pi * 3.0 * k / RATE)
+            for sign, knee in zip((1.0, -1.0), knees, strict=True):
+                msg.position[knee] += sign * 0.2 * np.sin(2.0 * np.pi * 3.0 * k / RATE)
         return msg
 
     bag = write_standing_bag(tmp_path / 'knee', talos, duration=3.5, rate=RATE,
