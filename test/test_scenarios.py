@@ -31,8 +31,9 @@ def test_both_estimators_meet_the_targets(scored):
         assert m['distance_m'] > 0.7, where
         assert m['final_horizontal_drift_percent'] < 1.0, where
         assert m['tilt_rmse_deg'] < 0.3, where
-        # Measured 0.07-0.26 mm; 0.5-0.75 mm without the sole creep (core.contact).
-        assert m['ate_rmse_m'] < 5e-4, where
+        # Measured 0.05-0.11 mm; 0.5-0.75 mm without the sole creep (core.contact), and
+        # 0.7 mm for ins on heavier without the slip isolation (InsEstimator._isolate_slip).
+        assert m['ate_rmse_m'] < 3e-4, where
         assert abs(m['final_vertical_error_m']) < 0.01, where
         assert m['linear_velocity_rmse_mps'] < 0.01, where
         assert abs(m['final_yaw_error_deg']) < 0.5, where
@@ -43,30 +44,31 @@ def test_dynamics_at_least_as_good_on_velocity_and_tilt(scored):
     name, metrics = scored
     ins, dyn = metrics['ins'], metrics['dynamics']
     assert dyn['linear_velocity_rmse_mps'] <= ins['linear_velocity_rmse_mps'], name
-    # Measured: turn 0.0023 (dynamics) vs 0.0053 deg (ins); heavier 0.0019 vs 0.0090 deg
-    # (dynamics 0.0090 before its anchors waited for the sole to settle after the impact and
-    # ended as it unloads, dynamics.anchor_*; 0.0147 vs 0.0133 when the anchors started at the
-    # first 2 % of the weight, before the sole had rolled flat: contact.anchor_threshold).
-    assert dyn['tilt_rmse_deg'] < 0.012 and ins['tilt_rmse_deg'] < 0.012, name
-    worst = 1.0 if name == 'turn' else 1.1
-    assert dyn['tilt_rmse_deg'] <= worst * ins['tilt_rmse_deg'], name
+    # Measured: turn 0.0017 (dynamics) vs 0.0038 deg (ins); heavier 0.0017 vs 0.0040 deg
+    # (0.0019 vs 0.0090 with the margins of a real robot; dynamics 0.0090 before its anchors
+    # waited for the sole to settle after the impact and ended as it unloads,
+    # dynamics.anchor_*; 0.0147 vs 0.0133 when the anchors started at the first 2 % of the
+    # weight, before the sole had rolled flat: contact.anchor_threshold).
+    assert dyn['tilt_rmse_deg'] < 0.006 and ins['tilt_rmse_deg'] < 0.008, name
+    assert dyn['tilt_rmse_deg'] <= ins['tilt_rmse_deg'], name
 
 
-# Mean pose NEES against its 95 % band (effective samples), measured: turn ins 1.08
-# [4.2, 8.1], dynamics 0.22 [4.6, 7.6]; heavier ins 2.19 [3.5, 9.1], dynamics 0.24
-# [4.5, 7.8] (it was over-confident, 17.2, before the sole compliance, creep and loaded
-# anchors; 0.34 and 2.78 before the settled anchors, whose smaller errors leave the turn just
-# under the floor below with the margins of config/talos.yaml). Conservative, as on the
-# bundled bags (test/replay/test_sample_bags.py).
+# Mean pose NEES against its 95 % band (effective samples), measured with config/talos.yaml
+# (the simulated Talos's noise): turn ins 5.05 [4.9, 7.2], dynamics 3.90 [5.2, 6.9]; heavier
+# ins 5.14 [5.1, 7.0] (orientation 4.05: the feet slip at two touchdowns, and without the
+# slip isolation's variance it was 6.7), dynamics 5.04 [3.9, 8.5] (178 before the anchors
+# waited for the loaded sole to be at rest). With the margins of a real robot they were
+# 0.2-2.8.
+FLOOR = {'ins': 0.8, 'dynamics': 0.6}
 
 
 def test_pose_covariance_is_not_over_confident(scored):
-    """Mean pose NEES at most 1.2 times its 95 % band, and not absurdly conservative."""
+    """Mean pose NEES inside its 95 % band, within FLOOR of its bottom and 1.2 of its top."""
     name, metrics = scored
     for estimator, m in metrics.items():
         nees = m['nees']['pose']
         lo, hi = nees['band']
         where = (estimator, name, nees['mean'], lo, hi)
-        assert 0.05 * lo <= nees['mean'] <= 1.2 * hi, where
+        assert FLOOR[estimator] * lo <= nees['mean'] <= 1.2 * hi, where
         for block in ('position', 'orientation'):
             assert 0.03 <= m['nees'][block]['mean'] <= 6.0, (block, *where)

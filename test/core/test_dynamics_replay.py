@@ -44,18 +44,16 @@ def test_walk_accuracy(walk):
 
 
 def _assert_consistent(result):
-    """Assert the mean pose NEES never over-confident, and conservative within reason.
+    """Assert the mean pose NEES inside its band (0.6 times its bottom to 1.2 times its top).
 
-    Over-confidence is the failure that hurts a controller: the mean must not exceed 1.2 times
-    the top of its 95 % band. Below the band the filter is conservative by design: the
-    flat-ground tilt prior and the kinematic model error are margins for a real floor and a
-    real robot, which the simulation (a level floor, exact kinematics, soles whose tilt and
-    creep the filter now models) does not use. The floors, 0.05 times the band and 0.03 per
-    3-dof block, fail a covariance 10 times too wide in sigma.
+    With config/talos.yaml's noise (the simulated Talos's; README, "Consistency"). Before, with
+    the margins of a real floor and robot, it was 0.35 (walk) and 1.07 (sway): that fails, as
+    over-confidence does. The 3-dof blocks: 1/100 to 2 times their 3 (the velocity is 6 times
+    too wide in variance on the nominal robot: its model noise is sized for a 5 % mass error).
     """
     nees = result.metrics['nees']
     lo, hi = nees['pose']['band']
-    assert 0.05 * lo <= nees['pose']['mean'] <= 1.2 * hi, nees['pose']
+    assert 0.6 * lo <= nees['pose']['mean'] <= 1.2 * hi, nees['pose']
     for part in ('position', 'orientation', 'velocity'):
         assert 0.03 <= nees[part]['mean'] <= 6.0, (part, nees[part])
     stats = result.report()['estimator_stats']
@@ -65,16 +63,15 @@ def _assert_consistent(result):
 
 
 def test_walk_consistency(walk):
-    # Measured: pose NEES 0.35 [3.7, 8.9] (position 0.10, orientation 0.06, velocity 0.35);
-    # 0.62 [3.3, 9.5] before the anchors waited for the sole to settle (dynamics.anchor_*).
+    # Measured: pose NEES 4.40 [4.1, 8.2] (position 1.41, orientation 3.15, velocity 0.47).
     _assert_consistent(walk[0])
 
 
 def test_sway_consistency(sway):
     """Standing on both feet: the odom frame is the initial pose, nothing slips.
 
-    Measured: pose NEES 1.07 [3.7, 8.9] (position 0.89, orientation 0.09, velocity 0.32);
-    ATE 0.05 mm, tilt 0.0017 deg.
+    Measured: pose NEES 6.77 [3.6, 9.0] (position 4.26, orientation 2.03, velocity 0.44);
+    ATE 0.06 mm, tilt 0.0013 deg.
     """
     _assert_consistent(sway)
     m = sway.metrics
