@@ -824,8 +824,11 @@ class InsEstimator(Estimator):
         update fail the gate although the other sole still holds the base. Each sole's update
         alone is tried on a copy of the state; when one passes the gate and the other does not,
         the failing sole is re-anchored at its measured pose (it slipped), and the holding
-        sole's update is applied. Without this the filter would run on the IMU alone until
-        contact.slip_timeout re-anchors both soles and gives up their position information.
+        sole's update is applied. What the gate saw of the slip (the slipped sole's residual in
+        world x, y and yaw, at least contact.support_*) is added as the slip of a single
+        support on the holding sole (``_lift_off``). Without this the filter would run on the
+        IMU alone until contact.slip_timeout re-anchors both soles and gives up their position
+        information.
 
         Returns:
             Whether a slipping sole was found (its update was then applied).
