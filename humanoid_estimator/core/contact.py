@@ -136,6 +136,17 @@ class ContactDetector:
             self._state[foot] = False
 
 
+def kinematics_sd(config: Config) -> np.ndarray:
+    """Return the model error of a sole pose from leg kinematics, as standard deviations (6,).
+
+    On top of the encoder noise through the leg Jacobians: position [m] (x3,
+    ``contact.kinematics_noise``), then rotation [rad] (x3,
+    ``contact.kinematics_rotation_noise``).
+    """
+    return np.array([float(config['contact.kinematics_noise'])] * 3
+                    + [float(config['contact.kinematics_rotation_noise'])] * 3)
+
+
 def support_variance(config: Config) -> np.ndarray:
     """Return the variance of the robot's slip over one single support (x, y, yaw).
 

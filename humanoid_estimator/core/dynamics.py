@@ -96,16 +96,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import solve_triangular
 
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector, SoleCompliance, support_variance
+from humanoid_estimator.core.contact import (
+    ContactDetector,
+    SoleCompliance,
+    kinematics_sd,
+    support_variance,
+)
 from humanoid_estimator.core.dynamics_kernels import (
     STATUS_NON_FINITE,
     STATUS_SINGULAR,
     STATUS_UPDATED,
     force_norm,
     fuse,
+    innovation_nis,
     input_covariance,
     measure,
     output_covariances,
@@ -589,8 +594,7 @@ class DynamicsEstimator(Estimator):
         self.jv_sigma = float(c['joints.velocity_noise'])
         self.foot_v_sd = np.array([c['dynamics.foot_velocity_noise']] * 3
                                   + [c['dynamics.foot_angular_velocity_noise']] * 3)
-        self.foot_pose_var = np.array([c['contact.kinematics_noise'] ** 2] * 3
-                                      + [c['contact.kinematics_rotation_noise'] ** 2] * 3)
+        self.foot_pose_var = kinematics_sd(c) ** 2
         # While the encoders are silent the soles come from bridged legs, not from encoders.
         self._outage_pose_var = np.maximum(self.foot_pose_var,
                                            float(c['dynamics.outage_pose_noise']) ** 2)
@@ -1312,12 +1316,7 @@ class DynamicsEstimator(Estimator):
         Hc = H[:, cols]
         S = Hc @ self.P[np.ix_(cols, cols)] @ Hc.T
         S[np.diag_indices(6)] += self._foot_v_var
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
-            return False
-        z = solve_triangular(L, r, lower=True)
-        return float(z @ z) <= self._rest_gate
+        return innovation_nis(S, r) <= self._rest_gate     # inf when S is not positive definite
 
     def _patch_se3(self, foot: str) -> pin.SE3:
         """Return the sole-to-ground-patch placement of a loaded sole (``SoleCompliance``)."""

@@ -363,7 +363,7 @@ def _cholesky(S: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def _nis(S: np.ndarray, residual: np.ndarray) -> float:
+def innovation_nis(S: np.ndarray, residual: np.ndarray) -> float:
     """Return residual^T S^-1 residual by a Cholesky factorisation (inf if S is not PD)."""
     m = S.shape[0]
     L = S.copy()
@@ -532,7 +532,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             for j in range(m):
                 Sg[i, j] = Pa[c0 + i, c0 + j]
             Sg[i, i] += var[o + i]
-        nis[g] = _nis(Sg, r[o:o + m])
+        nis[g] = innovation_nis(Sg, r[o:o + m])
         ok[g] = math.isfinite(nis[g]) and nis[g] <= thr[g]
         any_sel = any_sel or ok[g]
         so += m * m
@@ -582,7 +582,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             Sg = S_out[so:so + m * m].reshape((m, m))
             Sg[:] = Sd[o:o + m, o:o + m]
             gi = nsel + g
-            nis[gi] = _nis(Sg, r[ms + o:ms + o + m])
+            nis[gi] = innovation_nis(Sg, r[ms + o:ms + o + m])
             ok[gi] = math.isfinite(nis[gi]) and nis[gi] <= thr[gi]
             if ok[gi]:
                 for i in range(m):

@@ -68,7 +68,12 @@ import pinocchio as pin
 
 from humanoid_estimator.core import ins_kernels as _k
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector, SoleCompliance, support_variance
+from humanoid_estimator.core.contact import (
+    ContactDetector,
+    SoleCompliance,
+    kinematics_sd,
+    support_variance,
+)
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.linalg import contiguous_pair
@@ -246,8 +251,7 @@ class InsEstimator(Estimator):
                              [float(config['contact.foot_orientation_walk']) ** 2] * 2,
                              float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = support_variance(config)
-        kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
-                          [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
+        kin_noise = kinematics_sd(config) ** 2
         self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
         buf[_k.B_RDIAG:_k.B_RDIAG + 12] = self._rdiag[2]
         self._rot = buf[_k.B_ROT:_k.B_ROT + 27].reshape(3, 3, 3)   # R, left and right soles

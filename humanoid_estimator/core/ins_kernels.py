@@ -751,7 +751,6 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     return math.isfinite(total_sum)
 
 
-
 @njit(**_FAST)
 def _turn_soles(rot: np.ndarray, first: int, turns: np.ndarray, mask: np.ndarray) -> None:
     """Right-multiply the sole rotations ``rot[first + f]`` of the feet in ``mask`` by turns[f]."""

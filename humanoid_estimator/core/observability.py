@@ -57,6 +57,7 @@ import numpy as np
 import pinocchio as pin
 
 from humanoid_estimator.core.config import Config
+from humanoid_estimator.core.contact import kinematics_sd
 from humanoid_estimator.core.dynamics import GROUPS, DynamicsModel, standing_configuration
 from humanoid_estimator.core.robot import FEET, RobotModel
 
@@ -185,8 +186,7 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     C['accel'] = _rows(hq, hv, n, nv) / sd
     vsd = np.array([c['dynamics.foot_velocity_noise']] * 3
                    + [c['dynamics.foot_angular_velocity_noise']] * 3)
-    psd = np.array([c['contact.kinematics_noise']] * 3
-                   + [c['contact.kinematics_rotation_noise']] * 3)
+    psd = kinematics_sd(c)
     vel, pose = [], []
     poses = dict(anchor_poses) if anchor_poses is not None else {
         foot: lin.oMf[foot].copy() for foot in stance}
