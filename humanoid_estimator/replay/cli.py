@@ -9,7 +9,8 @@ Prints a metrics table on stdout; warnings and the progress bar (on a terminal o
 stderr. The report JSON is ``ReplayResult.report()``:
 
 - ``metrics`` (``replay.metrics.evaluate``; null without ground truth): ``distance_m``,
-  ``final_horizontal_drift_m`` / ``_percent``, ``ate_rmse_m``, ``final_vertical_error_m``,
+  ``final_horizontal_drift_m`` / ``_percent``, ``ate_rmse_m``, ``height_rmse_m``,
+  ``final_vertical_error_m``,
   ``roll_rmse_deg``, ``pitch_rmse_deg``, ``tilt_rmse_deg``, ``yaw_rmse_deg``,
   ``final_yaw_error_deg``, ``linear_velocity_rmse_mps``, ``angular_velocity_rmse_radps``,
   ``nees.{pose,position,orientation,velocity}`` (``mean``, ``band`` for the effective sample
@@ -128,6 +129,7 @@ def format_table(result: ReplayResult) -> str:
             ('final horizontal drift', f'{_num(m["final_horizontal_drift_m"], ".4f", " m")} '
                                        f'({_num(drift_pct, ".2f", " % of distance")})'),
             ('ATE (position RMSE, start aligned)', _num(m['ate_rmse_m'], '.4f', ' m')),
+            ('height RMSE', _num(m['height_rmse_m'], '.4f', ' m')),
             ('final vertical error', _num(m['final_vertical_error_m'], '+.4f', ' m')),
             ('roll / pitch RMSE', f'{_num(m["roll_rmse_deg"], ".3f")} / '
                                   f'{_num(m["pitch_rmse_deg"], ".3f", " deg")}'),

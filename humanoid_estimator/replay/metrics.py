@@ -427,7 +427,8 @@ def evaluate(est: Estimates, truth: Truth, max_gap: float = 0.1) -> dict[str, ob
         JSON-ready metrics: ``samples``, ``duration_s``, ``distance_m`` (horizontal true path
         length, sampled at 20 Hz), ``displacement_m``, ``final_horizontal_drift_m``,
         ``final_horizontal_drift_percent`` (of distance; None below 1 cm of distance),
-        ``ate_rmse_m``, ``final_vertical_error_m`` (estimate minus truth), ``roll_rmse_deg``,
+        ``ate_rmse_m``, ``height_rmse_m`` (its vertical part), ``final_vertical_error_m``
+        (estimate minus truth), ``roll_rmse_deg``,
         ``pitch_rmse_deg``, ``tilt_rmse_deg`` (angle between gravity directions),
         ``yaw_rmse_deg``, ``final_yaw_error_deg``, ``linear_velocity_rmse_mps`` (3D, base
         frame), ``angular_velocity_rmse_radps``, ``nees`` (``pose`` 6 dof, ``velocity`` 3 dof,
@@ -455,6 +456,7 @@ def evaluate(est: Estimates, truth: Truth, max_gap: float = 0.1) -> dict[str, ob
         'final_horizontal_drift_m': drift,
         'final_horizontal_drift_percent': 100.0 * drift / distance if distance >= 0.01 else None,
         'ate_rmse_m': rmse(e_pos),
+        'height_rmse_m': rmse(e_pos[:, 2]),
         'final_vertical_error_m': float(e_pos[-1, 2]),
         'roll_rmse_deg': math.degrees(rmse(d_rpy[:, 0])),
         'pitch_rmse_deg': math.degrees(rmse(d_rpy[:, 1])),

@@ -73,6 +73,7 @@ def test_constant_rate_drift_gives_expected_percent():
     # RMSE of a linear ramp 0..a is a / sqrt(3) (per axis, combined in quadrature).
     expected = math.hypot(0.1, 0.02) / math.sqrt(3)
     assert m['ate_rmse_m'] == pytest.approx(expected, rel=1e-2)
+    assert m['height_rmse_m'] == pytest.approx(0.02 / math.sqrt(3), rel=1e-2)
 
 
 def test_start_offset_in_position_and_yaw_is_removed_by_alignment():
