@@ -90,11 +90,13 @@ humanoid_estimator:
       anchor_threshold: 0.1
       # Time a threshold crossing must persist before the contact state changes [s] (range [0.0, 1.0]; default 0.005)
       min_dwell: 0.005
-      # Random walk of a stance foot position (what the creep model, contact.sole_creep, leaves of a loaded sole's slide; the slip of each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of the contact noise keys are the simulated Talos's, fitted against its ground truth (README, "Consistency"); config/icub.yaml shows hardware margins (range [0.0, 1.0]; default 1.5e-05)
+      # Random walk of a stance foot position in the ground plane (what the creep model, contact.sole_creep, leaves of a loaded sole's slide; the slip of each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of the contact noise keys are the simulated Talos's, fitted against its ground truth (README, "Consistency"); config/icub.yaml shows hardware margins (range [0.0, 1.0]; default 1.5e-05)
       foot_position_walk: 1.5e-05
+      # Random walk of a stance foot height (what the sinking model, contact.sole_normal_compliance, leaves; ins) [m/sqrt(s)] (range [0.0, 1.0]; default 5.0e-06)
+      foot_height_walk: 5.0e-06
       # Random walk of a stance foot tilt (roll and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts (range [0.0, 1.0]; default 1.0e-06)
       foot_orientation_walk: 1.0e-06
-      # Extra noise of the foot pose from leg kinematics (model error: link lengths, joint offsets, the sole sinking under its load) [m], on top of the encoder noise through the leg Jacobians; the rotational part is contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm) (range [0.0, 1.0]; default 5.0e-05)
+      # Extra noise of the foot pose from leg kinematics (model error: link lengths, joint offsets; the sinking of a sole is contact.sole_normal_compliance) [m], on top of the encoder noise through the leg Jacobians; the rotational part is contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm) (range [0.0, 1.0]; default 5.0e-05)
       kinematics_noise: 5.0e-05
       # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (both estimators): 2e-5 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 2.0e-05)
       kinematics_rotation_noise: 2.0e-05
@@ -110,6 +112,8 @@ humanoid_estimator:
       sole_roll_compliance: 2.0e-05
       # Rotational compliance of a loaded sole about its y axis [rad/(N m)] (see contact.sole_roll_compliance) (range [0.0, 0.01]; default 7.6e-06)
       sole_pitch_compliance: 7.6e-06
+      # Normal compliance of a loaded sole [m/N]: the normal force f_n presses the sole by c_n f_n into the pad or the soft contact it stands on, and the leg kinematics are corrected by it (both estimators); 0: a rigid sole. The default is the simulated Talos sole (about 80 um under its weight), identified against its ground truth (range [0.0, 0.001]; default 8.9e-08)
+      sole_normal_compliance: 8.9e-08
       # Creep of a loaded sole under the tangential ground force [m/s per N]: the sole slides at -k f_t in its plane (viscous friction of a rubber pad or a soft contact), and both estimators move their stance soles so (what remains is contact.support_slip_std and the random walks); 0: no creep. The default is the simulated Talos sole (MuJoCo), identified against its ground truth (range [0.0, 1.0]; default 3.13e-05)
       sole_creep: 3.13e-05
       # Creep of a loaded sole about its normal under the ground torque about it [rad/s per N m] (see contact.sole_creep) (range [0.0, 10.0]; default 0.00194)
@@ -163,8 +167,10 @@ humanoid_estimator:
       max_gap: 0.02
       # Dynamics EKF: generalised-acceleration noise while bridging an IMU gap or a joint-encoder outage (also added to the accelerometer noise during an outage) [m/s^2 or rad/s^2 per sqrt(Hz)] (range [0.0, 1000.0]; default 2.0)
       gap_accel_noise: 2.0
-      # Dynamics EKF: random walk of a stance foot anchor position (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
+      # Dynamics EKF: random walk of a stance foot anchor position in the sole plane (slow creep; the slip of each single support is contact.support_slip_std) [m/sqrt(s)] (range [0.0, 1.0]; default 1.0e-05)
       anchor_position_walk: 1.0e-05
+      # Dynamics EKF: random walk of a stance foot anchor along the sole normal (what the sinking model, contact.sole_normal_compliance, leaves) [m/sqrt(s)] (range [0.0, 1.0]; default 3.0e-06)
+      anchor_height_walk: 3.0e-06
       # Dynamics EKF: random walk of a stance foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts, and the anchors are where this filter's tilt comes from (range [0.0, 1.0]; default 1.0e-06)
       anchor_orientation_walk: 1.0e-06
       # Dynamics EKF: random walk of a stance foot anchor about the sole normal (elastic twist of a loaded sole: a flat sole twists more easily than it tilts; the twist of each single support is contact.support_twist_std) [rad/sqrt(s)] (range [0.0, 1.0]; default 2.0e-05)

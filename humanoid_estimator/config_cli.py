@@ -37,15 +37,20 @@ ICUB_VALUES = {
     # 0.05 mrad, and a real sole slides and twists more than the creep model says.
     'contact.ground_tilt_std': 5.0e-4,
     'contact.foot_position_walk': 1.0e-5,
+    # Its soles' sinking is not modelled (below): their height walks as freely as the rest.
+    'contact.foot_height_walk': 1.0e-5,
+    'dynamics.anchor_height_walk': 1.0e-5,
     'contact.foot_orientation_walk': 1.0e-5,
     'contact.foot_yaw_walk': 2.0e-4,
     'contact.support_slip_std': 1.5e-4,
     'contact.support_twist_std': 3.0e-4,
     'dynamics.anchor_orientation_walk': 1.0e-5,
     'dynamics.anchor_yaw_walk': 2.0e-4,
-    # Its feet measure the normal force only: no sole torque or tangential force to use.
+    # Its feet measure the normal force only: no sole torque or tangential force to use, and
+    # its soles' stiffness is not identified.
     'contact.sole_roll_compliance': 0.0,
     'contact.sole_pitch_compliance': 0.0,
+    'contact.sole_normal_compliance': 0.0,
     'contact.sole_creep': 0.0,
     'contact.sole_twist_creep': 0.0,
 }

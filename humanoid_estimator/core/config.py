@@ -141,16 +141,21 @@ SCHEMA: tuple[Param, ...] = (
           'contact.on_threshold)', 0.0, 2.0),
     Param('contact.min_dwell', 0.005, 'Time a threshold crossing must persist before the '
           'contact state changes [s]', 0.0, 1.0),
-    Param('contact.foot_position_walk', 1.5e-5, 'Random walk of a stance foot position (what '
+    Param('contact.foot_position_walk', 1.5e-5, 'Random walk of a stance foot position in '
+          'the ground plane (what '
           'the creep model, contact.sole_creep, leaves of a loaded sole\'s slide; the slip of '
           'each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of '
           'the contact noise keys are the simulated Talos\'s, fitted against its ground truth '
           '(README, "Consistency"); config/icub.yaml shows hardware margins', 0.0, 1.0),
+    Param('contact.foot_height_walk', 5.0e-6, 'Random walk of a stance foot height (what '
+          'the sinking model, contact.sole_normal_compliance, leaves; ins) [m/sqrt(s)]', 0.0,
+          1.0),
     Param('contact.foot_orientation_walk', 1.0e-6, 'Random walk of a stance foot tilt (roll '
           'and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks '
           'elastically (and returns) rather than drifts', 0.0, 1.0),
     Param('contact.kinematics_noise', 5.0e-5, 'Extra noise of the foot pose from leg kinematics '
-          '(model error: link lengths, joint offsets, the sole sinking under its load) [m], on '
+          '(model error: link lengths, joint offsets; the sinking of a sole is '
+          'contact.sole_normal_compliance) [m], on '
           'top of the encoder noise through the leg Jacobians; the rotational part is '
           'contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm)',
           0.0, 1.0),
@@ -193,6 +198,11 @@ SCHEMA: tuple[Param, ...] = (
           0.0, 1.0e-2),
     Param('contact.sole_pitch_compliance', 7.6e-6, 'Rotational compliance of a loaded sole '
           'about its y axis [rad/(N m)] (see contact.sole_roll_compliance)', 0.0, 1.0e-2),
+    Param('contact.sole_normal_compliance', 8.9e-8, 'Normal compliance of a loaded sole '
+          '[m/N]: the normal force f_n presses the sole by c_n f_n into the pad or the soft '
+          'contact it stands on, and the leg kinematics are corrected by it (both estimators); '
+          '0: a rigid sole. The default is the simulated Talos sole (about 80 um under its '
+          'weight), identified against its ground truth', 0.0, 1.0e-3),
     Param('contact.sole_creep', 3.13e-5, 'Creep of a loaded sole under the tangential '
           'ground force [m/s per N]: the sole slides at -k f_t in its plane (viscous friction '
           'of a rubber pad or a soft contact), and both estimators move their stance soles so '
@@ -260,8 +270,11 @@ SCHEMA: tuple[Param, ...] = (
           'while bridging an IMU gap or a joint-encoder outage (also added to the '
           'accelerometer noise during an outage) [m/s^2 or rad/s^2 per sqrt(Hz)]', 0.0, 1.0e3),
     Param('dynamics.anchor_position_walk', 1.0e-5, 'Dynamics EKF: random walk of a stance '
-          'foot anchor position (slow creep; the slip of each single support is '
-          'contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
+          'foot anchor position in the sole plane (slow creep; the slip of each single '
+          'support is contact.support_slip_std) [m/sqrt(s)]', 0.0, 1.0),
+    Param('dynamics.anchor_height_walk', 3.0e-6, 'Dynamics EKF: random walk of a stance '
+          'foot anchor along the sole normal (what the sinking model, '
+          'contact.sole_normal_compliance, leaves) [m/sqrt(s)]', 0.0, 1.0),
     Param('dynamics.anchor_orientation_walk', 1.0e-6, 'Dynamics EKF: random walk of a stance '
           'foot anchor tilt (roll and pitch about the sole axes) [rad/sqrt(s)]: small, a sole '
           'rocks elastically (and returns) rather than drifts, and the anchors are where this '

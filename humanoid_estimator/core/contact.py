@@ -186,6 +186,10 @@ class SoleCompliance:
       sole sees the sole rock by tenths of a milliradian and blames the base. Both estimators
       keep the ground patch in their state and map the sole that the leg kinematics give onto
       it: ``R_patch = R_sole exp3(c * tau)``.
+    - Sinking: the normal force ``f_n`` presses the sole into the pad by ``c_n * f_n`` along
+      its normal (``contact.sole_normal_compliance``): the patch surface is that far above the
+      sole frame, ``p_patch = p_sole + R_sole (0, 0, c_n f_n)``. A model of a rigid sole sees
+      the sole sink by about a tenth of a millimetre as it takes the robot's weight.
     - Creep: under the tangential force ``f_t`` and the torque about its normal ``tau_z`` the
       patch itself slides, at ``-k f_t`` in the sole plane and turns at ``-k_z tau_z`` about the
       normal (``contact.sole_creep``, ``contact.sole_twist_creep``): the viscous part of a
@@ -201,9 +205,10 @@ class SoleCompliance:
     def __init__(self, config: Config):
         self._cx = float(config['contact.sole_roll_compliance'])
         self._cy = float(config['contact.sole_pitch_compliance'])
+        self._cn = float(config['contact.sole_normal_compliance'])
         self.k = float(config['contact.sole_creep'])
         self.k_z = float(config['contact.sole_twist_creep'])
-        self.enabled = self._cx > 0.0 or self._cy > 0.0
+        self.enabled = self._cx > 0.0 or self._cy > 0.0 or self._cn > 0.0
         self.creep_enabled = self.k > 0.0 or self.k_z > 0.0
         # Per foot, as floats (a wrench arrives every tick): the torque about x and y whose
         # patch rotation is pending, and the creep rates (v_x, v_y [m/s], w_z [rad/s]).
@@ -211,6 +216,9 @@ class SoleCompliance:
         self._stale = {foot: False for foot in FEET}
         self.patches = np.tile(np.eye(3), (len(FEET), 1, 1))    # X per foot, FEET order
         self._patch = {foot: self.patches[k] for k, foot in enumerate(FEET)}
+        # Per foot, FEET order: the patch's placement in the sole frame, (0, 0, c_n f_n) [m].
+        self.offsets = np.zeros((len(FEET), 3))
+        self._offset = {foot: self.offsets[k] for k, foot in enumerate(FEET)}
         self.rates = {foot: (0.0, 0.0, 0.0) for foot in FEET}
         self._creep = {foot: np.zeros(6) for foot in FEET}
         self._work = np.zeros(3)
@@ -221,6 +229,7 @@ class SoleCompliance:
             self._tilt[foot] = (0.0, 0.0)
             self._stale[foot] = False
             self._patch[foot][:] = np.eye(3)
+            self._offset[foot][2] = 0.0
             self.rates[foot] = (0.0, 0.0, 0.0)
 
     def set_torque(self, foot: str, torque: np.ndarray) -> None:
@@ -234,6 +243,8 @@ class SoleCompliance:
         """Take an accepted (finite) wrench of ``foot`` [N, N m, sole frame]."""
         if self.enabled:
             self.set_torque(foot, torque)
+            # A sole pulled off the ground (a negative reading) does not rise out of it.
+            self._offset[foot][2] = self._cn * max(float(force[2]), 0.0)
         if self.creep_enabled:
             k = self.k
             self.rates[foot] = (-k * float(force[0]), -k * float(force[1]),
@@ -250,6 +261,14 @@ class SoleCompliance:
             np.copyto(patch, pin.exp3(w))
             self._stale[foot] = False
         return patch
+
+    def patch_offset(self, foot: str) -> np.ndarray:
+        """Return the patch's position in the sole frame, (0, 0, c_n f_n) [m] (3,), a view."""
+        return self._offset[foot]
+
+    def patch_se3(self, foot: str) -> pin.SE3:
+        """Return the sole-to-patch placement X (``patch = sole * X``), a new SE3."""
+        return pin.SE3(self.patch_from_sole(foot), self._offset[foot].copy())
 
     def creep(self, foot: str) -> np.ndarray:
         """Return the patch's creep twist (linear [m/s], angular [rad/s], its frame) (6,).

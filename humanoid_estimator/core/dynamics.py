@@ -598,7 +598,8 @@ class DynamicsEstimator(Estimator):
         # While the encoders are silent the soles come from bridged legs, not from encoders.
         self._outage_pose_var = np.maximum(self.foot_pose_var,
                                            float(c['dynamics.outage_pose_noise']) ** 2)
-        self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 3
+        self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 2
+                                        + [c['dynamics.anchor_height_walk'] ** 2]
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_yaw_walk'] ** 2])
         self.ground_tilt_var = float(c['contact.ground_tilt_std']) ** 2
@@ -1320,7 +1321,7 @@ class DynamicsEstimator(Estimator):
 
     def _patch_se3(self, foot: str) -> pin.SE3:
         """Return the sole-to-ground-patch placement of a loaded sole (``SoleCompliance``)."""
-        return pin.SE3(self.compliance.patch_from_sole(foot), self._zero3)
+        return self.compliance.patch_se3(foot)
 
     def _outage_compliance(self) -> None:
         """Let the anchors follow the legs while the joint encoders are silent.

@@ -161,7 +161,9 @@ class Kinematics:
         """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame (a view).
 
         Rows: sole position in the IMU frame [m/rad], then sole rotation in its own frame
-        [rad/rad] (a right perturbation), the convention of the kinematic measurement.
+        [rad/rad] (a right perturbation), the convention of the kinematic measurement. It is
+        the sole's own Jacobian: the ground patch a loaded sole is mapped onto (``se3``)
+        differs from the sole by the compliance's offset and turn, which change it by ~1e-4.
         """
         o = 6 + 6 * FEET.index(foot)
         return self.jac[o:o + 6]
@@ -247,7 +249,8 @@ class InsEstimator(Estimator):
         self._qdiag[IV:IV + 3] = self._sa2
         self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
-        self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
+        self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 2,
+                             float(config['contact.foot_height_walk']) ** 2,
                              [float(config['contact.foot_orientation_walk']) ** 2] * 2,
                              float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = support_variance(config)
@@ -607,7 +610,7 @@ class InsEstimator(Estimator):
                 sole.patch_from_sole('left')     # refreshes X from the last torque
             if mask[1]:
                 sole.patch_from_sole('right')
-            _k.patch_soles(kin.se3, sole.patches, mask)
+            _k.patch_soles(kin.se3, sole.patches, sole.offsets, mask)
         kin.t = t
         return kin
 

@@ -762,13 +762,22 @@ def _turn_soles(rot: np.ndarray, first: int, turns: np.ndarray, mask: np.ndarray
 
 
 @njit(**_FAST)
-def patch_soles(kse3: np.ndarray, patches: np.ndarray, mask: np.ndarray) -> None:
-    """Turn the kinematic soles onto the ground patches under them: R_if <- R_if X.
+def patch_soles(kse3: np.ndarray, patches: np.ndarray, offsets: np.ndarray, mask: np.ndarray
+                ) -> None:
+    """Move the kinematic soles onto the ground patches under them: iMf <- iMf X.
 
-    The sole compliance (``core.contact.SoleCompliance``): ``patches`` (2, 3, 3) holds each
-    foot's X = exp3(c tau) (by ``pin.exp3``); only the feet with ``mask`` (int64, 2) set are
-    turned. ``kse3`` is a joint sample's kinematics (3, 4, 3).
+    The sole compliance (``core.contact.SoleCompliance``): X has the rotation
+    ``patches[f]`` (2, 3, 3), exp3(c tau) (by ``pin.exp3``), and the translation
+    ``offsets[f]`` (2, 3), the sink (0, 0, c_n f_n): p_if <- p_if + R_if offset, then
+    R_if <- R_if X. Only the feet with ``mask`` (int64, 2) set move. ``kse3`` is a joint
+    sample's kinematics (3, 4, 3).
     """
+    for f in range(2):
+        if mask[f]:
+            R = kse3[1 + f, :3]
+            o = offsets[f]
+            for i in range(3):
+                kse3[1 + f, 3, i] += R[i, 0] * o[0] + R[i, 1] * o[1] + R[i, 2] * o[2]
     _turn_soles(kse3, 1, patches, mask)
 
 

@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 from scipy.linalg.blas import dtrsm
 from scipy.linalg.lapack import dpotrf, dpotrs
 
@@ -190,8 +189,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 stance = False                   # the unloading sole rolls onto its toe
             if stance and self.anchors[foot] is None:
                 # A compliant sole's anchor is the ground patch under it.
-                self.anchors[foot] = lin.oMf[foot] * pin.SE3(
-                    self.compliance.patch_from_sole(foot), np.zeros(3))
+                self.anchors[foot] = lin.oMf[foot] * self.compliance.patch_se3(foot)
                 # The anchor error is the sole-pose error now: delta = J dq.
                 T = lin.foot_jac[foot]
                 TP = T @ P[:self.nv, :]

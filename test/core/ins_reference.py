@@ -202,7 +202,8 @@ class ReferenceInsEstimator(Estimator):
         self._qdiag[IV:IV + 3] = self._sa2
         self._qdiag[IBG:IBG + 3] = float(config['imu.gyro_bias_walk']) ** 2
         self._qdiag[IBA:IBA + 3] = float(config['imu.accel_bias_walk']) ** 2
-        self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 3,
+        self._foot_q = np.r_[[float(config['contact.foot_position_walk']) ** 2] * 2,
+                             float(config['contact.foot_height_walk']) ** 2,
                              [float(config['contact.foot_orientation_walk']) ** 2] * 2,
                              float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = np.array([float(config['contact.support_slip_std']) ** 2] * 2
@@ -451,7 +452,7 @@ class ReferenceInsEstimator(Estimator):
             Jf[foot] = pin.getFrameJacobian(model, data, fid, pin.LOCAL)[:, 6:]
         iMf = iMs
         if self.compliance.enabled:   # the ground patches under compliant soles
-            iMf = {foot: M * pin.SE3(self.compliance.patch_from_sole(foot), np.zeros(3))
+            iMf = {foot: M * self.compliance.patch_se3(foot)
                    for foot, M in iMs.items()}
         return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf, iMs)
 

@@ -398,7 +398,12 @@ def test_jacobians_match_finite_differences(talos, cfg, standing):
         est._propagate(imu.gyro, imu.accel, dt)
         got = _difference(after, _state_copy(est))[:NCORE]
         np.testing.assert_allclose(got, F @ dx[:NCORE], atol=1e-3 * eps)
-    # Relative sole Jacobian w.r.t. the joints.
+    # Relative sole Jacobian w.r.t. the joints: of the sole, not of the patch under a loaded
+    # one (that differs by the sinking offset, < 0.1 mm, turned with the sole: ~1e-4 of J);
+    # it maps the encoder noise. A rigid sole is its own patch.
+    est = InsEstimator(talos, cfg.replace(**{'contact.sole_roll_compliance': 0.0,
+                                             'contact.sole_pitch_compliance': 0.0,
+                                             'contact.sole_normal_compliance': 0.0}))
     q0 = standing[400].joints.q
     k0 = est.kinematics(0.0, q0, np.zeros(talos.nj))
     J = k0.foot_jacobian('left')
