@@ -59,7 +59,7 @@ def test_dynamics_at_least_as_good_on_velocity_and_tilt(scored):
 # slip isolation's variance it was 6.7), dynamics 5.51 [3.3, 9.5] (178 before the anchors
 # waited for the loaded sole to be at rest). The turn's band is narrow: with the sinking of
 # the soles modelled (contact.sole_normal_compliance) its height error no longer drifts, and
-# the NEES decorrelates within tens of milliseconds; ins is 12 % wide in sigma there (it was
+# the NEES decorrelates within tens of milliseconds; ins is 14 % wide in sigma there (it was
 # 5.05 [4.9, 7.2] before, when an unmodelled sinking of 0.1 mm per stance filled the height
 # variance). With the margins of a real robot they were 0.2-2.8.
 FLOOR = {'ins': 0.75, 'dynamics': 0.6}

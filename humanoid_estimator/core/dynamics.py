@@ -29,8 +29,9 @@ down rolls flat while its load builds up) and its sole has been at rest for
 load threshold in the impact and bounces on its heel edge for tens of milliseconds; at rest
 means that its estimated velocity passes the gate of the stance velocity constraint), the pose
 of the ground patch under its sole in the current estimate is stored as the foot's anchor
-(``core.contact.SoleCompliance``: the sole is predicted at anchor exp3(c tau)^-1, tilted by its
-torque, and the anchor moves by the creep the tangential load drives, a known input; the
+(``core.contact.SoleCompliance``: the sole is predicted at anchor X^-1, tilted by its torque
+and sunk by its normal force, X = (exp3(c tau), (0, 0, c_n f_n)), and the anchor moves by the
+creep the tangential load drives, a known input; the
 stance sole's velocity is measured as that creep). The anchor ends with the contact, or when
 the load falls below ``dynamics.anchor_release_threshold`` (an unloading sole rolls onto its
 toe a dozen milliseconds before its force leaves the contact threshold). The anchor is

@@ -602,7 +602,8 @@ class InsEstimator(Estimator):
         sole = self.compliance
         if sole.enabled:
             # The state holds the ground patches under the soles in contact:
-            # R_patch = R_sole exp3(c tau) (the others are not used).
+            # R_patch = R_sole exp3(c tau), p_patch = p_sole + R_sole (0, 0, c_n f_n)
+            # (the others are not used).
             mask, in_contact = self._patch_mask, self.contacts.in_contact
             mask[0] = in_contact('left')
             mask[1] = in_contact('right')

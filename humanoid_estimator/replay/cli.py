@@ -113,6 +113,11 @@ def _num(value: Any, fmt: str, unit: str = '') -> str:
     return f'{value:{fmt}}{unit}'
 
 
+def _mm(value: Any, fmt: str = '.3f', per: str = '') -> str:
+    """Format a length [m] (a speed with ``per='/s'``) in millimetres: the errors are small."""
+    return _num(None if value is None else 1e3 * value, fmt, ' mm' + per)
+
+
 def format_table(result: ReplayResult) -> str:
     """Return the metrics, counters and timing of a replay as a text table."""
     rep = result.report()
@@ -126,16 +131,16 @@ def format_table(result: ReplayResult) -> str:
         drift_pct = m['final_horizontal_drift_percent']
         rows += [
             ('ground-truth distance (horizontal)', _num(m['distance_m'], '.3f', ' m')),
-            ('final horizontal drift', f'{_num(m["final_horizontal_drift_m"], ".4f", " m")} '
-                                       f'({_num(drift_pct, ".2f", " % of distance")})'),
-            ('ATE (position RMSE, start aligned)', _num(m['ate_rmse_m'], '.4f', ' m')),
-            ('height RMSE', _num(m['height_rmse_m'], '.4f', ' m')),
-            ('final vertical error', _num(m['final_vertical_error_m'], '+.4f', ' m')),
-            ('roll / pitch RMSE', f'{_num(m["roll_rmse_deg"], ".3f")} / '
-                                  f'{_num(m["pitch_rmse_deg"], ".3f", " deg")}'),
-            ('tilt RMSE', _num(m['tilt_rmse_deg'], '.3f', ' deg')),
-            ('final yaw error', _num(m['final_yaw_error_deg'], '+.3f', ' deg')),
-            ('base linear velocity RMSE', _num(m['linear_velocity_rmse_mps'], '.4f', ' m/s')),
+            ('final horizontal drift', f'{_mm(m["final_horizontal_drift_m"])} '
+                                       f'({_num(drift_pct, ".3f", " % of distance")})'),
+            ('ATE (position RMSE, start aligned)', _mm(m['ate_rmse_m'])),
+            ('height RMSE', _mm(m['height_rmse_m'])),
+            ('final vertical error', _mm(m['final_vertical_error_m'], '+.3f')),
+            ('roll / pitch RMSE', f'{_num(m["roll_rmse_deg"], ".4f")} / '
+                                  f'{_num(m["pitch_rmse_deg"], ".4f", " deg")}'),
+            ('tilt RMSE', _num(m['tilt_rmse_deg'], '.4f', ' deg')),
+            ('final yaw error', _num(m['final_yaw_error_deg'], '+.4f', ' deg')),
+            ('base linear velocity RMSE', _mm(m['linear_velocity_rmse_mps'], '.2f', '/s')),
         ]
         for key, label in (('pose', 'pose'), ('position', '  position block'),
                            ('orientation', '  orientation block'), ('velocity', 'velocity')):

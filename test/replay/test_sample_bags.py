@@ -26,9 +26,12 @@ def test_walk_cli_report_within_bounds(tmp_path, capsys):
     status = main(['replay', str(BAG_DIR / 'walk'), '--config', str(CONFIG_DIR / 'talos.yaml'),
                    '--estimator', 'ins', '--out', str(out), '--report', str(report)])
     assert status == 0
-    assert 'final horizontal drift' in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert 'final horizontal drift' in text
     rep = json.loads(report.read_text())
     m = rep['metrics']
+    # The table prints the errors in millimetres (sub-millimetre here).
+    assert f"ATE (position RMSE, start aligned)     {1e3 * m['ate_rmse_m']:.3f} mm" in text
     assert 1.5 < m['distance_m'] < 2.5                      # the walk was scored in full
     assert m['final_horizontal_drift_percent'] < 1.0
     assert m['ate_rmse_m'] < 0.01
