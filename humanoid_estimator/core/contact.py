@@ -9,7 +9,8 @@ weight for at least ``contact.min_dwell`` seconds, and leaves it when the force 
 
 ``support_variance`` is the estimators' shared model of what a single support adds to the
 pose of the sole left in contact (``contact.support_*``), and ``SoleCompliance`` their
-model of a loaded sole's tilt under its torque (``contact.sole_*_compliance``).
+model of a loaded sole: its tilt under its torque and its sinking under its normal force
+(``contact.sole_*_compliance``), and its creep (``contact.sole_*creep``).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The sole model (core.contact.SoleCompliance: compliance and creep) and what it buys.
+"""The sole model (core.contact.SoleCompliance: compliance, sinking and creep) and what it buys.
 
 The simulated Talos' soles tilt under their torque: a regression of the true sole tilt
 (from the true base pose and joints) on the measured sole torque over the loaded part of
