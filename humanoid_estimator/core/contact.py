@@ -263,10 +263,6 @@ class SoleCompliance:
             self._stale[foot] = False
         return patch
 
-    def patch_offset(self, foot: str) -> np.ndarray:
-        """Return the patch's position in the sole frame, (0, 0, c_n f_n) [m] (3,), a view."""
-        return self._offset[foot]
-
     def patch_se3(self, foot: str) -> pin.SE3:
         """Return the sole-to-patch placement X (``patch = sole * X``), a new SE3."""
         return pin.SE3(self.patch_from_sole(foot), self._offset[foot].copy())

@@ -1123,7 +1123,7 @@ class DynamicsEstimator(Estimator):
             if self.compliance.enabled:
                 # The anchor is the ground patch; the sole is tilted on it by its torque:
                 # predicted sole anchor X^-1, so E = X anchor^-1 oMf (and d/d anchor as above).
-                E = self._patch_se3(foot) * E
+                E = self.compliance.patch_se3(foot) * E
             self._pose_h[k] = pin.log6(E).vector
             self._pose_Jl[k] = pin.Jlog6(E)
         ms = lay.ms
@@ -1251,7 +1251,7 @@ class DynamicsEstimator(Estimator):
                 continue
             k = nx + 6 * i
             if stance:
-                self.anchors[foot] = (ev.oMf[foot] * self._patch_se3(foot)
+                self.anchors[foot] = (ev.oMf[foot] * self.compliance.patch_se3(foot)
                                       if self.compliance.enabled else ev.oMf[foot].copy())
                 # The anchor error is the sole-pose error now: delta = J dq.
                 T = ev.foot_jac[6 * i:6 * i + 6]
@@ -1319,10 +1319,6 @@ class DynamicsEstimator(Estimator):
         S = Hc @ self.P[np.ix_(cols, cols)] @ Hc.T
         S[np.diag_indices(6)] += self._foot_v_var
         return innovation_nis(S, r) <= self._rest_gate     # inf when S is not positive definite
-
-    def _patch_se3(self, foot: str) -> pin.SE3:
-        """Return the sole-to-ground-patch placement of a loaded sole (``SoleCompliance``)."""
-        return self.compliance.patch_se3(foot)
 
     def _outage_compliance(self) -> None:
         """Let the anchors follow the legs while the joint encoders are silent.

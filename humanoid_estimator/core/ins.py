@@ -809,14 +809,18 @@ class InsEstimator(Estimator):
             self._correct()
         return status, nis, r, S
 
-    def _kinematic_update(self, m: int, kin: Kinematics) -> None:
-        """Run the kinematic update on the stance mask's feet (m rows) and record it."""
-        status, nis, r, S = self._kinematic_step(m)
+    def _record_kinematics(self, status: int, nis: float, r: np.ndarray, S: np.ndarray
+                           ) -> bool:
+        """Count a kinematic update and keep its diagnostics; return whether it was accepted."""
         stats = self.stats
         accepted = status == 0
         (stats.accepted if accepted else stats.rejected)['kinematics'] += 1
         stats.last['kinematics'] = UpdateInfo('kinematics', r, S, nis, accepted)
-        if accepted:
+        return accepted
+
+    def _kinematic_update(self, m: int, kin: Kinematics) -> None:
+        """Run the kinematic update on the stance mask's feet (m rows) and record it."""
+        if self._record_kinematics(*self._kinematic_step(m)):
             self._rejected_since = None
         elif (m == 12 and self._rejected_since is not None
               and kin.t - self._rejected_since >= self._slip_confirm and self._isolate_slip(kin)):
@@ -870,10 +874,9 @@ class InsEstimator(Estimator):
         self._add_foot(slipped, kin)
         mask[:] = 0
         mask[held] = 1
-        status, nis, r, S = self._kinematic_step(6)
+        step = self._kinematic_step(6)
         mask[:] = self._act
-        (stats.accepted if status == 0 else stats.rejected)['kinematics'] += 1
-        stats.last['kinematics'] = UpdateInfo('kinematics', r, S, nis, status == 0)
+        self._record_kinematics(*step)
         return True
 
     def _handle_rejection(self, stance: tuple[str, ...], kin: Kinematics) -> None:

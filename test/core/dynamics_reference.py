@@ -157,7 +157,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                     rows = slice(6 * k, 6 * k + 6)
                     h, H[rows, :nv], H[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
                         lin, foot, self.anchors[foot],
-                        self._patch_se3(foot) if self.compliance.enabled else None)
+                        self.compliance.patch_se3(foot) if self.compliance.enabled else None)
                     res[rows] = -h
                 var = self._outage_pose_var if self._outage else self.foot_pose_var
                 groups.append(_Group('foot_pose', res, np.tile(var, len(active)), H=H))

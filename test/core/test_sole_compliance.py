@@ -57,8 +57,8 @@ def test_patch_is_above_the_sole_by_its_sinking(talos_config):
     assert c_n > 0.0
     tau = np.array([12.0, -30.0, 4.0])
     comp.set_wrench('right', np.array([20.0, -5.0, 700.0]), tau)
-    np.testing.assert_array_equal(comp.patch_offset('right'), [0.0, 0.0, 700.0 * c_n])
-    np.testing.assert_array_equal(comp.patch_offset('left'), np.zeros(3))
+    np.testing.assert_array_equal(comp.patch_se3('right').translation, [0.0, 0.0, 700.0 * c_n])
+    np.testing.assert_array_equal(comp.patch_se3('left').translation, np.zeros(3))
     # patch = sole * X: the surface is c_n f_n up the sole's normal, however the sole is turned.
     sole = pin.SE3(pin.exp3(np.array([0.1, -0.2, 0.7])), np.array([0.3, -0.1, 0.02]))
     patch = sole * comp.patch_se3('right')
@@ -68,10 +68,10 @@ def test_patch_is_above_the_sole_by_its_sinking(talos_config):
                                atol=1e-15)
     # A negative reading (a sole pulled off the ground) does not lift the sole out of it.
     comp.set_wrench('right', np.array([0.0, 0.0, -15.0]), tau)
-    np.testing.assert_array_equal(comp.patch_offset('right'), np.zeros(3))
+    np.testing.assert_array_equal(comp.patch_se3('right').translation, np.zeros(3))
     comp.set_wrench('right', np.array([0.0, 0.0, 700.0]), tau)
     comp.reset()
-    np.testing.assert_array_equal(comp.patch_offset('right'), np.zeros(3))
+    np.testing.assert_array_equal(comp.patch_se3('right').translation, np.zeros(3))
 
 
 def test_creep_is_the_viscous_slide_of_the_sole(talos_config):
