@@ -23,6 +23,14 @@ minus gravity, in the IMU frame; it depends on a(q, v, tau, fext), so its Jacobi
 ABA derivatives), ``foot_velocity`` (zero spatial velocity of a stance sole) and ``foot_pose``
 (a stance sole stays where its contact began).
 
+Each group is gated on its NIS (``filter.nis_gate``). An encoder group that fails its gate is
+isolated channel by channel: the joints whose own NIS passes the 1-dof quantile of the same
+gate are applied, the others dropped and counted (``EstimatorStats.isolated``). A glitching
+encoder then costs the filter one joint, not 32; and as the NIS of 32 rows scales with the
+ratio of actual to assumed noise (a torque noise set to half the true one about doubles it,
+past the 99.99 % gate of 70 on many ticks), rejecting the encoders whole locks the filter out
+of its most reliable sensors exactly when its prediction is off, and it diverges.
+
 Foot anchors: once a foot in contact is loaded (``ContactDetector.loaded``: a sole touching
 down rolls flat while its load builds up) and its sole has been at rest for
 ``dynamics.anchor_settle_time`` (``dynamics.anchor_at_rest``: a sole landing hard crosses the
@@ -614,6 +622,9 @@ class DynamicsEstimator(Estimator):
         # A stance anchor starts once the loaded sole is at rest (its foot_velocity NIS).
         self.anchor_at_rest = bool(c['dynamics.anchor_at_rest'])
         self._rest_gate = chi2_gate(self.gate, 6)
+        # An encoder group failing its gate is isolated channel by channel (core.
+        # dynamics_kernels.fuse): each row against the 1-dof quantile of the same gate.
+        self._row_gate = chi2_gate(self.gate, 1)
         self.settle_time = float(c['dynamics.anchor_settle_time'])
         # Below this normal force a stance anchor ends (the sole rolls onto its toe).
         self.release_force = (float(c['dynamics.anchor_release_threshold']) * robot.mass
@@ -1158,15 +1169,18 @@ class DynamicsEstimator(Estimator):
         t2 = self.clock()
         dx = self._dx
         S_out = np.empty(lay.s_size)
-        nis, ok = lay.nis, lay.ok
-        status = fuse(self.P, lay.idx, lay.full, r, var, lay.thr, lay.sel_start, lay.sel_off,
-                      self._Hd, lay.dense_off, self._Ra, lay.ra_row, dx, nis, ok, S_out)
+        nis, ok, rows = lay.nis, lay.ok, lay.rows
+        status = fuse(self.P, lay.idx, lay.full, r, var, lay.thr, self._row_gate,
+                      lay.sel_start, lay.sel_off, self._Hd, lay.dense_off, self._Ra, lay.ra_row,
+                      dx, nis, ok, rows, S_out)
         stats = self.stats
         accepted, rejected, last = stats.accepted, stats.rejected, stats.last
         # EstimatorStats.record, inlined: a Counter and the group's last update.
-        for (name, ro, so, m), g_nis, g_ok in zip(lay.groups, nis.tolist(), ok.tolist(),
-                                                  strict=True):
+        for (name, ro, so, m), g_nis, g_ok, g_rows in zip(lay.groups, nis.tolist(), ok.tolist(),
+                                                          rows.tolist(), strict=True):
             (accepted if g_ok else rejected)[name] += 1
+            if g_ok and g_rows < m:
+                stats.isolated[name] += m - g_rows
             last[name] = UpdateInfo(name, r[ro:ro + m], S_out[so:so + m * m].reshape(m, m),
                                     g_nis, g_ok)
         if status == STATUS_SINGULAR:
@@ -1218,7 +1232,8 @@ class DynamicsEstimator(Estimator):
             pose_feet=np.array([FEET.index(f) for f in pose_feet], dtype=np.int64),
             pose_col=np.array([nx + 6 * k for k in range(len(pose_feet))], dtype=np.int64),
             var=np.empty(int(offsets[-1])), nis=np.empty(len(groups)),
-            ok=np.empty(len(groups), dtype=np.bool_))
+            ok=np.empty(len(groups), dtype=np.bool_),
+            rows=np.empty(len(groups), dtype=np.int64))
 
     def _active_index(self, active: list[str]) -> np.ndarray:
         """Return the error-state indices in use: x, then the anchors of ``active`` feet."""
@@ -1423,7 +1438,8 @@ class _Layout:
         pose_col: Active-state column of each pose foot's anchor error.
         var: Work buffer of the rows' noise variances (m,).
         nis: Work buffer of the groups' NIS (ng,).
-        ok: Work buffer of the groups' gate results (ng,).
+        ok: Work buffer of whether each group is applied (ng,).
+        rows: Work buffer of the rows applied per group (ng,).
 
     """
 
@@ -1445,6 +1461,7 @@ class _Layout:
     var: np.ndarray
     nis: np.ndarray
     ok: np.ndarray
+    rows: np.ndarray
 
 
 def profile_tick(robot: RobotModel, config: Config, ticks: int = 2000, seed: int = 0,

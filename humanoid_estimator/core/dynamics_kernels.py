@@ -465,12 +465,16 @@ def _joseph_lower(LT: np.ndarray, KT: np.ndarray, A: np.ndarray) -> None:
 
 @njit(cache=True)
 def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndarray,
-         thr: np.ndarray, sel_start: np.ndarray, sel_off: np.ndarray, Hd: np.ndarray,
-         dense_off: np.ndarray, Ra: np.ndarray, ra_row: int, dx: np.ndarray, nis: np.ndarray,
-         ok: np.ndarray, S_out: np.ndarray) -> int:
+         thr: np.ndarray, thr_row: float, sel_start: np.ndarray, sel_off: np.ndarray,
+         Hd: np.ndarray, dense_off: np.ndarray, Ra: np.ndarray, ra_row: int, dx: np.ndarray,
+         nis: np.ndarray, ok: np.ndarray, rows: np.ndarray, S_out: np.ndarray) -> int:
     """Gate each group on its marginal NIS, then apply the accepted ones in Joseph form.
 
-    Every group is gated on its innovation covariance under the prior. The accepted groups
+    Every group is gated on its innovation covariance under the prior. An encoder group
+    that fails its gate is isolated channel by channel: the rows whose own NIS
+    (r_i^2 / S_ii) is within ``thr_row`` are applied, the others dropped (a glitching
+    encoder, or a prediction too far off for the group's gate, does not cost the filter
+    every other joint's measurement). The accepted groups
     are fused as one linear update in exact sequential stages: the dense rows ``Hd``, then
     each encoder group, which measures contiguous error-state coordinates directly (H = rows
     of I) and so needs only rows of P, with the residual of the previous stages' correction.
@@ -489,6 +493,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         r: Residuals: the selection groups' rows, then the dense rows (m,).
         var: Diagonal of R in the same order (m,).
         thr: Chi-square gate of each group (selection groups, then dense groups).
+        thr_row: Chi-square gate of one encoder row (1 dof); 0 turns the isolation off.
         sel_start: First active-state column of each selection group (int64).
         sel_off: Offsets of the selection groups in ``r`` (int64, nsel + 1).
         Hd: Dense Jacobian rows (>= md, >= n), active columns.
@@ -498,7 +503,9 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         ra_row: First dense row of ``Ra``, or -1.
         dx: Output: correction of the active error state (>= n,).
         nis: Output: NIS of each group.
-        ok: Output: whether each group passed its gate.
+        ok: Output: whether each group is applied (all its rows, or for an encoder group
+            that failed its gate, the rows that passed theirs).
+        rows: Output: rows applied per group (int64).
         S_out: Output: each group's innovation covariance, row-major blocks one after the
             other (sum of m_g^2).
 
@@ -523,6 +530,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     ms = sel_off[nsel]
     so = 0
     any_sel = False
+    row_ok = np.empty(ms, np.bool_)
     for g in range(nsel):
         c0 = sel_start[g]
         o = sel_off[g]
@@ -534,6 +542,14 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             Sg[i, i] += var[o + i]
         nis[g] = innovation_nis(Sg, r[o:o + m])
         ok[g] = math.isfinite(nis[g]) and nis[g] <= thr[g]
+        isolate = not ok[g] and math.isfinite(nis[g]) and thr_row > 0.0
+        rows[g] = 0
+        for i in range(m):
+            ri = r[o + i]
+            row_ok[o + i] = ok[g] or (isolate and ri * ri <= thr_row * Sg[i, i])
+            if row_ok[o + i]:
+                rows[g] += 1
+        ok[g] = rows[g] > 0
         any_sel = any_sel or ok[g]
         so += m * m
     md = dense_off[ndense]
@@ -584,6 +600,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             gi = nsel + g
             nis[gi] = innovation_nis(Sg, r[ms + o:ms + o + m])
             ok[gi] = math.isfinite(nis[gi]) and nis[gi] <= thr[gi]
+            rows[gi] = m if ok[gi] else 0
             if ok[gi]:
                 for i in range(m):
                     keep[mk] = o + i
@@ -639,25 +656,34 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
                         for i in range(n):
                             leftT[ra_k + a, i] -= c * KT[ra_k + b, i]
         _joseph_lower(leftT, KT, A)     # Joseph: A - (A H^T - K R) K^T
-    # Stage 2: each accepted encoder group in turn (a selection of contiguous error-state
-    # coordinates). Sequential updates with independent noise are the batched update, and
-    # two solves of 32 rows cost less than one of 64 at these sizes.
+    # Stage 2: each accepted encoder group in turn (a selection of error-state coordinates:
+    # its rows that are applied). Sequential updates with independent noise are the batched
+    # update, and two solves of 32 rows cost less than one of 64 at these sizes.
     for g in range(nsel):
         if not ok[g]:
             continue
         c0 = sel_start[g]
         o = sel_off[g]
-        m2 = sel_off[g + 1] - o
+        m2 = rows[g]
+        col = np.empty(m2, np.int64)    # error-state column and residual row of each
+        row = np.empty(m2, np.int64)
+        a = 0
+        for i in range(sel_off[g + 1] - o):
+            if row_ok[o + i]:
+                col[a] = c0 + i
+                row[a] = o + i
+                a += 1
         r2 = np.empty(m2)
         for a in range(m2):
-            r2[a] = r[o + a] - dx[c0 + a]
+            r2[a] = r[row[a]] - dx[col[a]]
         W2T = np.empty((m2, n))
         S2 = np.empty((m2, m2))
-        W2T[:] = A[c0:c0 + m2]
+        for a in range(m2):
+            W2T[a] = A[col[a]]
         for a in range(m2):
             for b in range(m2):
-                S2[a, b] = W2T[a, c0 + b]
-            S2[a, a] += var[o + a]
+                S2[a, b] = W2T[a, col[b]]
+            S2[a, a] += var[row[a]]
         if _cholesky(S2) != 0:
             return STATUS_SINGULAR
         solve_columns(S2, W2T, True)
@@ -668,8 +694,8 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         K2T = W2T
         left2T = np.empty((m2, n))
         for a in range(m2):
-            ca = c0 + a
-            va = var[o + a]
+            ca = col[a]
+            va = var[row[a]]
             for i in range(n):
                 dx[i] += K2T[a, i] * r2[a]
             for i in range(ca + 1):

@@ -24,6 +24,8 @@ class EstimatorStats:
     Attributes:
         accepted: Accepted updates per group.
         rejected: Updates rejected by the chi-square gate (or a non-positive-definite S).
+        isolated: Rows dropped per group from updates that were applied without them: the
+            encoder channels whose own NIS failed the gate when their group's did (dynamics).
         last: Last update per group (innovation, S, NIS).
         contacts: Current contact state per foot.
         events: Notable events (contact changes, re-initialisations) as (t, text).
@@ -32,6 +34,7 @@ class EstimatorStats:
 
     accepted: Counter[str] = field(default_factory=Counter)
     rejected: Counter[str] = field(default_factory=Counter)
+    isolated: Counter[str] = field(default_factory=Counter)
     last: dict[str, UpdateInfo] = field(default_factory=dict)
     contacts: dict[str, bool] = field(default_factory=dict)
     events: list[tuple[float, str]] = field(default_factory=list)

@@ -181,6 +181,7 @@ def format_table(result: ReplayResult) -> str:
                                     f'{_counter(pipe["duplicate"]) or "0"}'),
         ('updates accepted', _counter(est['accepted']) or 'none'),
         ('updates gated (NIS)', _counter(est['rejected']) or 'none'),
+        ('encoder rows isolated', _counter(est.get('isolated_rows', {})) or 'none'),
         ('filter resets (clock jumps)', str(pipe['resets'])),
         ('longest gap per stream', ', '.join(f'{s} {g * 1e3:.1f} ms'
                                              for s, g in result.longest_gap.items())),

@@ -289,6 +289,7 @@ class ReplayResult:
             'pipeline': self.pipeline.as_dict(),
             'estimator_stats': {
                 'accepted': dict(st.accepted), 'rejected': dict(st.rejected),
+                'isolated_rows': dict(st.isolated),
                 'events': len(st.events),
                 'first_events': [[t, text] for t, text in st.events[:20]],
             },

@@ -377,6 +377,8 @@ class EstimatorNode(Node):
         for group in sorted(set(est.stats.accepted) | set(est.stats.rejected)):
             values[f'accepted.{group}'] = est.stats.accepted[group]
             values[f'gated.{group}'] = est.stats.rejected[group]
+        for group, n in sorted(est.stats.isolated.items()):
+            values[f'isolated_rows.{group}'] = n
         for (stream, reason), n in sorted(stats.rejected.items()):
             values[f'rejected.{stream}: {reason}'] = n
         statuses = [diagnostic_status(f'{NODE_NAME}: filter', level, message,

@@ -249,8 +249,15 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             nis = (float(g.residual @ dpotrs(Lg, g.residual, lower=1)[0]) if status == 0
                    else math.inf)
             ok = math.isfinite(nis) and nis <= chi2_gate(self.gate, g.residual.size)
+            rows = np.full(e - o, ok)
+            if g.sel is not None and not ok and math.isfinite(nis):
+                # An encoder group failing its gate keeps the channels that pass theirs.
+                rows = g.residual ** 2 <= chi2_gate(self.gate, 1) * np.diag(Sg)
+                ok = bool(rows.any())
+                if ok:
+                    self.stats.isolated[g.name] += int((~rows).sum())
             self.stats.record(UpdateInfo(g.name, g.residual, Sg, nis, ok))
-            keep[o:e] = ok
+            keep[o:e] = rows
         if not keep.any():
             return None
         r = np.concatenate([g.residual for g in ordered])

@@ -37,6 +37,7 @@ def assert_stats_match(fast, ref, fast_est, ref_est, tol=TOL):
         np.testing.assert_array_equal(fast.estimates.contacts[foot], ref.estimates.contacts[foot])
     assert fast.estimator_stats.accepted == ref.estimator_stats.accepted
     assert fast.estimator_stats.rejected == ref.estimator_stats.rejected
+    assert fast_est.stats.isolated == ref_est.stats.isolated
     assert [t for t, _ in fast.estimator_stats.events] == [
         t for t, _ in ref.estimator_stats.events]
     np.testing.assert_allclose(fast_est.P, ref_est.P, rtol=0.0, atol=tol)

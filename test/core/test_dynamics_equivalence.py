@@ -55,9 +55,10 @@ def test_state_counters_and_diagnostics_match(replays):
 
 
 def _feed(est, robot, ticks, seed, outage=range(0)):
-    """Run a standing robot with gated outliers and a lifted foot; return the estimates.
+    """Run a standing robot with outliers and a lifted foot; return the estimates.
 
-    No JointState is given on the ticks in ``outage``.
+    Outliers: the gyro on two ticks, every encoder on two, one encoder on one. No
+    JointState is given on the ticks in ``outage``.
     """
     rng = np.random.default_rng(seed)
     dyn = est.dyn
@@ -71,6 +72,8 @@ def _feed(est, robot, ticks, seed, outage=range(0)):
         t = k * 1e-3
         gyro = rng.normal(0.0, 1e-3, 3) + (3.0 if k in (700, 701) else 0.0)
         jq = q[7:] + rng.normal(0, 1e-5, robot.nj) + (0.3 if k in (750, 900) else 0.0)
+        if k == 760:
+            jq[4] += 0.3        # one encoder glitches: isolated, the others applied
         est.process_imu(ImuSample(t, gyro, f_i + rng.normal(0, 1e-2, 3)))
         jv = rng.normal(0, 1e-3, robot.nj)
         if k not in outage:
@@ -93,6 +96,10 @@ def test_gated_groups_and_single_support_match(talos_config, talos):
     a, b = _feed(fast, talos, 1100, 3), _feed(ref, talos, 1100, 3)
     assert fast.stats.rejected == ref.stats.rejected
     assert {'gyro', 'joint_position'} <= set(fast.stats.rejected)   # gated outliers
+    # The glitching encoder is isolated (so are channels once the lifted foot's wrench
+    # makes the prediction fail the encoder groups' gates).
+    assert fast.stats.isolated == ref.stats.isolated
+    assert fast.stats.isolated['joint_position'] >= 1
     assert any('lift-off' in text for _, text in fast.stats.events)
     assert a.shape == b.shape and len(a) > 500
     np.testing.assert_allclose(a, b, rtol=0.0, atol=TOL)

@@ -208,9 +208,11 @@ def test_fuse_is_the_batched_joseph_update(full, sparse):
     Ra_rows = np.ix_(np.arange(13, 16), np.arange(13, 16))
     P_new, dx_ref, S = _reference_fuse(P[np.ix_(idx, idx)], r, var, sel, Hd[:, :n], Ra_rows, Ra)
     before = P.copy()
-    status = dk.fuse(P, idx, full, r, var, thr, sel_start, sel_off, Hd, dense_off, Ra, 3, dx,
-                     nis, ok, S_out)
+    rows = np.empty(5, dtype=np.int64)
+    status = dk.fuse(P, idx, full, r, var, thr, 10.0, sel_start, sel_off, Hd, dense_off, Ra,
+                     3, dx, nis, ok, rows, S_out)
     assert status == dk.STATUS_UPDATED and ok.all()
+    assert rows.tolist() == [5, 5, 3, 3, 6]
     np.testing.assert_allclose(P[np.ix_(idx, idx)], P_new, atol=1e-12)
     np.testing.assert_array_equal(P, P.T)
     if not full:
@@ -261,19 +263,54 @@ def test_fuse_gates_groups_and_leaves_p_alone_when_nothing_passes():
     Hd = rng.normal(size=(3, N))
     var = np.full(8, 0.01)
     r = np.concatenate([np.zeros(5), [50.0, 0.0, 0.0]])     # the dense group is an outlier
-    args = (np.arange(N), True, r, var, np.full(2, 10.0), np.array([1], dtype=np.int64),
+    args = (np.arange(N), True, r, var, np.full(2, 10.0), 6.0, np.array([1], dtype=np.int64),
             np.array([0, 5], dtype=np.int64), Hd, np.array([0, 3], dtype=np.int64),
             np.eye(3), -1)
     dx, nis, ok, S_out = np.zeros(N), np.empty(2), np.empty(2, dtype=np.bool_), np.empty(34)
+    rows = np.empty(2, dtype=np.int64)
     P1 = P.copy()
-    assert dk.fuse(P1, *args, dx, nis, ok, S_out) == dk.STATUS_UPDATED
-    assert ok.tolist() == [True, False]
+    assert dk.fuse(P1, *args, dx, nis, ok, rows, S_out) == dk.STATUS_UPDATED
+    assert ok.tolist() == [True, False] and rows.tolist() == [5, 0]
     P_new, _, _ = _reference_fuse(P, r[:5], var[:5], np.r_[1:6], np.zeros((0, N)), None, None)
     np.testing.assert_allclose(P1, P_new, atol=1e-12)
     r[:5] = 40.0
     P2 = P.copy()
-    assert dk.fuse(P2, *args, dx, nis, ok, S_out) == dk.STATUS_NONE
-    assert not ok.any()
+    assert dk.fuse(P2, *args, dx, nis, ok, rows, S_out) == dk.STATUS_NONE
+    assert not ok.any() and rows.tolist() == [0, 0]
+    np.testing.assert_array_equal(P2, P)
+
+
+def test_fuse_isolates_the_failing_channels_of_an_encoder_group():
+    rng = np.random.default_rng(12)
+    N = 14
+    P = spd(rng, N, 0.1)
+    var = np.full(6, 0.01)
+    # Six encoder rows measuring coordinates 3..8; the fifth (coordinate 7) glitches.
+    r = rng.normal(0.0, 0.05, 6)
+    r[4] = 30.0
+    sel_start, sel_off = np.array([3], dtype=np.int64), np.array([0, 6], dtype=np.int64)
+    Hd, dense_off = np.zeros((0, N)), np.array([0], dtype=np.int64)
+    dx, nis, ok = np.zeros(N), np.empty(1), np.empty(1, dtype=np.bool_)
+    rows, S_out = np.empty(1, dtype=np.int64), np.empty(36)
+    thr = np.full(1, 20.0)
+    gate_row = 9.0
+    S_diag = P.diagonal()[3:9] + var
+    kept = r ** 2 <= gate_row * S_diag
+    assert kept.tolist() == [True] * 4 + [False, True]      # only the glitch fails alone
+    P1 = P.copy()
+    status = dk.fuse(P1, np.arange(N), True, r, var, thr, gate_row, sel_start, sel_off, Hd,
+                     dense_off, np.eye(3), -1, dx, nis, ok, rows, S_out)
+    assert status == dk.STATUS_UPDATED and ok[0] and rows[0] == 5
+    assert nis[0] > thr[0]                     # the group as a whole failed its gate
+    P_new, dx_ref, _ = _reference_fuse(P, r[kept], var[kept], np.r_[3:9][kept],
+                                       np.zeros((0, N)), None, None)
+    np.testing.assert_allclose(P1, P_new, atol=1e-12)
+    np.testing.assert_allclose(dx, dx_ref, atol=1e-12)
+    # With the isolation off (gate 0) the whole group is rejected and P is left alone.
+    P2 = P.copy()
+    status = dk.fuse(P2, np.arange(N), True, r, var, thr, 0.0, sel_start, sel_off, Hd,
+                     dense_off, np.eye(3), -1, dx, nis, ok, rows, S_out)
+    assert status == dk.STATUS_NONE and not ok[0] and rows[0] == 0
     np.testing.assert_array_equal(P2, P)
 
 

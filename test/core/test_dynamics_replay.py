@@ -5,7 +5,7 @@ import pytest
 from humanoid_estimator.core.config import schema_param
 from humanoid_estimator.replay.run import run_bag
 
-from ..conftest import BAG_DIR
+from ..conftest import BAG_DIR, head_of_bag
 
 
 @pytest.fixture(scope='module')
@@ -76,3 +76,26 @@ def test_sway_consistency(sway):
     _assert_consistent(sway)
     m = sway.metrics
     assert m['ate_rmse_m'] <= 3e-4 and m['tilt_rmse_deg'] <= 0.01
+
+
+def test_walk_survives_a_torque_noise_set_too_low(tmp_path, talos_config, talos):
+    """Half the simulated torque noise: the predicted joint velocities are too confident.
+
+    The 32-row encoder groups then fail their gate on many ticks (their NIS scales with the
+    noise ratio: about twice its 32). Rejected whole, the filter lost the encoders within
+    2 s of the first step and diverged (position error 0.1 m at 2.2 s, then a reset with no
+    estimate until the next rest). Each channel that passes alone is applied instead, and the
+    walk is estimated as with the right noise (ATE 0.064 mm against 0.063).
+    """
+    if not (BAG_DIR / 'walk').is_dir():
+        pytest.skip('bags/walk is not in the checkout')
+    bag = tmp_path / 'walk_head'
+    head_of_bag(BAG_DIR / 'walk', bag, 5.0)
+    config = talos_config.replace(**{'joints.torque_noise': 0.25})
+    result = run_bag(bag, config, 'dynamics', robot=talos)
+    report = result.report()
+    assert not [msg for _, msg in result.warnings if 'diverged' in msg], result.warnings
+    assert report['estimator_stats']['isolated_rows'].get('joint_velocity', 0) > 0
+    m = result.metrics
+    assert m['ate_rmse_m'] <= 3e-4 and m['tilt_rmse_deg'] <= 0.01, m
+    assert m['linear_velocity_rmse_mps'] <= 0.005, m
