@@ -102,9 +102,26 @@ class ContactDetector:
             KeyError: ``wrench.foot`` is neither 'left' nor 'right'.
 
         """
-        trig = self._feet[wrench.foot]
-        fz = float(wrench.force[2])
-        t = float(wrench.t)
+        return self.update_force(wrench.foot, wrench.t, wrench.force[2])
+
+    def update_force(self, foot: str, t: float, fz: float) -> bool:
+        """Feed one normal force (``update`` without the wrench) and return whether it switched.
+
+        Args:
+            foot: 'left' or 'right'.
+            t: Stamp of the wrench [s].
+            fz: Normal force [N].
+
+        Returns:
+            True when this sample switched the foot into or out of contact.
+
+        Raises:
+            KeyError: ``foot`` is neither 'left' nor 'right'.
+
+        """
+        trig = self._feet[foot]
+        fz = float(fz)
+        t = float(t)
         if not (math.isfinite(fz) and math.isfinite(t)) or t < trig.t:
             self.rejected += 1
             return False
@@ -120,7 +137,7 @@ class ContactDetector:
             return False
         trig.state = not trig.state
         trig.pending_since = None
-        self._state[wrench.foot] = trig.state
+        self._state[foot] = trig.state
         return True
 
     def set_state(self, foot: str, state: bool) -> None:
@@ -176,6 +193,11 @@ def support_variance(config: Config) -> np.ndarray:
     return np.array([h2, h2, y2])
 
 
+# SoleCompliance's arrays, laid end to end in one float64 array (``storage``): per foot in
+# FEET order the patch rotation (2, 3, 3), the patch offset (2, 3) and the creep rates (2, 3).
+SOLE_STORAGE = 2 * 9 + 2 * 3 + 2 * 3
+
+
 class SoleCompliance:
     """What a loaded sole does under its wrench: it tilts (compliance) and slides (creep).
 
@@ -200,10 +222,20 @@ class SoleCompliance:
 
     Args:
         config: Estimator config.
+        storage: Float64 array of ``SOLE_STORAGE`` entries to keep ``patches``, ``offsets``
+            and ``rates`` in (e.g. a view of an estimator's buffer, for its kernels);
+            allocated when None.
+
+    Attributes:
+        patches: Per foot (FEET order), the rotation X of the patch in the sole frame
+            (2, 3, 3).
+        offsets: Per foot, the patch's placement in the sole frame, (0, 0, c_n f_n) [m]
+            (2, 3).
+        rates: Per foot, the creep rates (v_x, v_y [m/s], w_z [rad/s]) (2, 3).
 
     """
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, storage: np.ndarray | None = None):
         self._cx = float(config['contact.sole_roll_compliance'])
         self._cy = float(config['contact.sole_pitch_compliance'])
         self._cn = float(config['contact.sole_normal_compliance'])
@@ -212,15 +244,21 @@ class SoleCompliance:
         self.enabled = self._cx > 0.0 or self._cy > 0.0 or self._cn > 0.0
         self.creep_enabled = self.k > 0.0 or self.k_z > 0.0
         # Per foot, as floats (a wrench arrives every tick): the torque about x and y whose
-        # patch rotation is pending, and the creep rates (v_x, v_y [m/s], w_z [rad/s]).
+        # patch rotation is pending.
         self._tilt = {foot: (0.0, 0.0) for foot in FEET}
         self._stale = {foot: False for foot in FEET}
-        self.patches = np.tile(np.eye(3), (len(FEET), 1, 1))    # X per foot, FEET order
+        if storage is None:
+            storage = np.zeros(SOLE_STORAGE)
+        n = len(FEET)
+        self.patches = storage[:9 * n].reshape(n, 3, 3)
+        self.patches[:] = np.eye(3)
+        self.offsets = storage[9 * n:12 * n].reshape(n, 3)
+        self.offsets[:] = 0.0
+        self.rates = storage[12 * n:15 * n].reshape(n, 3)
+        self.rates[:] = 0.0
         self._patch = {foot: self.patches[k] for k, foot in enumerate(FEET)}
-        # Per foot, FEET order: the patch's placement in the sole frame, (0, 0, c_n f_n) [m].
-        self.offsets = np.zeros((len(FEET), 3))
         self._offset = {foot: self.offsets[k] for k, foot in enumerate(FEET)}
-        self.rates = {foot: (0.0, 0.0, 0.0) for foot in FEET}
+        self._rate = {foot: self.rates[k] for k, foot in enumerate(FEET)}
         self._creep = {foot: np.zeros(6) for foot in FEET}
         self._work = np.zeros(3)
 
@@ -231,7 +269,7 @@ class SoleCompliance:
             self._stale[foot] = False
             self._patch[foot][:] = np.eye(3)
             self._offset[foot][2] = 0.0
-            self.rates[foot] = (0.0, 0.0, 0.0)
+            self._rate[foot][:] = 0.0
 
     def set_torque(self, foot: str, torque: np.ndarray) -> None:
         """Take the torque of an accepted (finite) wrench of ``foot`` [N m, sole frame]."""
@@ -242,14 +280,36 @@ class SoleCompliance:
 
     def set_wrench(self, foot: str, force: np.ndarray, torque: np.ndarray) -> None:
         """Take an accepted (finite) wrench of ``foot`` [N, N m, sole frame]."""
+        self.set_wrench_values(foot, float(force[0]), float(force[1]), float(force[2]),
+                               float(torque[0]), float(torque[1]), float(torque[2]))
+
+    def set_wrench_values(self, foot: str, fx: float, fy: float, fz: float, tx: float,
+                          ty: float, tz: float) -> None:
+        """Take an accepted (finite) wrench of ``foot`` given as floats (``set_wrench``).
+
+        Args:
+            foot: 'left' or 'right'.
+            fx: Force along the sole's x [N].
+            fy: Force along the sole's y [N].
+            fz: Normal force [N].
+            tx: Torque about the sole's x [N m].
+            ty: Torque about the sole's y [N m].
+            tz: Torque about the sole's normal [N m].
+
+        """
         if self.enabled:
-            self.set_torque(foot, torque)
+            tilt = (tx, ty)
+            if tilt != self._tilt[foot]:
+                self._tilt[foot] = tilt
+                self._stale[foot] = True
             # A sole pulled off the ground (a negative reading) does not rise out of it.
-            self._offset[foot][2] = self._cn * max(float(force[2]), 0.0)
+            self._offset[foot][2] = self._cn * max(fz, 0.0)
         if self.creep_enabled:
             k = self.k
-            self.rates[foot] = (-k * float(force[0]), -k * float(force[1]),
-                                -self.k_z * float(torque[2]))
+            rate = self._rate[foot]
+            rate[0] = -k * fx
+            rate[1] = -k * fy
+            rate[2] = -self.k_z * tz
 
     def patch_from_sole(self, foot: str) -> np.ndarray:
         """Return the rotation ``X = exp3(c * tau)`` with ``R_patch = R_sole X`` (3, 3), a view."""
@@ -273,5 +333,5 @@ class SoleCompliance:
         A view, valid until the next call for the same foot.
         """
         twist = self._creep[foot]
-        twist[0], twist[1], twist[5] = self.rates[foot]
+        twist[0], twist[1], twist[5] = self._rate[foot]
         return twist

@@ -69,6 +69,7 @@ import pinocchio as pin
 from humanoid_estimator.core import ins_kernels as _k
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import (
+    SOLE_STORAGE,
     ContactDetector,
     SoleCompliance,
     kinematics_sd,
@@ -205,12 +206,7 @@ class InsEstimator(Estimator):
         self.model = robot.model
         self.data = robot.create_data()
         self.contacts = ContactDetector(robot, config)
-        self.compliance = SoleCompliance(config)
-        self._patch_mask = np.zeros(len(FEET), np.int64)
-        self._drift = np.zeros((len(FEET), 3))   # creep per foot to apply (x, y [m], yaw [rad])
-        self._drifting = False
-        self._drift_work = np.zeros(3)
-        self._turns = np.tile(np.eye(3), (len(FEET), 1, 1))
+        self._drifting = False      # creep summed in the buffer, not yet applied to the soles
         self._gate = float(config['filter.nis_gate'])
         self._max_dt = float(config['time.max_dt'])
         self._sg2 = float(config['imu.gyro_noise']) ** 2
@@ -240,6 +236,12 @@ class InsEstimator(Estimator):
         nbuf, nibuf = _k.buffer_sizes(self._nj)
         self._buf = buf = np.zeros(nbuf)
         self._ibuf = ibuf = np.zeros(nibuf, np.int64)
+        # The sole model keeps its patches, offsets and creep rates in the buffer (read by the
+        # kernels); the creep summed per foot is a twist (dx, dy, 0, 0, 0, yaw).
+        self.compliance = SoleCompliance(config, buf[_k.B_SOLE:_k.B_SOLE + SOLE_STORAGE])
+        self._patch_mask = ibuf[_k.I_PATCH:_k.I_PATCH + 2]
+        self._creep = buf[_k.B_CREEP:_k.B_CREEP + 12].reshape(2, 6)
+        self._creep_rot = tuple(self._creep[k, 3:6] for k in range(len(FEET)))
         self._setup_kinematics()
         self._gravity = buf[_k.B_GRAVITY:_k.B_GRAVITY + 3]
         self._gravity[2] = -robot.gravity
@@ -284,11 +286,13 @@ class InsEstimator(Estimator):
         self._dx_feet = tuple(self._dx[slot + 3:slot + 6] for slot in FOOT_SLOT.values())
         self._Rob = buf[_k.B_ROB:_k.B_ROB + 9].reshape(3, 3)
         self._oMb = pin.SE3.Identity()
-        self._params = buf[_k.B_PARAMS:_k.B_PARAMS + 8]
+        self._params = buf[_k.B_PARAMS:_k.B_PARAMS + 10]
         self._params[_k.P_SG2] = self._sg2
         self._params[_k.P_RATE2] = self._rate2
         self._params[_k.P_RATE_GATE] = _RATE_GATE
         self._params[_k.P_SQ2] = self._sq2
+        self._params[_k.P_SQD2] = self._sqd2
+        self._params[_k.P_CREEP] = 1.0 if self.compliance.creep_enabled else 0.0
         self._params[_k.P_GATE6] = chi2_gate(self._gate, 6)
         self._params[_k.P_GATE12] = chi2_gate(self._gate, 12)
         self._kin_buffer = Kinematics(self._nj, buf)
@@ -307,11 +311,11 @@ class InsEstimator(Estimator):
                 for col in range(joint.idx_v, joint.idx_v + joint.nv):
                     if col >= 6:
                         masks[row, col - 6] = 1.0
-        self._masks = masks
+        o = _k.masks_offset(self._nj)
+        self._buf[o:o + masks.size] = masks.ravel()
         cols = np.flatnonzero(masks.any(axis=0))
         self._ibuf[_k.I_NCOLS] = cols.size
         self._ibuf[_k.I_COLS:_k.I_COLS + cols.size] = cols
-        self._cols = self._ibuf[_k.I_COLS:_k.I_COLS + cols.size]
         # Pinocchio writes computeJointJacobians' data.J and updateFramePlacement's data.oMf[i]
         # in place: these are views of its memory (self.data keeps it alive).
         self._Jw = data.J
@@ -360,7 +364,7 @@ class InsEstimator(Estimator):
         """Forget the state; the filter re-initialises from the next samples at rest."""
         self.contacts.reset()
         self.compliance.reset()
-        self._drift[:] = 0.0
+        self._creep[:] = 0.0
         self._drifting = False
         self.stats.contacts = self.contacts.state
         self.initialised = False
@@ -424,30 +428,18 @@ class InsEstimator(Estimator):
             False (nothing changed) when a sample is not finite.
 
         """
-        if dt_total <= max_dt:
-            steps, dt = 1, dt_total
-        else:
-            steps = max(1, math.ceil(dt_total / max_dt - 1e-9))
-            dt = dt_total / steps
+        steps = 1 if dt_total <= max_dt else max(1, math.ceil(dt_total / max_dt - 1e-9))
         # The bias is constant over the steps: one rotation vector, its exp3 and Jexp3. The
         # kernel checks the samples' finiteness before changing anything; it keeps the gyro
-        # sample and the step for the output.
-        w = (gyro - self.bg) * dt
-        if not _k.propagate(self._buf, gyro, accel, dt, steps, _exp3(w), _jexp3(w)):
+        # sample and the step for the output. The stance soles creep (SoleCompliance): the
+        # kernel sums it over dt_total, and it is applied (_flush_creep, or with the next
+        # kinematic residual) before the soles are next used.
+        w = (gyro - self.bg) * (dt_total / steps)
+        if not _k.propagate(self._buf, self._ibuf, gyro, accel, dt_total, steps, _exp3(w),
+                            _jexp3(w)):
             return False
-        if self.compliance.creep_enabled:
-            active = self._active
-            if active[0] or active[1]:
-                # The stance soles creep (SoleCompliance): summed here, applied by _flush_creep
-                # before the soles are next used.
-                rates, d = self.compliance.rates, self._drift
-                for k, foot in enumerate(FEET):
-                    if active[k]:
-                        vx, vy, wz = rates[foot]
-                        d[k, 0] += vx * dt_total
-                        d[k, 1] += vy * dt_total
-                        d[k, 2] += wz * dt_total
-                self._drifting = True
+        if self.compliance.creep_enabled and (self._active[0] or self._active[1]):
+            self._drifting = True
         return True
 
     def _flush_creep(self) -> None:
@@ -459,12 +451,12 @@ class InsEstimator(Estimator):
         differs by the creep turned by the yaw crept meanwhile: below 1e-12 m per millisecond.
         """
         self._drifting = False
-        w, turns, d = self._drift_work, self._turns, self._drift
-        for k in range(len(FEET)):
-            if self._active[k]:
-                w[2] = d[k, 2]
-                turns[k] = _exp3(w)
-        _k.creep_soles(self._buf, d, turns, self._act)
+        _k.creep_soles(self._buf, self._ibuf, *self._creep_turns())
+
+    def _creep_turns(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return exp3 of each sole's summed creep rotation (0, 0, yaw) (identity when out)."""
+        active, rot = self._active, self._creep_rot
+        return (_exp3(rot[0]) if active[0] else _I3, _exp3(rot[1]) if active[1] else _I3)
 
     def _imu_before_propagation(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Handle a sample that is not propagated: first, out of order, or before init."""
@@ -579,15 +571,38 @@ class InsEstimator(Estimator):
             t: Stamp [s].
             q: Joint positions [rad] (nj,), model order.
             v: Joint velocities [rad/s] (nj,), copied.
-            out: Kinematics to overwrite; a new one when None.
+            out: Kinematics to overwrite; a new one when None. The estimator's own (those of
+                its last joint sample) change only when ``out`` is they.
 
         """
         self._q[7:] = q
-        return self._kinematics(t, np.ascontiguousarray(v, dtype=float),
-                                Kinematics(self._nj) if out is None else out)
+        v = np.ascontiguousarray(v, dtype=float)
+        if out is self._kin_buffer:
+            self._kinematics(v, True)
+            out.t = t
+            return out
+        # Into a copy of the buffer (the kernel writes the kinematics there).
+        kin = Kinematics(self._nj, self._kinematics(v, False))
+        kin.t = t
+        if out is None:
+            return kin
+        out.t = t
+        for name in ('se3', 'jac', 'twist', 'rate'):
+            getattr(out, name)[:] = getattr(kin, name)
+        return out
 
-    def _kinematics(self, t: float, v: np.ndarray, kin: Kinematics) -> Kinematics:
-        """Fill ``kin`` from the joint positions already in self._q."""
+    def _kinematics(self, v: np.ndarray, own: bool) -> np.ndarray:
+        """Write the kinematics of the joint positions in self._q into the float buffer.
+
+        Args:
+            v: Joint velocities [rad/s] (nj,), contiguous float64.
+            own: Into the estimator's buffer (those of its last joint sample); when false,
+                into a copy of it.
+
+        Returns:
+            The buffer written.
+
+        """
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, self._q)
         # Only the frames used; their placements land in the data.oMf views.
@@ -597,23 +612,23 @@ class InsEstimator(Estimator):
         update(model, data, self._foot_ids[1])
         if self._base_live:
             update(model, data, self._base_id)
-        _k.kinematics(self._Jw, *self._frame_arrays, v, self._masks, self._cols, self._sqd2,
-                      self._rate2, kin.se3, kin.jac, kin.twist, kin.rate)
         sole = self.compliance
         if sole.enabled:
-            # The state holds the ground patches under the soles in contact:
-            # R_patch = R_sole exp3(c tau), p_patch = p_sole + R_sole (0, 0, c_n f_n)
-            # (the others are not used).
-            mask, in_contact = self._patch_mask, self.contacts.in_contact
-            mask[0] = in_contact('left')
-            mask[1] = in_contact('right')
-            if mask[0]:
+            # The state holds the ground patches under the soles in contact, which the kernel
+            # maps the soles onto: R_patch = R_sole exp3(c tau), p_patch = p_sole + R_sole
+            # (0, 0, c_n f_n) (the others are not used).
+            in_contact = self.contacts.in_contact
+            left, right = in_contact('left'), in_contact('right')
+            mask = self._patch_mask
+            mask[0] = left
+            mask[1] = right
+            if left:
                 sole.patch_from_sole('left')     # refreshes X from the last torque
-            if mask[1]:
+            if right:
                 sole.patch_from_sole('right')
-            _k.patch_soles(kin.se3, sole.patches, sole.offsets, mask)
-        kin.t = t
-        return kin
+        buf = self._buf if own else self._buf.copy()
+        _k.kinematics(self._Jw, *self._frame_arrays, v, buf, self._ibuf)
+        return buf
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply the leg-kinematics update of every stance foot at the current filter time.
@@ -636,22 +651,25 @@ class InsEstimator(Estimator):
             self._reject_input('joints_input', t,
                                f'expected {self._nj} finite positions and velocities')
             return
-        kin = self._kinematics(t, v, self._kin_buffer)
+        self._kinematics(v, True)
+        kin = self._kin_buffer
+        kin.t = t
         self._kin = kin
         if not self.initialised:
             return
-        if self._drifting:
-            self._flush_creep()
         active = self._active
         contacts = self.contacts
         # A foot joins the state once loaded (ContactDetector.loaded), and stays while in contact.
         left = contacts.in_contact('left') and (active[0] or contacts.loaded('left'))
         right = contacts.in_contact('right') and (active[1] or contacts.loaded('right'))
         if left == active[0] and right == active[1]:
-            # No change: every foot in the state is in stance (the stance mask).
+            # No change: every foot in the state is in stance (the stance mask). The update
+            # applies the pending creep first.
             if active[0] or active[1]:
                 self._kinematic_update(6 * (active[0] + active[1]), kin)
             return
+        if self._drifting:
+            self._flush_creep()
         stance = []
         for k, (foot, anchored) in enumerate(zip(FEET, (left, right), strict=True)):
             if anchored:
@@ -681,7 +699,7 @@ class InsEstimator(Estimator):
         """Add a foot entering contact: its world pose from the estimate and the kinematics."""
         k = FEET.index(foot)
         slot = FOOT_SLOT[foot]
-        self._drift[k] = 0.0
+        self._creep[k] = 0.0
         t_if, R_if = kin.se3[1 + k, 3], kin.se3[1 + k, :3]
         R = self.R
         self.foot_p[foot][:] = self.p + R @ t_if
@@ -793,6 +811,9 @@ class InsEstimator(Estimator):
     def _kinematic_step(self, m: int) -> tuple[int, float, np.ndarray, np.ndarray]:
         """Run the kinematic update of the stance mask's feet (m rows) on the last sample.
 
+        The creep summed since the soles were last used is applied first (``_flush_creep``,
+        in the residual's kernel).
+
         Returns:
             The status and NIS of ``ins_kernels.kinematic_update``, the innovation (m,) and
             its covariance (m, m).
@@ -800,7 +821,11 @@ class InsEstimator(Estimator):
         """
         r = np.empty(m)
         S = np.empty((m, m))
-        _k.stance_residual(self._buf, self._ibuf, r)
+        if self._drifting:
+            self._drifting = False
+            _k.stance_residual(self._buf, self._ibuf, r, *self._creep_turns(), True)
+        else:
+            _k.stance_residual(self._buf, self._ibuf, r, _I3, _I3, False)
         err_a, err_b = self._err
         phi_a = _log3(err_a)
         status, nis = _k.kinematic_update(self._buf, self._ibuf, r, S, phi_a,
@@ -925,23 +950,32 @@ class InsEstimator(Estimator):
         if t.__class__ is not float:
             t = float(t)
         foot = wrench.foot
-        if (foot not in FOOT_SLOT or force.shape != _SHAPE3 or not math.isfinite(t)
-                or not math.isfinite(float(force.dot(force)))):
+        if foot not in FOOT_SLOT or force.shape != _SHAPE3 or not math.isfinite(t):
+            self._reject_input('wrench_input', t, 'non-finite or malformed')
+            return
+        # As Python floats from here on (cheaper than numpy scalars).
+        fx, fy, fz = force.tolist()
+        if not math.isfinite(fx * fx + fy * fy + fz * fz):
             self._reject_input('wrench_input', t, 'non-finite or malformed')
             return
         sole = self.compliance
         if sole.enabled or sole.creep_enabled:
             torque = wrench.torque
+            plain = (torque.__class__ is _NDARRAY and torque.dtype is _F64
+                     and torque.shape == _SHAPE3)
             try:
-                tx, ty, tz = torque
+                tx, ty, tz = torque.tolist() if plain else torque
                 finite = math.isfinite(tx + ty + tz)
             except (TypeError, ValueError):
                 finite = False
             if not finite:
                 self._reject_input('wrench_input', t, 'non-finite or malformed torque')
                 return
-            sole.set_wrench(foot, force, torque)
-        if not self.contacts.update(wrench):
+            if plain:
+                sole.set_wrench_values(foot, fx, fy, fz, tx, ty, tz)
+            else:
+                sole.set_wrench(foot, force, torque)
+        if not self.contacts.update_force(foot, t, fz):
             return
         state = self.contacts.in_contact(foot)
         self.stats.contacts = self.contacts.state

@@ -52,6 +52,7 @@ import math
 import numpy as np
 from numba import njit
 
+from humanoid_estimator.core.contact import SOLE_STORAGE
 from humanoid_estimator.core.linalg import cholesky, gemm, solve_columns, symmetrise
 
 IP, ITH, IBA, IV, IBG = 0, 3, 6, 9, 12
@@ -75,32 +76,44 @@ def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
 # Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...
 WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + NSTATE
 # One float64 buffer per estimator holds its state, covariance, parameters, the last joint
-# sample's kinematics and the scratch space, and one int64 buffer its feet and joint columns:
-# the per-tick kernels take these two instead of a dozen arrays (each array argument costs
-# ~0.07 us of dispatch). The joint Jacobians come last (their size depends on the robot).
+# sample's kinematics, the sole model and the scratch space, and one int64 buffer its feet
+# and joint columns: the per-tick kernels take these two instead of a dozen arrays (each
+# array argument costs ~0.07-0.14 us of dispatch). The joint Jacobians and the supporting
+# joints' masks come last (their size depends on the robot).
 _B, B_JAC = _layout((('rot', 27), ('x', NSTATE), ('P', NSTATE * NSTATE), ('qdiag', NSTATE),
-                     ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 8),
+                     ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 10),
                      ('rdiag', 12), ('gravity', 3), ('gyro', 3), ('se3', 36), ('twist', 72),
-                     ('rate', 8), ('err', 18), ('dx', NSTATE), ('rob', 9),
-                     ('work', WORK)))
+                     ('rate', 8), ('err', 18), ('dx', NSTATE), ('rob', 9), ('sole', SOLE_STORAGE),
+                     ('creep', 12), ('work', WORK)))
 B_ROT, B_X, B_P, B_QDIAG, B_F = _B['rot'], _B['x'], _B['P'], _B['qdiag'], _B['F']
 B_G, B_C, B_PARAMS, B_RDIAG = _B['G'], _B['C'], _B['params'], _B['rdiag']
 B_GRAVITY, B_GYRO, B_SE3, B_TWIST = _B['gravity'], _B['gyro'], _B['se3'], _B['twist']
 B_RATE, B_ERR, B_DX, B_ROB, B_WORK = _B['rate'], _B['err'], _B['dx'], _B['rob'], _B['work']
+B_SOLE, B_CREEP = _B['sole'], _B['creep']
+# The sole model (``core.contact.SoleCompliance`` keeps its arrays in the buffer): per foot
+# the patch rotation (2, 3, 3), offset (2, 3) and creep rates (2, 3). The summed creep per
+# foot (2, 6) is a twist: (dx, dy, 0) [m], (0, 0, yaw) [rad].
+B_PATCH, B_OFFSET, B_CREEP_RATE = B_SOLE, B_SOLE + 18, B_SOLE + 24
 # params: gyro noise density^2 [rad^2/s], last step [s], sole rate variance [rad^2/s^2],
-# rate gate, joint position noise^2 [rad^2], kinematic gates for 6 and 12 rows.
-P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12 = range(7)
-# Int buffer: feet in the state (2), feet whose kinematics are used (2), the number of
-# supporting joint columns, the columns.
-I_ACT, I_STANCE, I_NCOLS, I_COLS = 0, 2, 4, 5
+# rate gate, joint position noise^2 [rad^2], kinematic gates for 6 and 12 rows, joint
+# velocity noise^2 [rad^2/s^2], 1.0 when the soles creep (0.0 otherwise).
+P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12, P_SQD2, P_CREEP = range(9)
+# Int buffer: feet in the state (2), feet whose kinematics are used (2), feet whose soles are
+# moved onto their ground patches (2), the number of supporting joint columns, the columns.
+I_ACT, I_STANCE, I_PATCH, I_NCOLS, I_COLS = 0, 2, 4, 6, 7
 
 
-_NJ_ROWS = 19        # per joint: the kinematics' Jacobian column
+_NJ_ROWS = 22        # per joint: the kinematics' Jacobian column, the supporting-joint masks
 
 
 def buffer_sizes(nj: int) -> tuple[int, int]:
     """Return the sizes of the float and int buffers for a robot with ``nj`` joints."""
     return B_JAC + _NJ_ROWS * nj, I_COLS + nj
+
+
+def masks_offset(nj: int) -> int:
+    """Return the offset of the supporting-joint masks (3, nj) in the float buffer."""
+    return B_JAC + 19 * nj
 
 
 # ---------------------------------------------------------------------- 3 x 3 arithmetic
@@ -116,24 +129,28 @@ def _matmul3(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 # ---------------------------------------------------------------------- propagation
 
 @njit(**_FAST)
-def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt: float, steps: int,
-              dR: np.ndarray, J: np.ndarray) -> bool:
-    """Integrate one IMU sample over ``steps`` equal steps of ``dt``; propagate P.
+def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+              dt_total: float, steps: int, dR: np.ndarray, J: np.ndarray) -> bool:
+    """Integrate one IMU sample over ``steps`` equal steps of ``dt_total / steps``; propagate P.
 
     For each step: strapdown on SO(3) (R <- R dR, dR = exp3((gyro - bg) dt)), position and
     velocity with the world acceleration R (accel - ba) + gravity, the error-state transition
     F (right perturbation of R, at the prior R) and P <- F P F^T + diag(qdiag) dt, with the
     feet's identity rows left out of the products. The rotation vector is the same in every
     step (the bias does not change during propagation), so the caller evaluates its
-    exponential and right Jacobian once, with Pinocchio.
+    exponential and right Jacobian once, with Pinocchio. When the soles creep
+    (``P_CREEP``), the creep of each foot in the state over ``dt_total`` (its rates times
+    ``dt_total``) is added to the summed creep at ``B_CREEP`` (applied later by
+    ``creep_soles`` or ``stance_residual``).
 
     Args:
         buf: The estimator's float buffer: R, p and v, P updated (with the process noise
             densities, gravity and the transition's constant entries read), the gyro sample
-            and the step length stored for the output.
+            and the step length stored for the output, the summed creep updated.
+        ibuf: The estimator's int buffer (feet in the state).
         gyro: Angular rate [rad/s, IMU frame] (3,).
         accel: Specific force [m/s^2, IMU frame] (3,).
-        dt: Length of one step [s].
+        dt_total: Length of the interval [s].
         steps: Number of steps (>= 1).
         dR: ``pin.exp3((gyro - bg) dt)`` (3, 3).
         J: ``pin.Jexp3((gyro - bg) dt)`` (3, 3).
@@ -145,6 +162,7 @@ def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt: float, s
     for i in range(3):
         if not (math.isfinite(gyro[i]) and math.isfinite(accel[i])):
             return False
+    dt = dt_total / steps
     rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
     x = buf[B_X:B_X + NSTATE]
     P = buf[B_P:B_P + NSTATE * NSTATE].reshape((NSTATE, NSTATE))
@@ -198,7 +216,87 @@ def propagate(buf: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt: float, s
     for i in range(3):
         buf[B_GYRO + i] = gyro[i]
     buf[B_PARAMS + P_LAST_DT] = dt
+    if buf[B_PARAMS + P_CREEP] != 0.0:
+        # Summed creep twist per foot: (dx, dy, 0) [m], (0, 0, yaw) [rad].
+        for f in range(2):
+            if ibuf[I_ACT + f] != 0:
+                o = B_CREEP + 6 * f
+                c = B_CREEP_RATE + 3 * f
+                buf[o] += buf[c] * dt_total
+                buf[o + 1] += buf[c + 1] * dt_total
+                buf[o + 5] += buf[c + 2] * dt_total
     return True
+
+
+# ---------------------------------------------------------------------- sole model
+
+@njit(**_FAST)
+def _turn_soles(rot: np.ndarray, first: int, turns: np.ndarray, mask: np.ndarray) -> None:
+    """Right-multiply the sole rotations ``rot[first + f]`` of the feet in ``mask`` by turns[f]."""
+    R = np.empty((3, 3))
+    for f in range(2):
+        if mask[f]:
+            _matmul3(rot[first + f, :3], turns[f], R)
+            rot[first + f, :3] = R
+
+
+@njit(**_FAST)
+def patch_soles(kse3: np.ndarray, patches: np.ndarray, offsets: np.ndarray, mask: np.ndarray
+                ) -> None:
+    """Move the kinematic soles onto the ground patches under them: iMf <- iMf X.
+
+    The sole compliance (``core.contact.SoleCompliance``): X has the rotation
+    ``patches[f]`` (2, 3, 3), exp3(c tau) (by ``pin.exp3``), and the translation
+    ``offsets[f]`` (2, 3), the sink (0, 0, c_n f_n): p_if <- p_if + R_if offset, then
+    R_if <- R_if X. Only the feet with ``mask`` (int64, 2) set move. ``kse3`` is a joint
+    sample's kinematics (3, 4, 3). Called by ``kinematics``.
+    """
+    for f in range(2):
+        if mask[f]:
+            R = kse3[1 + f, :3]
+            o = offsets[f]
+            for i in range(3):
+                kse3[1 + f, 3, i] += R[i, 0] * o[0] + R[i, 1] * o[1] + R[i, 2] * o[2]
+    _turn_soles(kse3, 1, patches, mask)
+
+
+@njit(**_FAST)
+def _creep(buf: np.ndarray, ibuf: np.ndarray, turn_left: np.ndarray,
+           turn_right: np.ndarray) -> None:
+    """Move the soles in the state by their summed creep (``creep_soles``), then zero it."""
+    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    creep = buf[B_CREEP:B_CREEP + 12].reshape((2, 6))
+    R = np.empty((3, 3))
+    for f in range(2):
+        if ibuf[I_ACT + f] != 0:
+            slot = NCORE + 6 * f
+            Rf = rot[1 + f]
+            for i in range(3):
+                x[slot + i] += Rf[i, 0] * creep[f, 0] + Rf[i, 1] * creep[f, 1]
+            _matmul3(Rf, turn_left if f == 0 else turn_right, R)
+            Rf[:] = R
+    creep[:] = 0.0
+
+
+@njit(**_FAST)
+def creep_soles(buf: np.ndarray, ibuf: np.ndarray, turn_left: np.ndarray,
+                turn_right: np.ndarray) -> None:
+    """Move the soles in the state by their summed creep, then zero it.
+
+    In each sole's frame: p_f += R_f (dx, dy, 0) and R_f <- R_f Z, with the summed creep
+    twist per foot at ``B_CREEP`` (2, 6): (dx [m], dy [m], 0, 0, 0, yaw [rad]), and Z =
+    exp3(0, 0, yaw) (by ``pin.exp3`` of the twist's rotation part).
+
+    Args:
+        buf: The estimator's float buffer: soles moved, the summed creep zeroed.
+        ibuf: The estimator's int buffer: feet whose pose is in the state (the others do not
+            move).
+        turn_left: Z of the left sole (3, 3); read only when the foot is in the state.
+        turn_right: The same for the right sole.
+
+    """
+    _creep(buf, ibuf, turn_left, turn_right)
 
 
 # ---------------------------------------------------------------------- kinematics
@@ -241,9 +339,7 @@ def _relative(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray
 @njit(**_FAST)
 def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndarray,
                t_ob: np.ndarray, R_ol: np.ndarray, t_ol: np.ndarray, R_or: np.ndarray,
-               t_or: np.ndarray, v: np.ndarray, masks: np.ndarray, cols: np.ndarray,
-               sqd2: float, rate2: float, kse3: np.ndarray, kjac: np.ndarray,
-               ktwist: np.ndarray, krate: np.ndarray) -> None:
+               t_or: np.ndarray, v: np.ndarray, buf: np.ndarray, ibuf: np.ndarray) -> None:
     """Form the IMU-relative kinematics of one joint sample from Pinocchio's results.
 
     Inputs are what ``computeJointJacobians`` and ``updateFramePlacement`` left in the data,
@@ -252,7 +348,9 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
     Jacobian of a frame is its world Jacobian on the columns of its supporting joints, moved
     into the frame (as ``getFrameJacobian(LOCAL)``); the relative sole Jacobian is the sole
     frame's motion relative to the IMU: Ad(sole <- world) (J_sole - J_imu), position rows
-    rotated into the IMU frame.
+    rotated into the IMU frame. Last, the soles of the feet flagged at ``I_PATCH`` are moved
+    onto their ground patches (``patch_soles``, with the sole model's arrays at ``B_SOLE``);
+    the sole rates and Jacobians are those of the soles themselves.
 
     Args:
         Jw: ``data.J`` (6, 6 + nj).
@@ -265,18 +363,28 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
         R_or: World-from-right-sole rotation.
         t_or: Right sole origin in the world [m].
         v: Joint velocities [rad/s] (nj,).
-        masks: Supporting joints (1.0) of the IMU, left and right sole frames (3, nj).
-        cols: The joints supporting any of the three frames (int64); the Jacobians' other
-            columns are zero and left as they are.
-        sqd2: Joint velocity noise variance [rad^2/s^2].
-        rate2: Variance of a stance sole's rotation rate [rad^2/s^2]; 0 skips the rates.
-        kse3: Placements out (3, 4, 3).
-        kjac: Jacobians and joint velocities out (19, nj).
-        ktwist: Twist transform and noise out (2, 6, 6).
-        krate: Sole rates and weights out (2, 4).
+        buf: An estimator's float buffer: the supporting joints (1.0) of the IMU, left and
+            right sole frames (3, nj, at ``masks_offset``), the joint velocity noise variance
+            [rad^2/s^2] (``P_SQD2``), the variance of a stance sole's rotation rate
+            [rad^2/s^2] (``P_RATE2``, 0 skips the rates) and the sole model read; the
+            kinematics written: placements (``B_SE3``), Jacobians and joint velocities
+            (``B_JAC``), twist transform and noise (``B_TWIST``), sole rates and weights
+            (``B_RATE``).
+        ibuf: An estimator's int buffer: the joints supporting any of the three frames (the
+            Jacobians' other columns are zero and left as they are) and the feet whose soles
+            are moved onto their patches.
 
     """
     nj = v.shape[0]
+    kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
+    kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
+    ktwist = buf[B_TWIST:B_TWIST + 72].reshape((2, 6, 6))
+    krate = buf[B_RATE:B_RATE + 8].reshape((2, 4))
+    o = B_JAC + 19 * nj
+    masks = buf[o:o + 3 * nj].reshape((3, nj))
+    cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
+    sqd2 = buf[B_PARAMS + P_SQD2]
+    rate2 = buf[B_PARAMS + P_RATE2]
     _relative(R_oi, t_oi, R_ob, t_ob, kse3[0])
     _relative(R_oi, t_oi, R_ol, t_ol, kse3[1])
     _relative(R_oi, t_oi, R_or, t_or, kse3[2])
@@ -346,6 +454,9 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
             for i in range(3):
                 krate[k, i] = Rf[i, 0] * g[0] + Rf[i, 1] * g[1] + Rf[i, 2] * g[2]
             krate[k, 3] = 1.0 / (sqd2 * ss / 3.0 + rate2)
+    patches = buf[B_PATCH:B_PATCH + 18].reshape((2, 3, 3))
+    offsets = buf[B_OFFSET:B_OFFSET + 6].reshape((2, 3))
+    patch_soles(kse3, patches, offsets, ibuf[I_PATCH:I_PATCH + 2])
 
 
 # ---------------------------------------------------------------------- kinematic update
@@ -411,19 +522,30 @@ def kinematic_residual(rot: np.ndarray, x: np.ndarray, stance: np.ndarray, kse3:
 
 
 @njit(**_FAST)
-def stance_residual(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray) -> int:
+def stance_residual(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, turn_left: np.ndarray,
+                    turn_right: np.ndarray, creep: bool) -> int:
     """Run ``kinematic_residual`` on the estimator's buffers (first half of the update).
 
+    With ``creep``, the soles are first moved by their summed creep (``creep_soles``, one
+    kernel call fewer per joint sample).
+
     Args:
-        buf: The estimator's float buffer: state and joint-sample kinematics read; H written
-            to the scratch space for ``kinematic_update``, the rotation errors at ``B_ERR``.
-        ibuf: The estimator's int buffer (feet whose kinematics are used).
+        buf: The estimator's float buffer: state and joint-sample kinematics read (the soles
+            crept first with ``creep``); H written to the scratch space for
+            ``kinematic_update``, the rotation errors at ``B_ERR``.
+        ibuf: The estimator's int buffer (feet in the state, feet whose kinematics are used).
         r: Residual out (m,); the rotation rows are left for ``pin.log3`` of the errors.
+        turn_left: With ``creep``, exp3 of the left sole's summed creep rotation (3, 3), as
+            for ``creep_soles``.
+        turn_right: The same for the right sole.
+        creep: Apply the summed creep first.
 
     Returns:
         The number of residual rows.
 
     """
+    if creep:
+        _creep(buf, ibuf, turn_left, turn_right)
     rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
     x = buf[B_X:B_X + NSTATE]
     kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
@@ -749,53 +871,3 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
         for j in range(3):
             total_sum += Rob[i, j]
     return math.isfinite(total_sum)
-
-
-@njit(**_FAST)
-def _turn_soles(rot: np.ndarray, first: int, turns: np.ndarray, mask: np.ndarray) -> None:
-    """Right-multiply the sole rotations ``rot[first + f]`` of the feet in ``mask`` by turns[f]."""
-    R = np.empty((3, 3))
-    for f in range(2):
-        if mask[f]:
-            _matmul3(rot[first + f, :3], turns[f], R)
-            rot[first + f, :3] = R
-
-
-@njit(**_FAST)
-def patch_soles(kse3: np.ndarray, patches: np.ndarray, offsets: np.ndarray, mask: np.ndarray
-                ) -> None:
-    """Move the kinematic soles onto the ground patches under them: iMf <- iMf X.
-
-    The sole compliance (``core.contact.SoleCompliance``): X has the rotation
-    ``patches[f]`` (2, 3, 3), exp3(c tau) (by ``pin.exp3``), and the translation
-    ``offsets[f]`` (2, 3), the sink (0, 0, c_n f_n): p_if <- p_if + R_if offset, then
-    R_if <- R_if X. Only the feet with ``mask`` (int64, 2) set move. ``kse3`` is a joint
-    sample's kinematics (3, 4, 3).
-    """
-    for f in range(2):
-        if mask[f]:
-            R = kse3[1 + f, :3]
-            o = offsets[f]
-            for i in range(3):
-                kse3[1 + f, 3, i] += R[i, 0] * o[0] + R[i, 1] * o[1] + R[i, 2] * o[2]
-    _turn_soles(kse3, 1, patches, mask)
-
-
-@njit(**_FAST)
-def creep_soles(buf: np.ndarray, drift: np.ndarray, turns: np.ndarray, mask: np.ndarray
-                ) -> None:
-    """Move the stance soles by their summed creep, then zero it.
-
-    In each sole's frame: p_f += R_f (dx, dy, 0) and R_f <- R_f Z, with ``drift`` (2, 3) the
-    summed (dx [m], dy [m], yaw [rad]) and ``turns`` (2, 3, 3) each foot's Z = exp3(0, 0, yaw)
-    (by ``pin.exp3``); only the feet with ``mask`` (int64, 2) set move.
-    """
-    rot = buf[B_ROT:B_ROT + 27].reshape(3, 3, 3)
-    x = buf[B_X:B_X + NSTATE]
-    for f in range(2):
-        if mask[f]:
-            slot = NCORE + 6 * f
-            for i in range(3):
-                x[slot + i] += rot[1 + f, i, 0] * drift[f, 0] + rot[1 + f, i, 1] * drift[f, 1]
-    _turn_soles(rot, 1, turns, mask)
-    drift[:] = 0.0
