@@ -319,7 +319,7 @@ class SoleCompliance:
             tx, ty = self._tilt[foot]
             w[0] = self._cx * tx
             w[1] = self._cy * ty
-            np.copyto(patch, pin.exp3(w))
+            patch[:] = pin.exp3(w)
             self._stale[foot] = False
         return patch
 

@@ -277,6 +277,7 @@ class InsEstimator(Estimator):
         G = buf[_k.B_G:_k.B_G + 12 * NCORE].reshape(12, NCORE)   # output Jacobian
         G[0:3, IP:IP + 3] = _I3
         self._gyro = buf[_k.B_GYRO:_k.B_GYRO + 3]
+        self._rotvec = np.zeros(3)          # the strapdown step's rotation vector (exp3's input)
         # Pinocchio's SO(3) functions run between the kernels on these views of the buffer:
         # the stance soles' rotation errors (log3), the correction's rotation parts (exp3),
         # and the base rotation, copied into an SE3 for its quaternion.
@@ -434,7 +435,9 @@ class InsEstimator(Estimator):
         # sample and the step for the output. The stance soles creep (SoleCompliance): the
         # kernel sums it over dt_total, and it is applied (_flush_creep, or with the next
         # kinematic residual) before the soles are next used.
-        w = (gyro - self.bg) * (dt_total / steps)
+        w = self._rotvec
+        np.subtract(gyro, self.bg, out=w)
+        w *= dt_total / steps
         if not _k.propagate(self._buf, self._ibuf, gyro, accel, dt_total, steps, _exp3(w),
                             _jexp3(w)):
             return False

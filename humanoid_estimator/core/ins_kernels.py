@@ -116,6 +116,21 @@ def masks_offset(nj: int) -> int:
     return B_JAC + 19 * nj
 
 
+# ---------------------------------------------------------------------- helpers
+
+@njit(**_FAST)
+def _joint_span(ibuf: np.ndarray) -> tuple[int, int]:
+    """Return the joint columns [lo, hi) spanning every supporting joint (``I_COLS``, sorted).
+
+    The kinematics' Jacobians are zero outside the supporting joints, so products with them
+    run on this span only.
+    """
+    ncols = ibuf[I_NCOLS]
+    if ncols == 0:
+        return 0, 0
+    return ibuf[I_COLS], ibuf[I_COLS + ncols - 1] + 1
+
+
 # ---------------------------------------------------------------------- 3 x 3 arithmetic
 
 @njit(**_FAST)
@@ -434,7 +449,8 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
         X[1, 3 + j] = t_bi[2] * r0 - t_bi[0] * r2
         X[2, 3 + j] = t_bi[0] * r1 - t_bi[1] * r0
     Cq = ktwist[1]
-    gemm(1.0, kjac[0:6], False, kjac[0:6], True, 0.0, Cq)
+    lo, hi = _joint_span(ibuf)
+    gemm(1.0, kjac[0:6, lo:hi], False, kjac[0:6, lo:hi], True, 0.0, Cq)
     for i in range(6):
         for j in range(6):
             Cq[i, j] *= sqd2
@@ -595,7 +611,9 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     K^T = S^-1 H P and NIS = |L^-1 r|^2 by two BLAS ``dtrsm`` with L
     (``linalg.solve_columns``, on H P with r appended as a column);
     P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
-    A + (K R_n - A H^T) K^T with A = P - K H P (``dgemm``), then symmetrised. The correction
+    A + (K R_n - A H^T) K^T with A = P - K H P (``dgemm``), then symmetrised. The products
+    with H skip its zero columns (accelerometer bias, velocity, gyro bias) and those with J
+    the joints supporting neither sole nor IMU (``_joint_span``). The correction
     dx = P H^T S^-1 r is written to ``B_DX`` for ``apply_correction`` (which takes
     ``pin.exp3`` of its rotation parts).
 
@@ -605,7 +623,7 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
             position noise variance and the chi-square gates for 6 and 12 rows read; the
             correction written (status 0), scratch.
         ibuf: The estimator's int buffer: feet in the state, feet whose kinematics are used
-            (a subset).
+            (a subset), supporting joints.
         r: Innovation (m,), m = 6 per stance foot; rotation rows written from phi_a, phi_b.
         S: Innovation covariance out (m, m).
         phi_a: log3 of the first stance sole's rotation error [rad] (3,).
@@ -675,17 +693,23 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
                 Pa[i, j] = P[idx[i], idx[j]]
             for j in range(m):
                 Ha[j, i] = H[j, idx[i]]
-    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous).
+    # Encoder noise through the stance soles' Jacobians (rows in FEET order, contiguous; zero
+    # outside the supporting joints' span).
     first = 0 if stance[0] != 0 else 1
-    Js = kjac[6 + 6 * first:6 + 6 * first + m]
+    lo, hi = _joint_span(ibuf)
+    Js = kjac[6 + 6 * first:6 + 6 * first + m, lo:hi]
     gemm(1.0, Js, False, Js, True, 0.0, Rn)
     for i in range(m):
         for j in range(m):
             Rn[i, j] *= sq2
         Rn[i, i] += rdiag[i]
-    gemm(1.0, Ha, False, Pa, False, 0.0, HP)          # H P = (P H^T)^T
+    # H is zero on the bias and velocity columns (6:15, between the IMU pose and the feet):
+    # the products with it run on the other two column blocks.
+    gemm(1.0, Ha[:, :6], False, Pa[:6], False, 0.0, HP)          # H P = (P H^T)^T
+    gemm(1.0, Ha[:, NCORE:], False, Pa[NCORE:], False, 1.0, HP)
     S[:] = Rn
-    gemm(1.0, HP, False, Ha, True, 1.0, S)
+    gemm(1.0, HP[:, :6], False, Ha[:, :6], True, 1.0, S)
+    gemm(1.0, HP[:, NCORE:], False, Ha[:, NCORE:], True, 1.0, S)
     symmetrise(S)
     L[:] = S
     if cholesky(L) != 0:
@@ -711,7 +735,8 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     A[:] = Pa
     gemm(-1.0, Kt, True, HP, False, 1.0, A)
     gemm(1.0, Rn, False, Kt, False, 0.0, Et)          # (K R_n)^T (R_n symmetric)
-    gemm(-1.0, Ha, False, A, True, 1.0, Et)           # - (A H^T)^T
+    gemm(-1.0, Ha[:, :6], False, A[:, :6], True, 1.0, Et)         # - (A H^T)^T
+    gemm(-1.0, Ha[:, NCORE:], False, A[:, NCORE:], True, 1.0, Et)
     gemm(1.0, Et, True, Kt, False, 1.0, A)
     if leading:
         for i in range(n):
@@ -744,7 +769,7 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
         buf: The estimator's float buffer: state, P, the last joint sample's kinematics, the
             last gyro sample and step, the noise parameters; the output Jacobian (constant
             entries set at construction) and scratch written.
-        ibuf: The estimator's int buffer (feet in the state).
+        ibuf: The estimator's int buffer (feet in the state, supporting joints).
         out: position [m, odom] 0:3, base linear velocity [m/s] 7:10 and angular velocity
             [rad/s] 10:13 (base frame), pose covariance 13:49, twist covariance 49:85, gyro
             bias 85:88, accel bias 88:91; the quaternion slots 3:7 are left for the caller
@@ -813,9 +838,10 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
         Rt_v[i] = R[0, i] * x[IV] + R[1, i] * x[IV + 1] + R[2, i] * x[IV + 2]
         nu[i] = Rt_v[i]
         nu[3 + i] = omega[i]
+    lo, hi = _joint_span(ibuf)     # the Jacobians are zero outside
     for i in range(6):
         s = 0.0
-        for c in range(nj):
+        for c in range(lo, hi):
             s += kjac[i, c] * kjac[18, c]
         nu[i] -= s
     X = ktwist[0]
