@@ -41,14 +41,18 @@ libraries: Pinocchio for the kinematics and for SO(3), LAPACK/BLAS (``dpotrf``, 
 ``dgemm`` through :mod:`humanoid_estimator.core.linalg`) for the linear algebra. A tick:
 
 - IMU: the rotation vector (gyro - bg) dt, ``pin.exp3`` and ``pin.Jexp3`` of it, then
-  ``propagate`` (strapdown, the transition, P = F P F^T + Q without the feet's identity rows).
+  ``propagate`` (strapdown, the transition, P = F P F^T + Q without the feet's identity rows,
+  the stance soles' creep summed).
 - joints: ``prepare_joints`` (checks, configuration), Pinocchio's ``computeJointJacobians``
   and ``updateFramePlacement`` (read through views of ``data.J`` and ``data.oMf`` taken once),
-  ``kinematics`` (placements and relative sole Jacobians); for the stance feet
-  ``stance_residual`` (residual, H, the soles' rotation errors), ``pin.log3`` of each error,
-  ``kinematic_update`` (encoder noise through the sole Jacobians, Cholesky, NIS gate, Joseph
-  form on the active block of P), then ``pin.exp3`` of each rotation part of the correction
-  and ``apply_correction``.
+  ``pin.exp3`` of each loaded sole's compliance turn, ``kinematics`` (placements and relative
+  sole Jacobians, soles moved onto their ground patches); for the stance feet ``pin.exp3``
+  of each sole's summed creep yaw, ``stance_residual`` (the creep applied, residual, H, the
+  soles' rotation errors), ``pin.log3`` of each error, ``kinematic_update`` (encoder noise
+  through the sole Jacobians, Cholesky, NIS gate, Joseph form on the active block of P),
+  then ``pin.exp3`` of each rotation part of the correction and ``apply_correction``.
+- wrenches: Python floats into ``SoleCompliance`` (whose arrays live in the buffer) and the
+  contact detector.
 - output: ``estimate``, then ``pin.SE3ToXYZQUAT`` for the base quaternion.
 
 Pinocchio's result arrays (C-ordered float64) go straight into the kernels, so each kernel
@@ -574,8 +578,9 @@ class InsEstimator(Estimator):
             t: Stamp [s].
             q: Joint positions [rad] (nj,), model order.
             v: Joint velocities [rad/s] (nj,), copied.
-            out: Kinematics to overwrite; a new one when None. The estimator's own (those of
-                its last joint sample) change only when ``out`` is they.
+            out: Kinematics to overwrite; a new one when None. The estimator's own kinematics
+                (those of its last joint sample, which the filter uses) are overwritten only
+                when ``out`` is that object.
 
         """
         self._q[7:] = q

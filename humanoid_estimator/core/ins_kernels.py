@@ -21,16 +21,21 @@ filter's arithmetic in compiled code; the library work stays with the libraries:
   compiled into the kernels.
 
 Layouts (the module docstring of ``ins`` has the error state). The per-tick kernels
-(``propagate``, ``stance_residual``, ``kinematic_update``, ``apply_correction``, ``estimate``)
-take an estimator's two buffers rather than a dozen arrays, as each array argument costs
-~0.07 us of dispatch: a float64 buffer holding, at the ``B_*`` offsets, the state, P, the
-process noise, the transition and output Jacobians' constant entries, the parameters
-(``P_*``), the last gyro sample, the kinematics of the last joint sample, the rotation
-errors, correction and base rotation exchanged with Pinocchio (``B_ERR``, ``B_DX``,
-``B_ROB``) and the scratch space, and an int64 buffer (``I_*``) with the feet in the state,
-the feet whose kinematics an update uses and the supporting joint columns. ``InsEstimator``
-keeps named views of both. ``kinematics`` takes Pinocchio's arrays and its outputs
-explicitly (the estimator passes views of its buffer).
+(``propagate``, ``kinematics``, ``stance_residual``, ``kinematic_update``,
+``apply_correction``, ``estimate``) take an estimator's two buffers rather than a dozen
+arrays, as each array argument costs ~0.07-0.14 us of dispatch (and each call ~0.4 us): a
+float64 buffer holding, at the ``B_*`` offsets, the state, P, the process noise, the
+transition and output Jacobians' constant entries, the parameters (``P_*``), the last gyro
+sample, the kinematics of the last joint sample, the rotation errors, correction and base
+rotation exchanged with Pinocchio (``B_ERR``, ``B_DX``, ``B_ROB``), the sole model
+(``B_SOLE``: ``SoleCompliance``'s patches, offsets and creep rates), the summed creep
+(``B_CREEP``), the scratch space and the supporting joints' masks, and an int64 buffer
+(``I_*``) with the feet in the state, the feet whose kinematics an update uses, the feet
+whose soles are moved onto their patches and the supporting joint columns. ``InsEstimator``
+keeps named views of both. ``kinematics`` takes Pinocchio's arrays explicitly (the buffer
+to write into may be a copy of the estimator's). Consecutive steps without a Pinocchio call
+between them share a kernel call (the patches in ``kinematics``, the creep in
+``propagate`` and ``stance_residual``): each call costs its dispatch.
 
 - rotations (3, 3, 3): IMU orientation R (world-from-IMU), then the left and right sole
   orientations (world-from-sole).
