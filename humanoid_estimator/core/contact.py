@@ -273,7 +273,11 @@ class SoleCompliance:
 
     def set_torque(self, foot: str, torque: np.ndarray) -> None:
         """Take the torque of an accepted (finite) wrench of ``foot`` [N m, sole frame]."""
-        tilt = (float(torque[0]), float(torque[1]))
+        self._set_tilt(foot, float(torque[0]), float(torque[1]))
+
+    def _set_tilt(self, foot: str, tx: float, ty: float) -> None:
+        """Keep the torque about x and y [N m]; the patch rotation is refreshed when it changed."""
+        tilt = (tx, ty)
         if tilt != self._tilt[foot]:
             self._tilt[foot] = tilt
             self._stale[foot] = True
@@ -298,10 +302,7 @@ class SoleCompliance:
 
         """
         if self.enabled:
-            tilt = (tx, ty)
-            if tilt != self._tilt[foot]:
-                self._tilt[foot] = tilt
-                self._stale[foot] = True
+            self._set_tilt(foot, tx, ty)
             # A sole pulled off the ground (a negative reading) does not rise out of it.
             self._offset[foot][2] = self._cn * max(fz, 0.0)
         if self.creep_enabled:
