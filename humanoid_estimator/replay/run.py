@@ -364,7 +364,7 @@ _NCHECK = 86   # columns that must be finite (t to twist covariance)
 
 
 class _EstimateLog:
-    """Copy estimates into one preallocated array (the estimator may reuse its own arrays).
+    """Copy estimates into one preallocated array, a batch of them at a time.
 
     Besides the values, it keeps what the output bag needs to write the estimates later as if
     one by one: whether a row had biases, and the feet (in the estimate's order) of its
@@ -391,34 +391,66 @@ class _EstimateLog:
         has_bias[:self.n] = self.has_bias[:self.n]
         self.rows, self.contacts, self.has_bias = rows, contacts, has_bias
 
-    def append(self, s: BaseState) -> bool:
-        """Copy one estimate; return False (and keep nothing) when it holds NaN/Inf."""
-        if self.n == self.cap:
+    def extend(self, states: list[BaseState]) -> int:
+        """Copy estimates, a few numpy calls for all of them; return how many were dropped.
+
+        An estimate is dropped (nothing of it kept) when the sum of its t, state and
+        covariance values is not finite (NaN, Inf, or so large that the sum overflows): the
+        test of copying them one by one, row by row. The estimates must not change after
+        they were returned (the pipeline hands out several at once anyway).
+        """
+        m = len(states)
+        if not m:
+            return 0
+        while self.n + m > self.cap:
             self._grow()
-        row = self.rows[self.n]
-        row[0] = s.t
-        row[1:4] = s.position
-        row[4:8] = s.quaternion
-        row[8:11] = s.linear_velocity
-        row[11:14] = s.angular_velocity
-        row[14:50] = s.pose_covariance.reshape(36)
-        row[50:86] = s.twist_covariance.reshape(36)
-        if not math.isfinite(row[:_NCHECK].sum()):
-            return False
-        if s.gyro_bias is not None:
-            row[86:89] = s.gyro_bias
-        if s.accel_bias is not None:
-            row[89:92] = s.accel_bias
-        self.has_bias[self.n] = s.gyro_bias is not None and s.accel_bias is not None
-        contacts = s.contacts
-        keys = tuple(contacts)
-        if keys != self._keys:
-            self._keys = keys
-            self.contact_keys.append((self.n, keys))
-        for k, foot in enumerate(self.feet):
-            self.contacts[self.n, k] = contacts.get(foot, False)
-        self.n += 1
-        return True
+        block = np.empty((m, _NCHECK))
+        block[:, 0] = [s.t for s in states]
+        block[:, 1:4] = [s.position for s in states]
+        block[:, 4:8] = [s.quaternion for s in states]
+        block[:, 8:11] = [s.linear_velocity for s in states]
+        block[:, 11:14] = [s.angular_velocity for s in states]
+        block[:, 14:50] = np.reshape([s.pose_covariance for s in states], (m, 36))
+        block[:, 50:86] = np.reshape([s.twist_covariance for s in states], (m, 36))
+        # The row sums in the order of a 1-D sum of each row (pairwise, row by row).
+        finite = np.isfinite(block.sum(axis=1))
+        if not finite.all():
+            keep = np.flatnonzero(finite)
+            block = block[keep]
+            states = [states[i] for i in keep.tolist()]
+        k = len(states)
+        n0 = self.n
+        self.rows[n0:n0 + k, :_NCHECK] = block
+        has_bias = self.has_bias
+        rows = self.rows
+        gyro = [s.gyro_bias for s in states]
+        accel = [s.accel_bias for s in states]
+        if k and not any(g is None for g in gyro) and not any(a is None for a in accel):
+            rows[n0:n0 + k, 86:89] = gyro
+            rows[n0:n0 + k, 89:92] = accel
+            has_bias[n0:n0 + k] = True
+        else:
+            for i, (g, a) in enumerate(zip(gyro, accel, strict=True)):
+                if g is not None:
+                    rows[n0 + i, 86:89] = g
+                if a is not None:
+                    rows[n0 + i, 89:92] = a
+                has_bias[n0 + i] = g is not None and a is not None
+        last = self._keys
+        feet = self.feet
+        flags = []
+        for i, s in enumerate(states):
+            contacts = s.contacts
+            keys = tuple(contacts)
+            if keys != last:
+                last = keys
+                self.contact_keys.append((n0 + i, keys))
+            flags.append([contacts.get(foot, False) for foot in feet])
+        self._keys = last
+        if k:
+            self.contacts[n0:n0 + k] = np.array(flags, dtype=bool).reshape(k, len(feet))
+        self.n = n0 + k
+        return m - k
 
     def build(self) -> Estimates:
         rows = self.rows[:self.n]
@@ -980,18 +1012,28 @@ class _FastInputs:
 
 
 class _Sink:
-    """Keep the estimates (and write them to the output bag); drop (and count) non-finite ones."""
+    """Keep the estimates (and write them to the output bag); drop (and count) non-finite ones.
+
+    Estimates are gathered as they come and copied into the log a batch at a time
+    (:meth:`commit`, once per batch of the bag: one copy of many costs less than many copies).
+    """
 
     def __init__(self, log: _EstimateLog, output: _OutputBag | _Writer | None):
         self.log = log
         self.output = output
         self.non_finite = 0
+        self.pending: list[BaseState] = []
 
     def __call__(self, states: list[BaseState]) -> None:
+        self.pending += states
+
+    def commit(self) -> None:
+        """Copy the gathered estimates into the log; send the output bag a full block."""
+        if not self.pending:
+            return
         log = self.log
-        for s in states:
-            if not log.append(s):
-                self.non_finite += 1
+        self.non_finite += log.extend(self.pending)
+        self.pending = []
         output = self.output
         if output is not None and log.n - output.written >= output.BLOCK:
             output.flush(log)
@@ -1389,11 +1431,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                 see(stream, sample.t)
                 states = push(sample)
                 if states:
-                    w0 = clock()
                     sink(states)
-                    w1 = clock()
-                    t_write += w1 - w0
-                    t_side += w1 - w0
                 if bar.t0 is None:
                     bar.update(count, sample.t)
             c2 = clock()
@@ -1406,7 +1444,10 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                     truth_rec.add_contact_rows(foot, rows)
                 else:
                     truth_rec.add_bias_rows(rows)
-            t_convert += clock() - c2
+            c3 = clock()
+            t_convert += c3 - c2
+            sink.commit()
+            t_write += clock() - c3
             count += n
             if sample is not None:
                 bar.update(count, sample.t)
@@ -1414,6 +1455,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         states = pipeline.flush()
         c1 = clock()
         sink(states)
+        sink.commit()
         t_estimate += c1 - c0
         t_write += clock() - c1
     except BaseException:
