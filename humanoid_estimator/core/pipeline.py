@@ -24,17 +24,25 @@ Rules (documented in the README's input catalogue):
   change; the contact state of that foot holds its last value meanwhile.
 - Every estimate is checked by :class:`humanoid_estimator.core.health.HealthMonitor`; a
   divergent one is not emitted, the estimator is reset and re-initialises at the next rest.
+
+The node pushes samples one at a time (:meth:`Pipeline.push`); the bag replay hands over a
+batch at a time (:meth:`Pipeline.push_many`), whose plain samples are admitted and released by
+a compiled kernel (``core.pipeline_kernels``) with the same result.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import operator
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from humanoid_estimator.core import pipeline_kernels as _k
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.health import HealthMonitor, HealthStats
@@ -48,6 +56,13 @@ from humanoid_estimator.core.measurements import (
 
 STREAMS = ('imu', 'joints', 'left', 'right')
 _NEVER = float('-inf')
+_STREAM_SET = frozenset(STREAMS)
+_FEET = STREAMS[2:]
+_FOOT_STREAM = {foot: k + 2 for k, foot in enumerate(_FEET)}
+# Fewer samples than this are pushed one by one (the kernel's set-up costs about as much as
+# that many pushes); after a sample the kernel leaves to the general path, it is not called
+# again before this many were pushed when it had admitted fewer.
+_MIN_BATCH = 16
 
 
 def stream_of(sample: Sample) -> str:
@@ -57,6 +72,42 @@ def stream_of(sample: Sample) -> str:
     if isinstance(sample, JointSample):
         return 'joints'
     return sample.foot
+
+
+def _columns(samples: Sequence[Sample]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Return the stamps, stream indices and wrench values of ``push_many`` (None: not plain).
+
+    Plain: every sample an ImuSample, JointSample or WrenchSample of a foot of
+    :data:`STREAMS`, the wrenches' force and torque float64 arrays of shape (3,) (the stuck
+    check compares their bytes).
+    """
+    n = len(samples)
+    stamps = [s.t for s in samples]
+    streams = np.empty(n, dtype=np.int64)
+    wrenches = np.zeros((n, 6))
+    at, values = [], []
+    for i, s in enumerate(samples):
+        kind = type(s)
+        if kind is ImuSample:
+            streams[i] = _k.IMU
+        elif kind is JointSample:
+            streams[i] = _k.JOINTS
+        elif kind is WrenchSample:
+            stream = _FOOT_STREAM.get(s.foot)
+            force, torque = s.force, s.torque
+            if stream is None or not (
+                    type(force) is np.ndarray and type(torque) is np.ndarray
+                    and force.dtype == np.float64 and torque.dtype == np.float64
+                    and force.shape == (3,) and torque.shape == (3,)):
+                return None
+            streams[i] = stream
+            at.append(i)
+            values.append(np.concatenate((force, torque)))
+        else:
+            return None
+    if at:
+        wrenches[at] = values
+    return np.array(stamps, dtype=float), streams, wrenches
 
 
 @dataclass
@@ -207,6 +258,161 @@ class Pipeline:
         if lowest > floor and top <= lowest:
             return self._release(lowest)
         return []
+
+    def push_many(self, samples: Sequence[Sample], stamps: np.ndarray | None = None,
+                  streams: np.ndarray | None = None, wrenches: np.ndarray | None = None
+                  ) -> list[BaseState]:
+        """Accept samples in order; return the estimates they released, as pushing each would.
+
+        The estimator calls, estimates, counters and events are those of :meth:`push` on each
+        sample in turn; the admission and release of plain samples is decided for many at
+        once by a compiled kernel (``core.pipeline_kernels``), and the rest are pushed one by
+        one. The arrays, when the caller has them, must be the samples' own values; they are
+        computed from the samples when None.
+
+        Args:
+            samples: Samples in arrival order.
+            stamps: Their stamps [s] (n,).
+            streams: Their streams as indices into :data:`STREAMS` (n,).
+            wrenches: Force and torque of each wrench sample, (n, 6) float64 [N, N m] (rows
+                of the other samples unused).
+
+        """
+        n = len(samples)
+        out: list[BaseState] = []
+        if n < _MIN_BATCH or not set(self._streams) <= _STREAM_SET:
+            for sample in samples:
+                out += self.push(sample)
+            return out
+        if stamps is None or streams is None or wrenches is None:
+            columns = _columns(samples)
+            if columns is None:
+                for sample in samples:
+                    out += self.push(sample)
+                return out
+            stamps, streams, wrenches = columns
+        stamps = np.ascontiguousarray(stamps, dtype=float)
+        if not np.isfinite(stamps).all():
+            for sample in samples:
+                out += self.push(sample)
+            return out
+        streams = np.ascontiguousarray(streams, dtype=np.int64)
+        vbits = np.ascontiguousarray(wrenches, dtype=float).view(np.int64)
+        i = 0
+        while i < n:
+            k = self._admit(samples, stamps, streams, vbits, i, out)
+            i += k
+            # A sample for the general path; a run of them (a faulty stretch) goes that way
+            # too, so that the kernel is not called for a sample or two at a time.
+            stop = min(n, i + (1 if k >= _MIN_BATCH else _MIN_BATCH))
+            while i < stop:
+                out += self.push(samples[i])
+                i += 1
+        return out
+
+    def _admit(self, samples: Sequence[Sample], stamps: np.ndarray, streams: np.ndarray,
+               vbits: np.ndarray, i0: int, out: list[BaseState]) -> int:
+        """Admit and release samples from ``i0`` on with the kernel; return how many."""
+        stats = self.stats
+        newest = stats.newest
+        stuck = self._stuck
+        ebits = np.zeros((2, 6), dtype=np.int64)
+        istate = np.zeros(_k.NI, dtype=np.int64)
+        fstate = np.empty(_k.NF)
+        for f, foot in enumerate(_FEET):
+            entry = stuck.get(foot)
+            if entry is not None:
+                if len(entry[0]) != 48:
+                    return 0        # values not of float64 (3,) arrays: the general path
+                ebits[f] = np.frombuffer(entry[0], np.int64)
+                fstate[_k.F_SINCE + f] = entry[1]
+                istate[_k.I_HAS + f] = 1
+                istate[_k.I_REPORTED + f] = entry[2]
+            else:
+                fstate[_k.F_SINCE + f] = 0.0
+        for a, name in enumerate(STREAMS):
+            fstate[_k.F_NEWEST + a] = newest.get(name, math.nan)
+            istate[_k.I_AWAITED + a] = name in self._streams
+        fstate[_k.F_LATEST] = self._latest
+        fstate[_k.F_RELEASED] = self._released_t
+        fstate[_k.F_LAST_IMU] = self._last_imu_t
+        fstate[_k.F_TOL] = self.tolerance
+        fstate[_k.F_JUMP_BACK] = self.jump_back
+        fstate[_k.F_MAX_FUTURE] = self.max_future
+        fstate[_k.F_STUCK] = self.stuck_timeout
+        # The buffered samples in their release order (which is also their arrival order
+        # among equal stamps and kinds), then the batch's.
+        buffered = sorted(self._heap)
+        m = len(buffered)
+        n = len(samples) - i0
+        heap_t = np.empty(m + n)
+        heap_key = np.empty(m + n, dtype=np.int64)
+        heap_t[:m] = [b[0] for b in buffered]
+        heap_key[:m] = [(b[1] << _k.SHIFT) | j for j, b in enumerate(buffered)]
+        istate[_k.I_NBUF] = m
+        ops = np.empty(2 * (m + n), dtype=np.int64)     # each released, at most as many estimates
+        k = _k.schedule(stamps[i0:], streams[i0:], vbits[i0:], heap_t, heap_key, fstate,
+                        istate, ebits, ops)
+        if not k:
+            return 0
+        # The state the pushes leave.
+        admitted = streams[i0:i0 + k]
+        kinds, first = np.unique(admitted, return_index=True)
+        order = kinds[np.argsort(first)].tolist()
+        counts = np.bincount(admitted, minlength=4).tolist()
+        received = stats.received
+        for a in order:
+            name = STREAMS[a]
+            received[name] += counts[a]
+            newest[name] = float(fstate[_k.F_NEWEST + a])
+        if istate[_k.I_IMU]:
+            self._future.clear()
+        for f, foot in enumerate(_FEET):
+            if istate[_k.I_HAS + f]:
+                stuck[foot] = [ebits[f].tobytes(), float(fstate[_k.F_SINCE + f]),
+                               bool(istate[_k.I_REPORTED + f])]
+        self._latest = float(fstate[_k.F_LATEST])
+        self._released_t = float(fstate[_k.F_RELEASED])
+        items = [b[3] for b in buffered]
+        items += samples[i0:i0 + k]
+        nbuf = int(istate[_k.I_NBUF])
+        heap: list[tuple[float, int, int, Sample]] = []
+        seq = self._seq
+        for key in np.sort(heap_key[:nbuf] & _k.INDEX).tolist():
+            if key < m:
+                heap.append(buffered[key])
+            else:
+                sample = items[key]
+                heap.append((sample.t, 0 if type(sample) is ImuSample else 1, next(seq),
+                             sample))
+        heapq.heapify(heap)
+        self._heap = heap
+        self._dispatch(items, ops[:istate[_k.I_NOPS]].tolist(), out)
+        return k
+
+    def _dispatch(self, items: list[Sample], ops: list[int], out: list[BaseState]) -> None:
+        """Hand ``items`` to the estimator as ``ops`` say (``_release`` with the order known)."""
+        estimator = self.estimator
+        processed = self.stats.processed
+        health = self.health.stats
+        for j in ops:
+            if j < 0:
+                self._emit(out)
+                continue
+            sample = items[j]
+            kind = type(sample)
+            if kind is ImuSample:
+                if not health.waiting or self._at_rest(sample):
+                    estimator.process_imu(sample)
+                    processed['imu'] += 1
+                self._last_imu_t = sample.t
+            elif kind is JointSample:
+                if not health.waiting or self._at_rest(sample):
+                    estimator.process_joints(sample)
+                    processed['joints'] += 1
+            else:
+                estimator.process_wrench(sample)
+                processed[sample.foot] += 1
 
     def _jumped_forward(self, t: float) -> bool:
         """Count a future IMU stamp; return True once three consistent ones confirm a jump."""
