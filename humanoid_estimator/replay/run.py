@@ -38,7 +38,10 @@ batch the plain messages of each topic (same byte layout, frame and joint names 
 first message, values in range) are decoded and converted together with numpy (:class:`_Bulk`,
 ``cdr.Layout``); only the others take the per-message path, at their place in the bag order, so
 the samples, counters, warnings and output are those of decoding message by message (a test
-compares both). The estimate log is written to the output bag in blocks. On a large bag with an
+compares both). A batch decoded in bulk throughout is handed to the pipeline at once
+(``Pipeline.push_many``), its stream intervals tracked with numpy, unless one of its samples ends
+a gap (then message by message, for the warnings' order). The estimates are copied into the
+estimate log once per batch, and written to the output bag in blocks. On a large bag with an
 idle core (:func:`_spare_core`), a forked reader process reads and bulk-decodes a few batches
 ahead and a forked writer process writes the output bag, while this process converts, feeds the
 pipeline and scores; ``Timing`` counts their CPU time too.
@@ -88,7 +91,7 @@ from humanoid_estimator.core.measurements import (
     JointSample,
     WrenchSample,
 )
-from humanoid_estimator.core.pipeline import Pipeline, PipelineStats
+from humanoid_estimator.core.pipeline import STREAMS, Pipeline, PipelineStats
 from humanoid_estimator.core.robot import FEET, RobotModel
 from humanoid_estimator.replay import cdr
 from humanoid_estimator.replay.groundtruth import Truth, TruthRecorder
@@ -106,6 +109,9 @@ _IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
 # Decode plain messages a batch at a time (``_Bulk``); False sends every message the
 # per-message way (the tests compare both).
 _BULK = True
+# Hand the pipeline a batch's samples at once (``Pipeline.push_many``) when all of them were
+# decoded in bulk; False pushes them one by one (the tests compare both).
+_BATCH = True
 # Bags with at least this many messages are read, and their output written, by helper
 # processes when a core is spare (for small ones, forking costs more than it saves).
 _HELPER_MESSAGES = 20_000
@@ -843,6 +849,41 @@ class _Gaps:
             self.emit('warn', f'{stream} stream silent for {dt:.3f} s from t={prev:.3f} s')
         self.last[stream] = t
 
+    def see_many(self, streams: np.ndarray, t: np.ndarray) -> bool:
+        """Track a batch of samples as :meth:`see` on each would; False when one ends a gap.
+
+        Args:
+            streams: Stream of each sample, as indices into ``core.pipeline.STREAMS``.
+            t: Stamp of each sample [s].
+
+        Returns:
+            True when done; False, with nothing changed, when a sample ends a gap over the
+            timeout (:meth:`see` then takes them one by one, its warnings in order).
+
+        """
+        kinds, first = np.unique(streams, return_index=True)
+        updates = []
+        for k in kinds[np.argsort(first)].tolist():
+            stream = STREAMS[k]
+            ts = t[streams == k]
+            prev = self.last.get(stream)
+            if prev is None:            # the first stamp of a stream: nothing to compare yet
+                prev, ts = float(ts[0]), ts[1:]
+            longest = self.longest[stream]
+            if ts.size:
+                # The last stamp before each sample (see() skips the out-of-order ones).
+                last = np.maximum.accumulate(np.concatenate(([prev], ts)))
+                dt = ts - last[:-1]
+                if (dt > self.timeout).any():
+                    return False
+                longest = max(longest, float(dt.max()))
+                prev = float(last[-1])
+            updates.append((stream, prev, longest))
+        for stream, prev, longest in updates:
+            self.last[stream] = prev
+            self.longest[stream] = longest
+        return True
+
     def finish(self, streams: tuple[str, ...], est: Estimates) -> None:
         """Record streams that stopped before the end; fill every gap's covariance growth."""
         end = max(self.last.values()) if self.last else 0.0
@@ -1174,6 +1215,32 @@ class _Bulk:
         return idx, np.hstack((cdr.gather_stamps(arr, start[idx])[:, None], w))
 
 
+def _batch_columns(dec: _Decoded, topic_roles: list[tuple[int, str]], samples: list[Any]
+                   ) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray]:
+    """Return the input samples of a batch decoded in bulk, in bag order, and their columns.
+
+    Returns:
+        The samples, their stamps [s], streams (indices into ``core.pipeline.STREAMS``) and
+        wrench values (force, torque; zero for the other samples): ``Pipeline.push_many``'s
+        arguments.
+
+    """
+    n = dec.which.size
+    stamps = np.empty(n)
+    streams = np.empty(n, dtype=np.int64)
+    wrenches = np.zeros((n, 6))
+    for k, pos, columns in dec.inputs:
+        role, stream = topic_roles[k]
+        stamps[pos] = columns[0]
+        streams[pos] = STREAMS.index(stream)
+        if role == _WRENCH:
+            wrenches[pos, :3] = columns[1]
+            wrenches[pos, 3:] = columns[2]
+    visit = dec.visit
+    return ([samples[i] for i in visit.tolist()], stamps[visit], streams[visit],
+            wrenches[visit])
+
+
 class _Decoded(NamedTuple):
     """A batch of the bag, decoded as far as it goes in bulk (see :func:`_decode`).
 
@@ -1386,13 +1453,27 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                     samples[i] = obj
             truth_rows = {k: (_truth_rows(topic_roles[k][0], m, got, rows), local)
                           for k, m, got, rows, local in dec.truth}
+            # A batch decoded in bulk throughout goes to the pipeline at once (unless a
+            # sample of it ends a gap: the per-message loop then warns in order).
+            columns = (_batch_columns(dec, topic_roles, samples)
+                       if _BATCH and not dec.payloads else None)
+            if columns is not None and not gaps.see_many(columns[2], columns[1]):
+                columns = None
             c1 = clock()
             t_convert += c1 - c0
             t_side = 0.0      # general-path decoding, conversion and writing in this batch
             sample = None
             whichs = dec.which.tolist()
             payloads = dec.payloads
-            for i in dec.visit.tolist():
+            visit = dec.visit.tolist()
+            if columns is not None:
+                visit = []      # nothing left for the per-message loop
+                if columns[0]:
+                    if bar.t0 is None:
+                        bar.update(count, columns[0][0].t)
+                    sink(pipeline.push_many(*columns))
+                    sample = columns[0][-1]
+            for i in visit:
                 sample = samples[i]
                 k = whichs[i]
                 role, stream = topic_roles[k]

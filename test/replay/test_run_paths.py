@@ -184,3 +184,38 @@ def test_a_replay_stopped_midway_stops_its_helpers_and_leaves_no_output(tmp_path
                     helpers=True)
     assert not out.exists()
     assert multiprocessing.active_children() == []
+
+
+def test_batches_handed_to_the_pipeline_at_once_change_nothing(tmp_path, talos, talos_config,
+                                                               monkeypatch):
+    # Odd messages in the first batches only, an IMU silence (a gap warning) in a later one:
+    # the other batches go to Pipeline.push_many whole.
+    def early_faults(topic, k, msg):
+        if topic == JOINT_TOPIC and 700 <= k < 705:
+            return None             # a short silence, under the stream timeout
+        return odd_messages(topic, k, msg) if k < 150 else msg
+
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=3.0, hook=early_faults,
+                             silence={IMU_TOPIC: (1.5, 2.2)})
+    monkeypatch.setattr(run._LocalSource, 'BATCH', 1000)
+    batched = []
+    push_many = run.Pipeline.push_many
+
+    def counting(self, samples, *columns):
+        batched.append(len(samples))
+        return push_many(self, samples, *columns)
+
+    monkeypatch.setattr(run.Pipeline, 'push_many', counting)
+    at_once = replay(bag, talos, talos_config, tmp_path / 'a' / 'out', helpers=False)
+    forked = replay(bag, talos, talos_config, tmp_path / 'b' / 'out', helpers=True)
+    assert sum(batched) > 5000
+    monkeypatch.setattr(run, '_BATCH', False)
+    one_by_one = replay(bag, talos, talos_config, tmp_path / 'c' / 'out', helpers=False)
+    monkeypatch.setattr(run, '_BULK', False)
+    single = replay(bag, talos, talos_config, tmp_path / 'd' / 'out', helpers=False)
+    assert at_once == one_by_one == single
+    assert forked == single
+    _, events, report, _, _ = single
+    assert report['pipeline']['rejected'] and report['gaps'][0]['stream'] == 'imu'
+    assert any('imu stream silent' in msg for _, msg in events)
+    assert report['longest_gap_s']['joints'] == pytest.approx(0.012)
