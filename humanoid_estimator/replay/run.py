@@ -53,6 +53,7 @@ import contextlib
 import functools
 import gc
 import math
+import mmap
 import multiprocessing
 import os
 import pickle
@@ -375,19 +376,38 @@ class _EstimateLog:
     Besides the values, it keeps what the output bag needs to write the estimates later as if
     one by one: whether a row had biases, and the feet (in the estimate's order) of its
     contact dict, stored once per change of that key tuple.
+
+    Args:
+        capacity: Rows to allocate (the log doubles when more come).
+        feet: Feet of the contact columns.
+        shared: Allocate the arrays in shared memory, so that a writer process forked after
+            this reads the rows in place (:class:`_Writer`); ``shared`` turns False when the
+            log has to grow (the new arrays are this process's own).
+
     """
 
-    def __init__(self, capacity: int, feet: tuple[str, ...]):
+    def __init__(self, capacity: int, feet: tuple[str, ...], shared: bool = False):
         self.n = 0
         self.feet = feet
-        self.cap = max(capacity, 16)
-        self.rows = np.full((self.cap, _NCOLS), np.nan)
-        self.contacts = np.zeros((self.cap, len(feet)), dtype=bool)
-        self.has_bias = np.zeros(self.cap, dtype=bool)
+        self.cap = cap = max(capacity, 16)
+        self.shared = shared
+        if shared:
+            nf = len(feet)
+            memory = mmap.mmap(-1, cap * (8 * _NCOLS + nf + 1))
+            self.rows = np.frombuffer(memory, np.float64, cap * _NCOLS).reshape(cap, _NCOLS)
+            self.rows[:] = np.nan
+            self.contacts = np.frombuffer(memory, bool, cap * nf, 8 * _NCOLS * cap).reshape(
+                cap, nf)
+            self.has_bias = np.frombuffer(memory, bool, cap, (8 * _NCOLS + nf) * cap)
+        else:
+            self.rows = np.full((cap, _NCOLS), np.nan)
+            self.contacts = np.zeros((cap, len(feet)), dtype=bool)
+            self.has_bias = np.zeros(cap, dtype=bool)
         self.contact_keys: list[tuple[int, tuple[str, ...]]] = []   # (first row, feet)
         self._keys: tuple[str, ...] | None = None
 
     def _grow(self) -> None:
+        self.shared = False
         self.cap *= 2
         rows = np.full((self.cap, _NCOLS), np.nan)
         rows[:self.n] = self.rows[:self.n]
@@ -624,16 +644,18 @@ def _block(output: Any, log: _EstimateLog, final: bool) -> _Block | None:
 
 
 class _Writer:
-    """Write the output bag in a forked process; blocks of the estimate log go there by pipe.
+    """Write the output bag in a forked process, block by block of the estimate log.
 
-    The bag, its messages and bytes are those of :class:`_OutputBag` in this process (it runs
-    there); an error creating or writing the bag is raised by :meth:`close`. ``cpu_s`` is the
-    writer's CPU time.
+    The writer reads the rows of a log in shared memory in place (only their range goes by
+    pipe), those of any other log are sent. The bag, its messages and bytes are those of
+    :class:`_OutputBag` in this process (it runs there); an error creating or writing the bag
+    is raised by :meth:`close`. ``cpu_s`` is the writer's CPU time.
 
     Args:
         path: Output bag directory (must not exist).
         config: The config (output topic and frames).
         robot: The robot model (frames).
+        log: The estimate log (created before this, so that shared memory is inherited).
 
     Raises:
         BagError: The bag exists already.
@@ -642,12 +664,12 @@ class _Writer:
 
     BLOCK = _OutputBag.BLOCK
 
-    def __init__(self, path: Path, config: Config, robot: RobotModel):
+    def __init__(self, path: Path, config: Config, robot: RobotModel, log: _EstimateLog):
         if path.exists():     # the writer would say so too, but only once replaying
             raise BagError(f'output bag {path} exists already')
         ctx = multiprocessing.get_context('fork')
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_writer_main, args=(child, path, config, robot),
+        self._proc = ctx.Process(target=_writer_main, args=(child, path, config, robot, log),
                                  daemon=True)
         self._proc.start()
         child.close()
@@ -668,13 +690,24 @@ class _Writer:
         return value
 
     def flush(self, log: _EstimateLog, final: bool = False) -> None:
-        """Send the logged estimates not written yet (a whole block of them unless final)."""
-        block = _block(self, log, final)
-        if block is not None:
-            try:
-                self._conn.send(('block', block))
-            except OSError:     # the writer stopped: close() says why
-                pass
+        """Send the logged estimates not written yet (a whole block of them unless final).
+
+        A log in shared memory is read by the writer in place: only the range of rows and the
+        contact keys are sent.
+        """
+        n0, n1 = self.written, log.n
+        if log.shared and n1 > n0 and (final or n1 - n0 >= self.BLOCK):
+            self.written = n1
+            message: tuple[str, Any] = ('rows', (n0, n1, list(log.contact_keys)))
+        else:
+            block = _block(self, log, final)
+            if block is None:
+                return
+            message = ('block', block)
+        try:
+            self._conn.send(message)
+        except OSError:         # the writer stopped: close() says why
+            pass
 
     def close(self) -> None:
         """Finish the bag; raise what went wrong creating or writing it."""
@@ -696,8 +729,13 @@ class _Writer:
         shutil.rmtree(self.path, ignore_errors=True)
 
 
-def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel) -> None:
-    """Serve :class:`_Writer`: ('ready'|'error'), then blocks until 'close' -> ('done', cpu)."""
+def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel,
+                 log: _EstimateLog) -> None:
+    """Serve :class:`_Writer`: ('ready'|'error'), then blocks until 'close' -> ('done', cpu).
+
+    A block comes whole ('block') or as a range of the rows of ``log`` ('rows': the log in
+    shared memory, as the replay fills it).
+    """
     cpu0 = time.process_time()
     try:
         out = _OutputBag(path, config, robot)
@@ -710,6 +748,10 @@ def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel) -> No
             kind, block = conn.recv()
             if kind == 'close':
                 break
+            if kind == 'rows':
+                n0, n1, keys = block
+                block = _Block(n0, log.rows[n0:n1], log.contacts[n0:n1], log.has_bias[n0:n1],
+                               keys)
             out.write_block(block)
         out.close()
         conn.send(('done', time.process_time() - cpu0))
@@ -1401,12 +1443,14 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     convert = _Converter(bag, config, robot, pipeline, emit)
     truth_rec = _TruthRows()
     gaps = _Gaps(streams, float(config['time.stream_timeout']), emit)
-    log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET)
     if helpers is None:
         helpers = summary.messages >= _HELPER_MESSAGES and _spare_core()
     output: _OutputBag | _Writer | None = None
+    log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET,
+                       shared=helpers and out_bag is not None)
     if out_bag is not None:
-        output = (_Writer if helpers else _OutputBag)(Path(out_bag), config, robot)
+        output = (_Writer(Path(out_bag), config, robot, log) if helpers else
+                  _OutputBag(Path(out_bag), config, robot))
     sink = _Sink(log, output)
     bar = _Progress(sum(summary.topics[t][1] for t in roles), progress, f'replay {bag.name}',
                     summary.duration_s)

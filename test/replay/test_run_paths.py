@@ -219,3 +219,23 @@ def test_batches_handed_to_the_pipeline_at_once_change_nothing(tmp_path, talos, 
     assert report['pipeline']['rejected'] and report['gaps'][0]['stream'] == 'imu'
     assert any('imu stream silent' in msg for _, msg in events)
     assert report['longest_gap_s']['joints'] == pytest.approx(0.012)
+
+
+def test_the_writer_process_reads_the_shared_log_or_gets_the_rows(tmp_path, talos,
+                                                                  talos_config, monkeypatch):
+    bag = write_standing_bag(tmp_path / 'b', talos, duration=1.0)
+    monkeypatch.setattr(run._Writer, 'BLOCK', 64)
+    alone = replay(bag, talos, talos_config, tmp_path / 'a' / 'out', helpers=False)
+    shared = replay(bag, talos, talos_config, tmp_path / 'b' / 'out', helpers=True)
+    # A log that outgrows its shared arrays: the later blocks are sent whole.
+    init = run._EstimateLog.__init__
+    logs = []
+
+    def small(self, capacity, feet, shared=False):
+        init(self, 100, feet, shared)
+        logs.append(self)
+
+    monkeypatch.setattr(run._EstimateLog, '__init__', small)
+    grown = replay(bag, talos, talos_config, tmp_path / 'c' / 'out', helpers=True)
+    assert shared == alone and grown == alone
+    assert logs[0].cap > 100 and not logs[0].shared
