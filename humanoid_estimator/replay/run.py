@@ -50,6 +50,7 @@ pipeline and scores; ``Timing`` counts their CPU time too.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import functools
 import gc
 import math
@@ -116,6 +117,7 @@ _BATCH = True
 # Bags with at least this many messages are read, and their output written, by helper
 # processes when a core is spare (for small ones, forking costs more than it saves).
 _HELPER_MESSAGES = 20_000
+_PIPE_BYTES = 1 << 20   # capacity asked for the reader's pipe [bytes] (Linux's default limit)
 
 
 @dataclass
@@ -1689,6 +1691,7 @@ class _Reader:
                  bulk: _Bulk | None):
         ctx = multiprocessing.get_context('fork')
         self._conn, child = ctx.Pipe(duplex=False)
+        _widen_pipe(child)
         self._proc = ctx.Process(target=_reader_main, args=(child, bag, topics, topic_roles,
                                                             bulk), daemon=True)
         self._proc.start()
@@ -1740,6 +1743,17 @@ class _Reader:
         self._pump.join()
         self._conn.close()
         self._proc.join()
+
+
+def _widen_pipe(conn: Any) -> None:
+    """Let the reader's pipe hold two batches (Linux; elsewhere, or if refused, it stays as is).
+
+    Through the default 64 KiB a batch (~0.5 MB) crosses in many reads, for each of which the
+    receiving thread has to take the GIL back from the replay, while the reader waits on the
+    full pipe; the replay then waits for batches (measured on the walk bag: ~60 ms less).
+    """
+    with contextlib.suppress(AttributeError, OSError):
+        fcntl.fcntl(conn.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
 
 
 def _reader_main(conn: Any, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
