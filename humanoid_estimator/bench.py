@@ -250,6 +250,9 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
 class NullEstimator(Estimator):
     """Do nothing and report a fixed, valid estimate each tick: times the harness alone.
 
+    The estimate's arrays are made once and shared by every estimate (they never change), so
+    that what is timed is the harness, not allocations of the no-op estimator.
+
     Args:
         robot: The robot model.
         config: The config.
@@ -262,6 +265,8 @@ class NullEstimator(Estimator):
         super().__init__(robot, config)
         self.t: float | None = None
         self._cov = np.eye(6) * 1e-4
+        self._zero = np.zeros(3)
+        self._identity = np.array([0.0, 0.0, 0.0, 1.0])
 
     def process_imu(self, imu: ImuSample) -> None:
         """Keep the stamp."""
@@ -277,9 +282,8 @@ class NullEstimator(Estimator):
         """Return the base at rest at the origin (None before the first IMU sample)."""
         if self.t is None:
             return None
-        zero = np.zeros(3)
-        return BaseState(self.t, zero, np.array([0.0, 0.0, 0.0, 1.0]), zero, zero,
-                         self._cov, self._cov)
+        zero = self._zero
+        return BaseState(self.t, zero, self._identity, zero, zero, self._cov, self._cov)
 
     def reset(self) -> None:
         """Forget the stamp."""
