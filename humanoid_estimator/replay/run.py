@@ -38,7 +38,10 @@ batch the plain messages of each topic (same byte layout, frame and joint names 
 first message, values in range) are decoded and converted together with numpy (:class:`_Bulk`,
 ``cdr.Layout``); only the others take the per-message path, at their place in the bag order, so
 the samples, counters, warnings and output are those of decoding message by message (a test
-compares both). The estimate log is written to the output bag in blocks. On a large bag with an
+compares both). A batch decoded in bulk throughout is handed to the pipeline at once
+(``Pipeline.push_many``), its stream intervals tracked with numpy, unless one of its samples ends
+a gap (then message by message, for the warnings' order). The estimates are copied into the
+estimate log once per batch, and written to the output bag in blocks. On a large bag with an
 idle core (:func:`_spare_core`), a forked reader process reads and bulk-decodes a few batches
 ahead and a forked writer process writes the output bag, while this process converts, feeds the
 pipeline and scores; ``Timing`` counts their CPU time too.
@@ -47,9 +50,11 @@ pipeline and scores; ``Timing`` counts their CPU time too.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import functools
 import gc
 import math
+import mmap
 import multiprocessing
 import os
 import pickle
@@ -88,7 +93,7 @@ from humanoid_estimator.core.measurements import (
     JointSample,
     WrenchSample,
 )
-from humanoid_estimator.core.pipeline import Pipeline, PipelineStats
+from humanoid_estimator.core.pipeline import STREAMS, Pipeline, PipelineStats
 from humanoid_estimator.core.robot import FEET, RobotModel
 from humanoid_estimator.replay import cdr
 from humanoid_estimator.replay.groundtruth import Truth, TruthRecorder
@@ -106,9 +111,13 @@ _IMU, _JOINTS, _WRENCH, _TRUTH, _CONTACT, _BIAS = range(6)
 # Decode plain messages a batch at a time (``_Bulk``); False sends every message the
 # per-message way (the tests compare both).
 _BULK = True
+# Hand the pipeline a batch's samples at once (``Pipeline.push_many``) when all of them were
+# decoded in bulk; False pushes them one by one (the tests compare both).
+_BATCH = True
 # Bags with at least this many messages are read, and their output written, by helper
 # processes when a core is spare (for small ones, forking costs more than it saves).
 _HELPER_MESSAGES = 20_000
+_PIPE_BYTES = 1 << 20   # capacity asked for the reader's pipe [bytes] (Linux's default limit)
 
 
 @dataclass
@@ -365,24 +374,43 @@ _NCHECK = 86   # columns that must be finite (t to twist covariance)
 
 
 class _EstimateLog:
-    """Copy estimates into one preallocated array (the estimator may reuse its own arrays).
+    """Copy estimates into one preallocated array, a batch of them at a time.
 
     Besides the values, it keeps what the output bag needs to write the estimates later as if
     one by one: whether a row had biases, and the feet (in the estimate's order) of its
     contact dict, stored once per change of that key tuple.
+
+    Args:
+        capacity: Rows to allocate (the log doubles when more come).
+        feet: Feet of the contact columns.
+        shared: Allocate the arrays in shared memory, so that a writer process forked after
+            this reads the rows in place (:class:`_Writer`); ``shared`` turns False when the
+            log has to grow (the new arrays are this process's own).
+
     """
 
-    def __init__(self, capacity: int, feet: tuple[str, ...]):
+    def __init__(self, capacity: int, feet: tuple[str, ...], shared: bool = False):
         self.n = 0
         self.feet = feet
-        self.cap = max(capacity, 16)
-        self.rows = np.full((self.cap, _NCOLS), np.nan)
-        self.contacts = np.zeros((self.cap, len(feet)), dtype=bool)
-        self.has_bias = np.zeros(self.cap, dtype=bool)
+        self.cap = cap = max(capacity, 16)
+        self.shared = shared
+        if shared:
+            nf = len(feet)
+            memory = mmap.mmap(-1, cap * (8 * _NCOLS + nf + 1))
+            self.rows = np.frombuffer(memory, np.float64, cap * _NCOLS).reshape(cap, _NCOLS)
+            self.rows[:] = np.nan
+            self.contacts = np.frombuffer(memory, bool, cap * nf, 8 * _NCOLS * cap).reshape(
+                cap, nf)
+            self.has_bias = np.frombuffer(memory, bool, cap, (8 * _NCOLS + nf) * cap)
+        else:
+            self.rows = np.full((cap, _NCOLS), np.nan)
+            self.contacts = np.zeros((cap, len(feet)), dtype=bool)
+            self.has_bias = np.zeros(cap, dtype=bool)
         self.contact_keys: list[tuple[int, tuple[str, ...]]] = []   # (first row, feet)
         self._keys: tuple[str, ...] | None = None
 
     def _grow(self) -> None:
+        self.shared = False
         self.cap *= 2
         rows = np.full((self.cap, _NCOLS), np.nan)
         rows[:self.n] = self.rows[:self.n]
@@ -392,34 +420,66 @@ class _EstimateLog:
         has_bias[:self.n] = self.has_bias[:self.n]
         self.rows, self.contacts, self.has_bias = rows, contacts, has_bias
 
-    def append(self, s: BaseState) -> bool:
-        """Copy one estimate; return False (and keep nothing) when it holds NaN/Inf."""
-        if self.n == self.cap:
+    def extend(self, states: list[BaseState]) -> int:
+        """Copy estimates, a few numpy calls for all of them; return how many were dropped.
+
+        An estimate is dropped (nothing of it kept) when the sum of its t, state and
+        covariance values is not finite (NaN, Inf, or so large that the sum overflows): the
+        test of copying them one by one, row by row. The estimates must not change after
+        they were returned (the pipeline hands out several at once anyway).
+        """
+        m = len(states)
+        if not m:
+            return 0
+        while self.n + m > self.cap:
             self._grow()
-        row = self.rows[self.n]
-        row[0] = s.t
-        row[1:4] = s.position
-        row[4:8] = s.quaternion
-        row[8:11] = s.linear_velocity
-        row[11:14] = s.angular_velocity
-        row[14:50] = s.pose_covariance.reshape(36)
-        row[50:86] = s.twist_covariance.reshape(36)
-        if not math.isfinite(row[:_NCHECK].sum()):
-            return False
-        if s.gyro_bias is not None:
-            row[86:89] = s.gyro_bias
-        if s.accel_bias is not None:
-            row[89:92] = s.accel_bias
-        self.has_bias[self.n] = s.gyro_bias is not None and s.accel_bias is not None
-        contacts = s.contacts
-        keys = tuple(contacts)
-        if keys != self._keys:
-            self._keys = keys
-            self.contact_keys.append((self.n, keys))
-        for k, foot in enumerate(self.feet):
-            self.contacts[self.n, k] = contacts.get(foot, False)
-        self.n += 1
-        return True
+        block = np.empty((m, _NCHECK))
+        block[:, 0] = [s.t for s in states]
+        block[:, 1:4] = [s.position for s in states]
+        block[:, 4:8] = [s.quaternion for s in states]
+        block[:, 8:11] = [s.linear_velocity for s in states]
+        block[:, 11:14] = [s.angular_velocity for s in states]
+        block[:, 14:50] = np.reshape([s.pose_covariance for s in states], (m, 36))
+        block[:, 50:86] = np.reshape([s.twist_covariance for s in states], (m, 36))
+        # The row sums in the order of a 1-D sum of each row (pairwise, row by row).
+        finite = np.isfinite(block.sum(axis=1))
+        if not finite.all():
+            keep = np.flatnonzero(finite)
+            block = block[keep]
+            states = [states[i] for i in keep.tolist()]
+        k = len(states)
+        n0 = self.n
+        self.rows[n0:n0 + k, :_NCHECK] = block
+        has_bias = self.has_bias
+        rows = self.rows
+        gyro = [s.gyro_bias for s in states]
+        accel = [s.accel_bias for s in states]
+        if k and not any(g is None for g in gyro) and not any(a is None for a in accel):
+            rows[n0:n0 + k, 86:89] = gyro
+            rows[n0:n0 + k, 89:92] = accel
+            has_bias[n0:n0 + k] = True
+        else:
+            for i, (g, a) in enumerate(zip(gyro, accel, strict=True)):
+                if g is not None:
+                    rows[n0 + i, 86:89] = g
+                if a is not None:
+                    rows[n0 + i, 89:92] = a
+                has_bias[n0 + i] = g is not None and a is not None
+        last = self._keys
+        feet = self.feet
+        flags = []
+        for i, s in enumerate(states):
+            contacts = s.contacts
+            keys = tuple(contacts)
+            if keys != last:
+                last = keys
+                self.contact_keys.append((n0 + i, keys))
+            flags.append([contacts.get(foot, False) for foot in feet])
+        self._keys = last
+        if k:
+            self.contacts[n0:n0 + k] = np.array(flags, dtype=bool).reshape(k, len(feet))
+        self.n = n0 + k
+        return m - k
 
     def build(self) -> Estimates:
         rows = self.rows[:self.n]
@@ -587,16 +647,18 @@ def _block(output: Any, log: _EstimateLog, final: bool) -> _Block | None:
 
 
 class _Writer:
-    """Write the output bag in a forked process; blocks of the estimate log go there by pipe.
+    """Write the output bag in a forked process, block by block of the estimate log.
 
-    The bag, its messages and bytes are those of :class:`_OutputBag` in this process (it runs
-    there); an error creating or writing the bag is raised by :meth:`close`. ``cpu_s`` is the
-    writer's CPU time.
+    The writer reads the rows of a log in shared memory in place (only their range goes by
+    pipe), those of any other log are sent. The bag, its messages and bytes are those of
+    :class:`_OutputBag` in this process (it runs there); an error creating or writing the bag
+    is raised by :meth:`close`. ``cpu_s`` is the writer's CPU time.
 
     Args:
         path: Output bag directory (must not exist).
         config: The config (output topic and frames).
         robot: The robot model (frames).
+        log: The estimate log (created before this, so that shared memory is inherited).
 
     Raises:
         BagError: The bag exists already.
@@ -605,12 +667,12 @@ class _Writer:
 
     BLOCK = _OutputBag.BLOCK
 
-    def __init__(self, path: Path, config: Config, robot: RobotModel):
+    def __init__(self, path: Path, config: Config, robot: RobotModel, log: _EstimateLog):
         if path.exists():     # the writer would say so too, but only once replaying
             raise BagError(f'output bag {path} exists already')
         ctx = multiprocessing.get_context('fork')
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_writer_main, args=(child, path, config, robot),
+        self._proc = ctx.Process(target=_writer_main, args=(child, path, config, robot, log),
                                  daemon=True)
         self._proc.start()
         child.close()
@@ -631,13 +693,24 @@ class _Writer:
         return value
 
     def flush(self, log: _EstimateLog, final: bool = False) -> None:
-        """Send the logged estimates not written yet (a whole block of them unless final)."""
-        block = _block(self, log, final)
-        if block is not None:
-            try:
-                self._conn.send(('block', block))
-            except OSError:     # the writer stopped: close() says why
-                pass
+        """Send the logged estimates not written yet (a whole block of them unless final).
+
+        A log in shared memory is read by the writer in place: only the range of rows and the
+        contact keys are sent.
+        """
+        n0, n1 = self.written, log.n
+        if log.shared and n1 > n0 and (final or n1 - n0 >= self.BLOCK):
+            self.written = n1
+            message: tuple[str, Any] = ('rows', (n0, n1, list(log.contact_keys)))
+        else:
+            block = _block(self, log, final)
+            if block is None:
+                return
+            message = ('block', block)
+        try:
+            self._conn.send(message)
+        except OSError:         # the writer stopped: close() says why
+            pass
 
     def close(self) -> None:
         """Finish the bag; raise what went wrong creating or writing it."""
@@ -659,8 +732,13 @@ class _Writer:
         shutil.rmtree(self.path, ignore_errors=True)
 
 
-def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel) -> None:
-    """Serve :class:`_Writer`: ('ready'|'error'), then blocks until 'close' -> ('done', cpu)."""
+def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel,
+                 log: _EstimateLog) -> None:
+    """Serve :class:`_Writer`: ('ready'|'error'), then blocks until 'close' -> ('done', cpu).
+
+    A block comes whole ('block') or as a range of the rows of ``log`` ('rows': the log in
+    shared memory, as the replay fills it).
+    """
     cpu0 = time.process_time()
     try:
         out = _OutputBag(path, config, robot)
@@ -673,6 +751,10 @@ def _writer_main(conn: Any, path: Path, config: Config, robot: RobotModel) -> No
             kind, block = conn.recv()
             if kind == 'close':
                 break
+            if kind == 'rows':
+                n0, n1, keys = block
+                block = _Block(n0, log.rows[n0:n1], log.contacts[n0:n1], log.has_bias[n0:n1],
+                               keys)
             out.write_block(block)
         out.close()
         conn.send(('done', time.process_time() - cpu0))
@@ -811,6 +893,41 @@ class _Gaps:
             self.gaps.append(Gap(stream, prev, dt))
             self.emit('warn', f'{stream} stream silent for {dt:.3f} s from t={prev:.3f} s')
         self.last[stream] = t
+
+    def see_many(self, streams: np.ndarray, t: np.ndarray) -> bool:
+        """Track a batch of samples as :meth:`see` on each would; False when one ends a gap.
+
+        Args:
+            streams: Stream of each sample, as indices into ``core.pipeline.STREAMS``.
+            t: Stamp of each sample [s].
+
+        Returns:
+            True when done; False, with nothing changed, when a sample ends a gap over the
+            timeout (:meth:`see` then takes them one by one, its warnings in order).
+
+        """
+        kinds, first = np.unique(streams, return_index=True)
+        updates = []
+        for k in kinds[np.argsort(first)].tolist():
+            stream = STREAMS[k]
+            ts = t[streams == k]
+            prev = self.last.get(stream)
+            if prev is None:            # the first stamp of a stream: nothing to compare yet
+                prev, ts = float(ts[0]), ts[1:]
+            longest = self.longest[stream]
+            if ts.size:
+                # The last stamp before each sample (see() skips the out-of-order ones).
+                last = np.maximum.accumulate(np.concatenate(([prev], ts)))
+                dt = ts - last[:-1]
+                if (dt > self.timeout).any():
+                    return False
+                longest = max(longest, float(dt.max()))
+                prev = float(last[-1])
+            updates.append((stream, prev, longest))
+        for stream, prev, longest in updates:
+            self.last[stream] = prev
+            self.longest[stream] = longest
+        return True
 
     def finish(self, streams: tuple[str, ...], est: Estimates) -> None:
         """Record streams that stopped before the end; fill every gap's covariance growth."""
@@ -981,18 +1098,28 @@ class _FastInputs:
 
 
 class _Sink:
-    """Keep the estimates (and write them to the output bag); drop (and count) non-finite ones."""
+    """Keep the estimates (and write them to the output bag); drop (and count) non-finite ones.
+
+    Estimates are gathered as they come and copied into the log a batch at a time
+    (:meth:`commit`, once per batch of the bag: one copy of many costs less than many copies).
+    """
 
     def __init__(self, log: _EstimateLog, output: _OutputBag | _Writer | None):
         self.log = log
         self.output = output
         self.non_finite = 0
+        self.pending: list[BaseState] = []
 
     def __call__(self, states: list[BaseState]) -> None:
+        self.pending += states
+
+    def commit(self) -> None:
+        """Copy the gathered estimates into the log; send the output bag a full block."""
+        if not self.pending:
+            return
         log = self.log
-        for s in states:
-            if not log.append(s):
-                self.non_finite += 1
+        self.non_finite += log.extend(self.pending)
+        self.pending = []
         output = self.output
         if output is not None and log.n - output.written >= output.BLOCK:
             output.flush(log)
@@ -1131,6 +1258,32 @@ class _Bulk:
         w = cdr.gather_f8(arr, start[idx] + lay.values,
                           _ODOM_TRUTH if role == _TRUTH else _IMU_RATES_WORDS)
         return idx, np.hstack((cdr.gather_stamps(arr, start[idx])[:, None], w))
+
+
+def _batch_columns(dec: _Decoded, topic_roles: list[tuple[int, str]], samples: list[Any]
+                   ) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray]:
+    """Return the input samples of a batch decoded in bulk, in bag order, and their columns.
+
+    Returns:
+        The samples, their stamps [s], streams (indices into ``core.pipeline.STREAMS``) and
+        wrench values (force, torque; zero for the other samples): ``Pipeline.push_many``'s
+        arguments.
+
+    """
+    n = dec.which.size
+    stamps = np.empty(n)
+    streams = np.empty(n, dtype=np.int64)
+    wrenches = np.zeros((n, 6))
+    for k, pos, columns in dec.inputs:
+        role, stream = topic_roles[k]
+        stamps[pos] = columns[0]
+        streams[pos] = STREAMS.index(stream)
+        if role == _WRENCH:
+            wrenches[pos, :3] = columns[1]
+            wrenches[pos, 3:] = columns[2]
+    visit = dec.visit
+    return ([samples[i] for i in visit.tolist()], stamps[visit], streams[visit],
+            wrenches[visit])
 
 
 class _Decoded(NamedTuple):
@@ -1293,12 +1446,14 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
     convert = _Converter(bag, config, robot, pipeline, emit)
     truth_rec = _TruthRows()
     gaps = _Gaps(streams, float(config['time.stream_timeout']), emit)
-    log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET)
     if helpers is None:
         helpers = summary.messages >= _HELPER_MESSAGES and _spare_core()
     output: _OutputBag | _Writer | None = None
+    log = _EstimateLog(summary.topics[config['imu.topic']][1] + 16, FEET,
+                       shared=helpers and out_bag is not None)
     if out_bag is not None:
-        output = (_Writer if helpers else _OutputBag)(Path(out_bag), config, robot)
+        output = (_Writer(Path(out_bag), config, robot, log) if helpers else
+                  _OutputBag(Path(out_bag), config, robot))
     sink = _Sink(log, output)
     bar = _Progress(sum(summary.topics[t][1] for t in roles), progress, f'replay {bag.name}',
                     summary.duration_s)
@@ -1345,13 +1500,27 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                     samples[i] = obj
             truth_rows = {k: (_truth_rows(topic_roles[k][0], m, got, rows), local)
                           for k, m, got, rows, local in dec.truth}
+            # A batch decoded in bulk throughout goes to the pipeline at once (unless a
+            # sample of it ends a gap: the per-message loop then warns in order).
+            columns = (_batch_columns(dec, topic_roles, samples)
+                       if _BATCH and not dec.payloads else None)
+            if columns is not None and not gaps.see_many(columns[2], columns[1]):
+                columns = None
             c1 = clock()
             t_convert += c1 - c0
             t_side = 0.0      # general-path decoding, conversion and writing in this batch
             sample = None
             whichs = dec.which.tolist()
             payloads = dec.payloads
-            for i in dec.visit.tolist():
+            visit = dec.visit.tolist()
+            if columns is not None:
+                visit = []      # nothing left for the per-message loop
+                if columns[0]:
+                    if bar.t0 is None:
+                        bar.update(count, columns[0][0].t)
+                    sink(pipeline.push_many(*columns))
+                    sample = columns[0][-1]
+            for i in visit:
                 sample = samples[i]
                 k = whichs[i]
                 role, stream = topic_roles[k]
@@ -1390,11 +1559,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                 see(stream, sample.t)
                 states = push(sample)
                 if states:
-                    w0 = clock()
                     sink(states)
-                    w1 = clock()
-                    t_write += w1 - w0
-                    t_side += w1 - w0
                 if bar.t0 is None:
                     bar.update(count, sample.t)
             c2 = clock()
@@ -1407,7 +1572,10 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
                     truth_rec.add_contact_rows(foot, rows)
                 else:
                     truth_rec.add_bias_rows(rows)
-            t_convert += clock() - c2
+            c3 = clock()
+            t_convert += c3 - c2
+            sink.commit()
+            t_write += clock() - c3
             count += n
             if sample is not None:
                 bar.update(count, sample.t)
@@ -1415,6 +1583,7 @@ def run_bag(bag_path: str | Path, config: Config, estimator: str | Estimator = '
         states = pipeline.flush()
         c1 = clock()
         sink(states)
+        sink.commit()
         t_estimate += c1 - c0
         t_write += clock() - c1
     except BaseException:
@@ -1523,6 +1692,7 @@ class _Reader:
                  bulk: _Bulk | None):
         ctx = multiprocessing.get_context('fork')
         self._conn, child = ctx.Pipe(duplex=False)
+        _widen_pipe(child)
         self._proc = ctx.Process(target=_reader_main, args=(child, bag, topics, topic_roles,
                                                             bulk), daemon=True)
         self._proc.start()
@@ -1574,6 +1744,17 @@ class _Reader:
         self._pump.join()
         self._conn.close()
         self._proc.join()
+
+
+def _widen_pipe(conn: Any) -> None:
+    """Let the reader's pipe hold two batches (Linux; elsewhere, or if refused, it stays as is).
+
+    Through the default 64 KiB a batch (~0.5 MB) crosses in many reads, for each of which the
+    receiving thread has to take the GIL back from the replay, while the reader waits on the
+    full pipe; the replay then waits for batches (measured on the walk bag: ~60 ms less).
+    """
+    with contextlib.suppress(AttributeError, OSError):
+        fcntl.fcntl(conn.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
 
 
 def _reader_main(conn: Any, bag: Path, topics: list[str], topic_roles: list[tuple[int, str]],
