@@ -50,7 +50,6 @@ pipeline and scores; ``Timing`` counts their CPU time too.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import functools
 import gc
 import math
@@ -1753,6 +1752,10 @@ def _widen_pipe(conn: Any) -> None:
     receiving thread has to take the GIL back from the replay, while the reader waits on the
     full pipe; the replay then waits for batches (measured on the walk bag: ~60 ms less).
     """
+    try:
+        import fcntl  # POSIX only
+    except ImportError:
+        return
     with contextlib.suppress(AttributeError, OSError):
         fcntl.fcntl(conn.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
 
