@@ -392,27 +392,30 @@ class Pipeline:
 
     def _dispatch(self, items: list[Sample], ops: list[int], out: list[BaseState]) -> None:
         """Hand ``items`` to the estimator as ``ops`` say (``_release`` with the order known)."""
-        estimator = self.estimator
-        processed = self.stats.processed
-        health = self.health.stats
+        feed = self._feed
         for j in ops:
             if j < 0:
                 self._emit(out)
-                continue
-            sample = items[j]
-            kind = type(sample)
-            if kind is ImuSample:
-                if not health.waiting or self._at_rest(sample):
-                    estimator.process_imu(sample)
-                    processed['imu'] += 1
-                self._last_imu_t = sample.t
-            elif kind is JointSample:
-                if not health.waiting or self._at_rest(sample):
-                    estimator.process_joints(sample)
-                    processed['joints'] += 1
             else:
-                estimator.process_wrench(sample)
-                processed[sample.foot] += 1
+                feed(items[j])
+
+    def _feed(self, sample: Sample) -> bool:
+        """Hand one released sample to the estimator; return whether it was an IMU sample."""
+        kind = type(sample)
+        if kind is ImuSample:
+            if not self.health.stats.waiting or self._at_rest(sample):
+                self.estimator.process_imu(sample)
+                self.stats.processed['imu'] += 1
+            self._last_imu_t = sample.t
+            return True
+        if kind is JointSample:
+            if not self.health.stats.waiting or self._at_rest(sample):
+                self.estimator.process_joints(sample)
+                self.stats.processed['joints'] += 1
+        else:
+            self.estimator.process_wrench(sample)
+            self.stats.processed[sample.foot] += 1
+        return False
 
     def _jumped_forward(self, t: float) -> bool:
         """Count a future IMU stamp; return True once three consistent ones confirm a jump."""
@@ -462,27 +465,13 @@ class Pipeline:
         heap = self._heap
         if not heap or heap[0][0] > watermark:
             return out
-        estimator = self.estimator
-        processed = self.stats.processed
-        health = self.health.stats
+        feed = self._feed
         tick = False
         while heap and heap[0][0] <= watermark:
             t, _, _, sample = heapq.heappop(heap)
             self._released_t = t
-            kind = type(sample)
-            if kind is ImuSample:
-                if not health.waiting or self._at_rest(sample):
-                    estimator.process_imu(sample)
-                    processed['imu'] += 1
-                self._last_imu_t = t
+            if feed(sample):
                 tick = True
-            elif kind is JointSample:
-                if not health.waiting or self._at_rest(sample):
-                    estimator.process_joints(sample)
-                    processed['joints'] += 1
-            else:
-                estimator.process_wrench(sample)
-                processed[sample.foot] += 1
             # Every sample of this stamp that can still arrive in time is in the heap: the
             # tick is complete once the next buffered sample is later.
             if tick and (not heap or heap[0][0] > t):
