@@ -195,7 +195,7 @@ def support_variance(config: Config) -> np.ndarray:
 
 # SoleCompliance's arrays, laid end to end in one float64 array (``storage``): per foot in
 # FEET order the patch rotation (2, 3, 3), the patch offset (2, 3) and the creep rates (2, 3).
-SOLE_STORAGE = 2 * 9 + 2 * 3 + 2 * 3
+SOLE_STORAGE = len(FEET) * (9 + 3 + 3)
 
 
 class SoleCompliance:

@@ -281,25 +281,6 @@ def patch_soles(kse3: np.ndarray, patches: np.ndarray, offsets: np.ndarray, mask
 
 
 @njit(**_FAST)
-def _creep(buf: np.ndarray, ibuf: np.ndarray, turn_left: np.ndarray,
-           turn_right: np.ndarray) -> None:
-    """Move the soles in the state by their summed creep (``creep_soles``), then zero it."""
-    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
-    x = buf[B_X:B_X + NSTATE]
-    creep = buf[B_CREEP:B_CREEP + 12].reshape((2, 6))
-    R = np.empty((3, 3))
-    for f in range(2):
-        if ibuf[I_ACT + f] != 0:
-            slot = NCORE + 6 * f
-            Rf = rot[1 + f]
-            for i in range(3):
-                x[slot + i] += Rf[i, 0] * creep[f, 0] + Rf[i, 1] * creep[f, 1]
-            _matmul3(Rf, turn_left if f == 0 else turn_right, R)
-            Rf[:] = R
-    creep[:] = 0.0
-
-
-@njit(**_FAST)
 def creep_soles(buf: np.ndarray, ibuf: np.ndarray, turn_left: np.ndarray,
                 turn_right: np.ndarray) -> None:
     """Move the soles in the state by their summed creep, then zero it.
@@ -316,7 +297,19 @@ def creep_soles(buf: np.ndarray, ibuf: np.ndarray, turn_left: np.ndarray,
         turn_right: The same for the right sole.
 
     """
-    _creep(buf, ibuf, turn_left, turn_right)
+    rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
+    x = buf[B_X:B_X + NSTATE]
+    creep = buf[B_CREEP:B_CREEP + 12].reshape((2, 6))
+    R = np.empty((3, 3))
+    for f in range(2):
+        if ibuf[I_ACT + f] != 0:
+            slot = NCORE + 6 * f
+            Rf = rot[1 + f]
+            for i in range(3):
+                x[slot + i] += Rf[i, 0] * creep[f, 0] + Rf[i, 1] * creep[f, 1]
+            _matmul3(Rf, turn_left if f == 0 else turn_right, R)
+            Rf[:] = R
+    creep[:] = 0.0
 
 
 # ---------------------------------------------------------------------- kinematics
@@ -566,7 +559,7 @@ def stance_residual(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, turn_left:
 
     """
     if creep:
-        _creep(buf, ibuf, turn_left, turn_right)
+        creep_soles(buf, ibuf, turn_left, turn_right)
     rot = buf[B_ROT:B_ROT + 27].reshape((3, 3, 3))
     x = buf[B_X:B_X + NSTATE]
     kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))

@@ -280,24 +280,12 @@ class Pipeline:
         """
         n = len(samples)
         out: list[BaseState] = []
-        if n < _MIN_BATCH or not set(self._streams) <= _STREAM_SET:
+        columns = self._kernel_columns(samples, stamps, streams, wrenches)
+        if columns is None:
             for sample in samples:
                 out += self.push(sample)
             return out
-        if stamps is None or streams is None or wrenches is None:
-            columns = _columns(samples)
-            if columns is None:
-                for sample in samples:
-                    out += self.push(sample)
-                return out
-            stamps, streams, wrenches = columns
-        stamps = np.ascontiguousarray(stamps, dtype=float)
-        if not np.isfinite(stamps).all():
-            for sample in samples:
-                out += self.push(sample)
-            return out
-        streams = np.ascontiguousarray(streams, dtype=np.int64)
-        vbits = np.ascontiguousarray(wrenches, dtype=float).view(np.int64)
+        stamps, streams, vbits = columns
         i = 0
         while i < n:
             k = self._admit(samples, stamps, streams, vbits, i, out)
@@ -309,6 +297,27 @@ class Pipeline:
                 out += self.push(samples[i])
                 i += 1
         return out
+
+    def _kernel_columns(self, samples: Sequence[Sample], stamps: np.ndarray | None,
+                        streams: np.ndarray | None, wrenches: np.ndarray | None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Return a batch's stamps, streams and wrench bits for the kernel, or None.
+
+        None sends the whole batch the general way: a short batch, awaited streams the kernel
+        does not know, samples it cannot take as columns, or a non-finite stamp.
+        """
+        if len(samples) < _MIN_BATCH or not set(self._streams) <= _STREAM_SET:
+            return None
+        if stamps is None or streams is None or wrenches is None:
+            columns = _columns(samples)
+            if columns is None:
+                return None
+            stamps, streams, wrenches = columns
+        stamps = np.ascontiguousarray(stamps, dtype=float)
+        if not np.isfinite(stamps).all():
+            return None
+        return (stamps, np.ascontiguousarray(streams, dtype=np.int64),
+                np.ascontiguousarray(wrenches, dtype=float).view(np.int64))
 
     def _admit(self, samples: Sequence[Sample], stamps: np.ndarray, streams: np.ndarray,
                vbits: np.ndarray, i0: int, out: list[BaseState]) -> int:

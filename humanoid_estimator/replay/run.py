@@ -635,12 +635,21 @@ class _Block(NamedTuple):
     contact_keys: list[tuple[int, tuple[str, ...]]]
 
 
-def _block(output: Any, log: _EstimateLog, final: bool) -> _Block | None:
-    """Take the rows ``output`` has not written (a whole block unless final), or None."""
+def _due(output: Any, log: _EstimateLog, final: bool) -> tuple[int, int] | None:
+    """Take the range of rows ``output`` has not written (a whole block unless final), or None."""
     n0, n1 = output.written, log.n
     if n1 == n0 or (n1 - n0 < output.BLOCK and not final):
         return None
     output.written = n1
+    return n0, n1
+
+
+def _block(output: Any, log: _EstimateLog, final: bool) -> _Block | None:
+    """Take the rows ``output`` has not written (a whole block unless final), or None."""
+    due = _due(output, log, final)
+    if due is None:
+        return None
+    n0, n1 = due
     return _Block(n0, log.rows[n0:n1].copy(), log.contacts[n0:n1].copy(),
                   log.has_bias[n0:n1].copy(), list(log.contact_keys))
 
@@ -697,10 +706,12 @@ class _Writer:
         A log in shared memory is read by the writer in place: only the range of rows and the
         contact keys are sent.
         """
-        n0, n1 = self.written, log.n
-        if log.shared and n1 > n0 and (final or n1 - n0 >= self.BLOCK):
-            self.written = n1
-            message: tuple[str, Any] = ('rows', (n0, n1, list(log.contact_keys)))
+        message: tuple[str, Any]
+        if log.shared:
+            due = _due(self, log, final)
+            if due is None:
+                return
+            message = ('rows', (*due, list(log.contact_keys)))
         else:
             block = _block(self, log, final)
             if block is None:
