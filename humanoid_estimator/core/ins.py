@@ -109,6 +109,54 @@ _F64 = np.dtype(np.float64)
 _SHAPE3 = (3,)
 
 
+def level_soles(R: np.ndarray, P6: np.ndarray, soles: list[np.ndarray],
+                noises: list[np.ndarray], ground_tilt2: float, gate: float
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Return the initial IMU tilt and accelerometer bias that put the soles level.
+
+    At rest the accelerometer gives the tilt only up to its bias (0.1 m/s^2 is 10 mrad); the
+    soles on a flat floor give it to a tenth of a milliradian. The filter takes the floor as
+    a prior on each sole once it is in the state (``_ground_update``), but a correction of
+    milliradians there leaves second-order errors of tens of micrometres in the sole and base
+    positions, derived from the tilt just before, which the linearised update cannot remove
+    (the base height of bags/sway started 40-80 um off). So the state is first linearised
+    about this estimate (what one iteration of an iterated EKF does): the nominal tilt and
+    bias are set to it, the covariance stays the prior's, and the soles' prior then moves
+    them by a tenth of a milliradian at most.
+
+    Args:
+        R: World-from-IMU rotation from the accelerometer (3, 3).
+        P6: Prior covariance of the local rotation error and the accelerometer bias error
+            (6, 6); not modified.
+        soles: IMU-from-sole rotation of each sole in contact (3, 3).
+        noises: Covariance of each sole's rotation from kinematics, in its own frame (3, 3).
+        ground_tilt2: Variance of a sole's tilt on the floor [rad^2].
+        gate: Chi-square gate probability (a sole on a slope is not forced level).
+
+    Returns:
+        The rotation and the accelerometer bias (the prior's is zero), or None when the
+        gate rejects the level soles.
+
+    """
+    m = 2 * len(soles)
+    H = np.zeros((m, 6))
+    r = np.empty(m)
+    V = ground_tilt2 * np.eye(m)
+    for k, (R_if, N) in enumerate(zip(soles, noises, strict=True)):
+        n = R_if[:, 2]                       # sole normal, IMU frame
+        o = 2 * k
+        # World normal R exp(dtheta) n: d = -R [n]x dtheta; level: horizontal part 0.
+        H[o:o + 2, :3] = -(R @ _skew(n))[:2]
+        r[o:o + 2] = -(R @ n)[:2]
+        # Sole-local rotation noise e: d(normal) = -R R_if [e_z]x e.
+        G = -(R @ R_if @ _skew(_EZ))[:2]
+        V[o:o + 2, o:o + 2] += G @ N @ G.T
+    dx, _ = kalman_update(P6.copy(), H, r, V, 'ground', gate)
+    if dx is None or not math.isfinite(float(dx.sum())):
+        return None
+    return R @ _exp3(dx[:3]), dx[3:].copy()
+
+
 class Kinematics:
     """Leg and torso kinematics of one joint sample, relative to the IMU frame.
 
@@ -379,6 +427,7 @@ class InsEstimator(Estimator):
         for k in range(len(FEET)):
             self._set_active(k, False)
         self.P[:] = 0.0
+        self._buf[_k.B_XN:_k.B_XN + 6 * NSTATE] = 0.0    # the encoder cross-covariance
         self._qdiag[NCORE:] = 0.0
         self._ground_z = 0.0
         self._gyro[:] = 0.0
@@ -514,10 +563,36 @@ class InsEstimator(Estimator):
         yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
         R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
         span = max(t - self._init_t0, 1e-3)
+
+        # Covariance of the tilt and accelerometer bias: at rest the mean specific force is
+        # f = R^T g_up + ba, so with a zero bias guess [f]x dtheta = -dba: dtheta = A dba +
+        # (tilt noise) + (yaw), A = [f]x / |f|^2.
+        A = _skew(f) / (fn * fn)
+        uu = np.outer(u, u)
+        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
+        P6 = np.zeros((6, 6))
+        P6[:3, :3] = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
+        P6[:3, 3:] = self._ba_prior2 * A
+        P6[3:, :3] = P6[:3, 3:].T
+        P6[3:, 3:] = self._ba_prior2 * _I3
+        ba = np.zeros(3)
+        # Linearise about the tilt (and so the bias) that puts the soles on the flat floor.
+        stance = [k for k, foot in enumerate(FEET) if self.contacts.in_contact(foot)]
+        level = False
+        if self._ground_tilt2 > 0.0 and stance:
+            out = level_soles(R, P6, [kin.se3[1 + k, :3] for k in stance],
+                              [self._foot_noise((FEET[k],), kin)[3:, 3:] for k in stance],
+                              self._ground_tilt2, self._gate)
+            if out is not None:
+                level = True
+                R, ba = out
+                Rb = R @ R_ib
+                yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
+                R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
         # Position: base at init.position, or its height from the stance soles at z = 0.
         t_ib = kin.se3[0, 3].copy()
         base = self._init_position.copy()
-        feet = [k for k, foot in enumerate(FEET) if self.contacts.in_contact(foot)] or [0, 1]
+        feet = stance or [0, 1]
         heights = [float((R @ (kin.se3[1 + k, 3] - t_ib))[2]) for k in feet]
         if base[2] < 0.0:
             base[2] = -float(np.mean(heights))
@@ -526,25 +601,21 @@ class InsEstimator(Estimator):
         self.R = R
         self.x[:] = 0.0
         self.p[:] = base - R @ t_ib
+        self.ba[:] = ba
         self.bg[:] = self._init_sum_gyro / n
         self.t = t
         self._params[_k.P_LAST_DT] = span / max(n - 1, 1)
 
-        # Covariance: independent initial uncertainties mapped into the error state.
-        # At rest the mean specific force is f = R^T g_up + ba, so with a zero bias guess
-        # [f]x dtheta = -dba: dtheta = A dba + (tilt noise) + (yaw), A = [f]x / |f|^2.
-        # The base position error is init.position_std: dp = dp_base + R [t_ib]x dtheta.
+        # Covariance: the initial uncertainties mapped into the error state; the base
+        # position error is init.position_std: dp = dp_base + R [t_ib]x dtheta.
         P = self.P
         P[:] = 0.0
-        A = _skew(f) / (fn * fn)
-        uu = np.outer(u, u)
-        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
-        Pth = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
-        Pth_ba = self._ba_prior2 * A
+        Pth = P6[:3, :3]
+        Pth_ba = P6[:3, 3:]
         L = R @ _skew(t_ib)
         P[ITH:ITH + 3, ITH:ITH + 3] = Pth
         P[ITH:ITH + 3, IBA:IBA + 3] = Pth_ba
-        P[IBA:IBA + 3, IBA:IBA + 3] = self._ba_prior2 * _I3
+        P[IBA:IBA + 3, IBA:IBA + 3] = P6[3:, 3:]
         P[IBG:IBG + 3, IBG:IBG + 3] = min(self._bg_prior2, self._sg2 / span + 1e-10) * _I3
         P[IV:IV + 3, IV:IV + 3] = self._init_vel2 * _I3
         P[IP:IP + 3, IP:IP + 3] = self._init_pos2 * _I3 + L @ Pth @ L.T
@@ -557,7 +628,8 @@ class InsEstimator(Estimator):
             (t, f'initialised from {n} IMU samples over {span:.3f} s: base at '
                 f'{np.round(base, 4).tolist()} m, roll/pitch/yaw '
                 f'{np.round(rpy, 3).tolist()} deg, gyro bias '
-                f'{np.round(self.bg, 5).tolist()} rad/s'))
+                f'{np.round(self.bg, 5).tolist()} rad/s'
+                + (' (tilt linearised about level soles)' if level else '')))
         for foot in FEET:
             if self.contacts.in_contact(foot):
                 self._add_foot(foot, kin)
@@ -703,8 +775,14 @@ class InsEstimator(Estimator):
         Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
         return Rn
 
-    def _add_foot(self, foot: str, kin: Kinematics) -> None:
-        """Add a foot entering contact: its world pose from the estimate and the kinematics."""
+    def _add_foot(self, foot: str, kin: Kinematics, settled: bool = True) -> None:
+        """Add a foot entering contact: its world pose from the estimate and the kinematics.
+
+        ``settled``: the sole lies on the floor, so the flat-ground prior applies; False for
+        a sole re-anchored where it slipped to, which may still be rocking (forced level
+        there, a sole rolled by half a milliradian tilted the base by as much on the
+        heavier scenario with a tighter kinematic noise).
+        """
         k = FEET.index(foot)
         slot = FOOT_SLOT[foot]
         self._creep[k] = 0.0
@@ -728,7 +806,7 @@ class InsEstimator(Estimator):
         self._qdiag[slot:slot + 6] = self._foot_q
         self._set_active(k, True)
         self._rejected_since = None
-        if self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0:
+        if settled and (self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0):
             self._ground_update(foot)
 
     def _ground_update(self, foot: str) -> None:
@@ -904,7 +982,7 @@ class InsEstimator(Estimator):
         dx, dy, _ = self.R @ r[:3]
         dyaw = float((self.foot_R[slipped] @ r[3:6])[2])
         self._lift_off(slipped, np.maximum(self._support_var, np.array([dx, dy, dyaw]) ** 2))
-        self._add_foot(slipped, kin)
+        self._add_foot(slipped, kin, settled=False)
         mask[:] = 0
         mask[held] = 1
         step = self._kinematic_step(6)
@@ -924,7 +1002,7 @@ class InsEstimator(Estimator):
                     f'{" and ".join(stance)} foot re-anchored (slip)'))
         for foot in stance:
             self._remove_foot(foot)
-            self._add_foot(foot, kin)
+            self._add_foot(foot, kin, settled=False)
         self._rejected_since = None
 
     def _apply(self, dx: np.ndarray) -> None:

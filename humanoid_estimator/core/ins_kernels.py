@@ -78,8 +78,9 @@ def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
     return offsets, o
 
 
-# Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...
-WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + NSTATE
+# Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...,
+# and two m x 6 for the encoder cross-covariance.
+WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + NSTATE + 2 * 12 * 6
 # One float64 buffer per estimator holds its state, covariance, parameters, the last joint
 # sample's kinematics, the sole model and the scratch space, and one int64 buffer its feet
 # and joint columns: the per-tick kernels take these two instead of a dozen arrays (each
@@ -89,12 +90,12 @@ _B, B_JAC = _layout((('rot', 27), ('x', NSTATE), ('P', NSTATE * NSTATE), ('qdiag
                      ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 10),
                      ('rdiag', 12), ('gravity', 3), ('gyro', 3), ('se3', 36), ('twist', 72),
                      ('rate', 8), ('err', 18), ('dx', NSTATE), ('rob', 9), ('sole', SOLE_STORAGE),
-                     ('creep', 12), ('work', WORK)))
+                     ('creep', 12), ('xn', NSTATE * 6), ('xo', 4 * 36), ('work', WORK)))
 B_ROT, B_X, B_P, B_QDIAG, B_F = _B['rot'], _B['x'], _B['P'], _B['qdiag'], _B['F']
 B_G, B_C, B_PARAMS, B_RDIAG = _B['G'], _B['C'], _B['params'], _B['rdiag']
 B_GRAVITY, B_GYRO, B_SE3, B_TWIST = _B['gravity'], _B['gyro'], _B['se3'], _B['twist']
 B_RATE, B_ERR, B_DX, B_ROB, B_WORK = _B['rate'], _B['err'], _B['dx'], _B['rob'], _B['work']
-B_SOLE, B_CREEP = _B['sole'], _B['creep']
+B_SOLE, B_CREEP, B_XN, B_XO = _B['sole'], _B['creep'], _B['xn'], _B['xo']
 # The sole model (``core.contact.SoleCompliance`` keeps its arrays in the buffer): per foot
 # the patch rotation (2, 3, 3), offset (2, 3) and creep rates (2, 3). The summed creep per
 # foot (2, 6) is a twist: (dx, dy, 0) [m], (0, 0, yaw) [rad].
@@ -156,8 +157,10 @@ def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.nda
     For each step: strapdown on SO(3) (R <- R dR, dR = exp3((gyro - bg) dt)), position and
     velocity with the world acceleration R (accel - ba) + gravity, the error-state transition
     F (right perturbation of R, at the prior R) and P <- F P F^T + diag(qdiag) dt, with the
-    feet's identity rows left out of the products. The rotation vector is the same in every
-    step (the bias does not change during propagation), so the caller evaluates its
+    feet's identity rows left out of the products; the state's cross-covariance with the last
+    joint sample's encoder noise (``B_XN``, see ``kinematic_update``) goes along, W <- F W.
+    The rotation vector is the same in every step (the bias does not change during
+    propagation), so the caller evaluates its
     exponential and right Jacobian once, with Pinocchio. When the soles creep
     (``P_CREEP``), the creep of each foot in the state over ``dt_total`` (its rates times
     ``dt_total``) is added to the summed creep at ``B_CREEP`` (applied later by
@@ -194,6 +197,8 @@ def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.nda
     T = work[:NCORE * NSTATE].reshape((NCORE, NSTATE))
     R1 = work[NCORE * NSTATE:NCORE * NSTATE + 9].reshape((3, 3))
     vec = work[NCORE * NSTATE + 9:NCORE * NSTATE + 15].reshape((2, 3))
+    FW = work[NCORE * NSTATE + 15:NCORE * NSTATE + 15 + NCORE * 6].reshape((NCORE, 6))
+    W = buf[B_XN:B_XN + NSTATE * 6].reshape((NSTATE, 6))
     a, acc = vec[0], vec[1]
     R = rot[0]
     for _ in range(steps):
@@ -233,6 +238,9 @@ def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.nda
                 P[j, i] = T[i, j]
         for i in range(NSTATE):
             P[i, i] += qdiag[i] * dt
+        # The state's cross-covariance with the last joint sample's encoder noise: W <- F W.
+        gemm(1.0, F, False, W[:NCORE], False, 0.0, FW)
+        W[:NCORE] = FW
     for i in range(3):
         buf[B_GYRO + i] = gyro[i]
     buf[B_PARAMS + P_LAST_DT] = dt
@@ -382,7 +390,7 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
             [rad^2/s^2] (``P_RATE2``, 0 skips the rates) and the sole model read; the
             kinematics written: placements (``B_SE3``), Jacobians and joint velocities
             (``B_JAC``), twist transform and noise (``B_TWIST``), sole rates and weights
-            (``B_RATE``).
+            (``B_RATE``); the encoder cross-covariance (``B_XN``) zeroed.
         ibuf: An estimator's int buffer: the joints supporting any of the three frames (the
             Jacobians' other columns are zero and left as they are) and the feet whose soles
             are moved onto their patches.
@@ -398,6 +406,8 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
     cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
     sqd2 = buf[B_PARAMS + P_SQD2]
     rate2 = buf[B_PARAMS + P_RATE2]
+    # A new joint sample: its encoder noise is not in the state yet.
+    buf[B_XN:B_XN + NSTATE * 6] = 0.0
     _relative(R_oi, t_oi, R_ob, t_ob, kse3[0])
     _relative(R_oi, t_oi, R_ol, t_ol, kse3[1])
     _relative(R_oi, t_oi, R_or, t_or, kse3[2])
@@ -613,10 +623,13 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     with H skip its zero columns (accelerometer bias, velocity, gyro bias) and those with J
     the joints supporting neither sole nor IMU (``_joint_span``). The correction
     dx = P H^T S^-1 r is written to ``B_DX`` for ``apply_correction`` (which takes
-    ``pin.exp3`` of its rotation parts).
+    ``pin.exp3`` of its rotation parts). An accepted update also carries the state's
+    cross-covariance with this joint sample's encoder noise seen through the IMU-from-base
+    kinematics, W = cov(e, Ji n) at ``B_XN`` (``estimate`` needs it: the base pose is the IMU
+    pose composed with IMU-from-base of the same noisy joint sample).
 
     Args:
-        buf: The estimator's float buffer: H (scratch), P (updated when the gate passes),
+        buf: The estimator's float buffer: H (scratch), P and W (updated when the gate passes),
             the joint sample's kinematics, the kinematic model noise per stance row, the joint
             position noise variance and the chi-square gates for 6 and 12 rows read; the
             correction written (status 0), scratch.
@@ -744,6 +757,27 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
         for i in range(n):
             for j in range(n):
                 P[idx[i], idx[j]] = 0.5 * (A[i, j] + A[j, i])
+    # Cross-covariance of the state error with the encoder noise n of this joint sample,
+    # taken by the IMU-from-base kinematics (Ji n: the torso joints) in the base pose output:
+    # e+ = (I - K H) e - K Js n, so W = cov(e, Ji n) <- W - K (H W + sq2 Js Ji^T).
+    W = buf[B_XN:B_XN + NSTATE * 6].reshape((NSTATE, 6))
+    o += n      # past dxa
+    HW = work[o:o + m * 6].reshape((m, 6))
+    o += m * 6
+    DJ = work[o:o + m * 6].reshape((m, 6))
+    gemm(sq2, Js, False, kjac[0:6, lo:hi], True, 0.0, DJ)
+    for j in range(m):
+        for c in range(6):
+            s = DJ[j, c]
+            for i in range(n):
+                s += Ha[j, i] * W[idx[i], c]
+            HW[j, c] = s
+    for i in range(n):
+        for c in range(6):
+            s = 0.0
+            for j in range(m):
+                s += Kt[j, i] * HW[j, c]
+            W[idx[i], c] -= s
     finite = True
     dx[:] = 0.0
     for i in range(n):
@@ -761,7 +795,9 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     The IMU angular rate is the gyro fused with the rate implied by the stance soles (when
     they agree within the 99.99 % chi-square bound), the base pose is the IMU pose composed
     with IMU-from-base, the base twist the IMU twist minus the IMU's motion relative to the
-    base, moved to the base frame. Covariances through one 12 x 15 output Jacobian G.
+    base, moved to the base frame. Covariances through one 12 x 15 output Jacobian G; the
+    pose covariance adds the encoder noise of IMU-from-base and its cross-covariance with the
+    state (``B_XN``).
 
     Args:
         buf: The estimator's float buffer: state, P, the last joint sample's kinematics, the
@@ -866,6 +902,30 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     GP = C[:, 12:27]
     gemm(1.0, G, False, P[:NCORE, :NCORE], False, 0.0, GP)
     gemm(1.0, GP, False, G, True, 0.0, Cov)
+    # The base pose takes IMU-from-base from the same joint sample: its encoder noise n moves
+    # the base as an IMU-local twist Ji n would, i.e. by T Ji n with T = G_pose diag(R, I);
+    # that sample's noise is also in the state (W = cov(e, Ji n)). Pose covariance:
+    # G P G^T + G W T^T + T W^T G^T + sq2 T Ji Ji^T T^T.
+    W = buf[B_XN:B_XN + NSTATE * 6].reshape((NSTATE, 6))
+    xo = buf[B_XO:B_XO + 4 * 36].reshape((4, 6, 6))
+    T, GW, JJ, TJ = xo[0], xo[1], xo[2], xo[3]
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = R[i, j]
+            T[3 + i, j] = 0.0
+    for i in range(6):
+        for j in range(3):
+            T[i, 3 + j] = G[i, ITH + j]
+    gemm(1.0, G[:6], False, W[:NCORE], False, 0.0, GW)
+    gemm(buf[B_PARAMS + P_SQ2], kjac[0:6, lo:hi], False, kjac[0:6, lo:hi], True, 0.0, JJ)
+    gemm(1.0, T, False, JJ, False, 0.0, TJ)
+    gemm(1.0, TJ, False, T, True, 0.0, JJ)
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += GW[i, k] * T[j, k] + T[i, k] * GW[j, k]
+            Cov[i, j] += s + JJ[i, j]
     Cq = ktwist[1]
     for i in range(6):
         for j in range(6):

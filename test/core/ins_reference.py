@@ -12,11 +12,13 @@ import math
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import cho_factor, cho_solve
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.contact import ContactDetector, SoleCompliance
 from humanoid_estimator.core.ekf import kalman_update
 from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.ins import level_soles
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
@@ -257,6 +259,9 @@ class ReferenceInsEstimator(Estimator):
         self._gyro = np.zeros(3)
         self._last_dt = 1e-3
         self._kin: Kinematics | None = None
+        # Cross-covariance of the state error with the last joint sample's encoder noise as
+        # IMU-from-base sees it, cov(e, Ji n): the base pose output composes the two.
+        self._W = np.zeros((NSTATE, 6))
         self._init_sum_gyro = np.zeros(3)
         self._init_sum_accel = np.zeros(3)
         self._init_count = 0
@@ -338,6 +343,7 @@ class ReferenceInsEstimator(Estimator):
         P = self.P
         P[:NCORE] = F @ P[:NCORE]
         P[:, :NCORE] = P[:, :NCORE] @ F.T
+        self._W[:NCORE] = F @ self._W[:NCORE]
         # White gyro and accel noise, bias and foot random walks (diagonal densities).
         self._Pdiag += self._qdiag * dt
 
@@ -374,10 +380,34 @@ class ReferenceInsEstimator(Estimator):
         yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
         R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
         span = max(t - self._init_t0, 1e-3)
+        # Tilt and accelerometer bias: at rest the mean specific force is f = R^T g_up + ba,
+        # so with a zero bias guess [f]x dtheta = -dba: dtheta = A dba + (tilt noise) +
+        # (yaw), A = [f]x / |f|^2; then the soles on the flat floor (level_soles).
+        A = _skew(f) / (fn * fn)
+        uu = np.outer(u, u)
+        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
+        P6 = np.zeros((6, 6))
+        P6[:3, :3] = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
+        P6[:3, 3:] = self._ba_prior2 * A
+        P6[3:, :3] = P6[:3, 3:].T
+        P6[3:, 3:] = self._ba_prior2 * _I3
+        ba = np.zeros(3)
+        stance = [foot for foot in FEET if self.contacts.in_contact(foot)]
+        level = False
+        if self._ground_tilt2 > 0.0 and stance:
+            out = level_soles(R, P6, [kin.iMf[foot].rotation for foot in stance],
+                              [self._foot_noise((foot,), kin)[3:, 3:] for foot in stance],
+                              self._ground_tilt2, self._gate)
+            if out is not None:
+                level = True
+                R, ba = out
+                Rb = R @ kin.iMb.rotation
+                yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
+                R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
         # Position: base at init.position, or its height from the stance soles at z = 0.
         t_ib = kin.iMb.translation.copy()
         base = self._init_position.copy()
-        feet = [foot for foot in FEET if self.contacts.in_contact(foot)] or list(FEET)
+        feet = stance or list(FEET)
         heights = [float((R @ (kin.iMf[foot].translation - t_ib))[2]) for foot in feet]
         if base[2] < 0.0:
             base[2] = -float(np.mean(heights))
@@ -386,25 +416,21 @@ class ReferenceInsEstimator(Estimator):
         self.R = R
         self.x[:] = 0.0
         self.p[:] = base - R @ t_ib
+        self.ba[:] = ba
         self.bg[:] = self._init_sum_gyro / n
         self.t = t
         self._last_dt = span / max(n - 1, 1)
 
-        # Covariance: independent initial uncertainties mapped into the error state.
-        # At rest the mean specific force is f = R^T g_up + ba, so with a zero bias guess
-        # [f]x dtheta = -dba: dtheta = A dba + (tilt noise) + (yaw), A = [f]x / |f|^2.
-        # The base position error is init.position_std: dp = dp_base + R [t_ib]x dtheta.
+        # Covariance: the base position error is init.position_std: dp = dp_base +
+        # R [t_ib]x dtheta.
         P = self.P
         P[:] = 0.0
-        A = _skew(f) / (fn * fn)
-        uu = np.outer(u, u)
-        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
-        Pth = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
-        Pth_ba = self._ba_prior2 * A
+        Pth = P6[:3, :3]
+        Pth_ba = P6[:3, 3:]
         L = R @ _skew(t_ib)
         P[ITH:ITH + 3, ITH:ITH + 3] = Pth
         P[ITH:ITH + 3, IBA:IBA + 3] = Pth_ba
-        P[IBA:IBA + 3, IBA:IBA + 3] = self._ba_prior2 * _I3
+        P[IBA:IBA + 3, IBA:IBA + 3] = P6[3:, 3:]
         P[IBG:IBG + 3, IBG:IBG + 3] = min(self._bg_prior2, self._sg2 / span + 1e-10) * _I3
         P[IV:IV + 3, IV:IV + 3] = self._init_vel2 * _I3
         P[IP:IP + 3, IP:IP + 3] = self._init_pos2 * _I3 + L @ Pth @ L.T
@@ -417,7 +443,8 @@ class ReferenceInsEstimator(Estimator):
             (t, f'initialised from {n} IMU samples over {span:.3f} s: base at '
                 f'{np.round(base, 4).tolist()} m, roll/pitch/yaw '
                 f'{np.round(rpy, 3).tolist()} deg, gyro bias '
-                f'{np.round(self.bg, 5).tolist()} rad/s'))
+                f'{np.round(self.bg, 5).tolist()} rad/s'
+                + (' (tilt linearised about level soles)' if level else '')))
         for foot in FEET:
             if self.contacts.in_contact(foot):
                 self._add_foot(foot, kin)
@@ -478,6 +505,7 @@ class ReferenceInsEstimator(Estimator):
             return
         kin = self.kinematics(t, q, v.copy())
         self._kin = kin
+        self._W[:] = 0.0      # this sample's encoder noise is not in the state yet
         if not self.initialised:
             return
         stance = []
@@ -502,7 +530,7 @@ class ReferenceInsEstimator(Estimator):
         Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
         return Rn
 
-    def _add_foot(self, foot: str, kin: Kinematics) -> None:
+    def _add_foot(self, foot: str, kin: Kinematics, settled: bool = True) -> None:
         """Add a foot entering contact: its world pose from the estimate and the kinematics."""
         slot = FOOT_SLOT[foot]
         M = kin.iMf[foot]
@@ -527,7 +555,7 @@ class ReferenceInsEstimator(Estimator):
         self.active[foot] = True
         self._stance = tuple(f for f in FEET if self.active[f])
         self._rejected_since = None
-        if self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0:
+        if settled and (self._ground_tilt2 > 0.0 or self._ground_height2 > 0.0):
             self._ground_update(foot)
 
     def _ground_update(self, foot: str) -> None:
@@ -622,7 +650,14 @@ class ReferenceInsEstimator(Estimator):
     def _kinematic_update(self, stance: tuple[str, ...], kin: Kinematics) -> None:
         r, H = self.kinematic_residual(stance, kin)
         Rn = self._foot_noise(stance, kin)
+        PHt = self.P @ H.T
+        K = cho_solve(cho_factor(H @ PHt + Rn), PHt.T).T    # the gain, for W below
         dx, info = kalman_update(self.P, H, r, Rn, 'kinematics', self._gate)
+        if dx is not None:
+            # e+ = (I - K H) e - K J n: W <- W - K (H W + sq2 J Ji^T).
+            J = (kin.foot_jacobian(stance[0]) if len(stance) == 1
+                 else kin.stacked_foot_jacobian())
+            self._W -= K @ (H @ self._W + self._sq2 * J @ kin.Ji.T)
         if dx is not None and not math.isfinite(float(dx.sum())):
             # Cannot happen with a positive-definite covariance; guard the state anyway.
             info.accepted = False
@@ -646,7 +681,7 @@ class ReferenceInsEstimator(Estimator):
                     f'{" and ".join(stance)} foot re-anchored (slip)'))
         for foot in stance:
             self._remove_foot(foot)
-            self._add_foot(foot, kin)
+            self._add_foot(foot, kin, settled=False)
         self._rejected_since = None
 
     def _apply(self, dx: np.ndarray) -> None:
@@ -746,6 +781,13 @@ class ReferenceInsEstimator(Estimator):
         G[6:9, IV:IV + 3] = R.T
         G[9, IBG] = G[10, IBG + 1] = G[11, IBG + 2] = -w_gyro
         C = G @ self.P[:NCORE, :NCORE] @ G.T
+        # IMU-from-base of the same joint sample: its encoder noise moves the base as the
+        # IMU-local twist Ji n would (T Ji n), and that noise is in the state too (W).
+        T = np.zeros((6, 6))
+        T[:3, :3] = R
+        T[:, 3:] = G[:6, ITH:ITH + 3]
+        X = G[:6] @ self._W[:NCORE] @ T.T
+        C[:6, :6] += X + X.T + self._sq2 * T @ kin.Ji @ kin.Ji.T @ T.T
         Ci = C[6:, 6:]
         Ci += Cq
         Ci[3, 3] += var_w

@@ -103,12 +103,14 @@ def test_ins_rejects_a_non_finite_torque_when_it_uses_the_torque(talos_config, t
 # Measured: compliance, tilt: ins 0.0054 / 0.0082 deg (0.66), dynamics 0.0017 / 0.0042
 # (0.40); a compliance of the wrong sign makes it worse than rigid (ins: 0.0148 with 5e-4 rad
 # of rotation noise). Creep, ATE: ins 0.10 / 0.61 mm (0.16), dynamics 0.050 / 0.103 mm (0.49).
-# Sinking, height RMSE: ins walk 0.015 / 0.035 mm (0.42), dynamics sway 0.002 / 0.011 mm (0.18).
+# Sinking, height RMSE: ins walk 0.014 / 0.023 mm (0.62; 0.015 / 0.035 before the initial tilt
+# was linearised about the level soles, ins.level_soles, which took 10 um off the rigid sole's
+# error), dynamics sway 0.002 / 0.011 mm (0.18).
 GAINS = [(RIGID, 'tilt_rmse_deg', 'ins', 'walk', 0.85),
          (RIGID, 'tilt_rmse_deg', 'dynamics', 'sway', 0.7),
          (STILL, 'ate_rmse_m', 'ins', 'walk', 0.4),
          (STILL, 'ate_rmse_m', 'dynamics', 'sway', 0.75),
-         (FIRM, 'height_rmse_m', 'ins', 'walk', 0.6),
+         (FIRM, 'height_rmse_m', 'ins', 'walk', 0.75),
          (FIRM, 'height_rmse_m', 'dynamics', 'sway', 0.4)]
 
 
