@@ -91,12 +91,14 @@ humanoid_estimator:
       min_dwell: 0.005
       # Random walk of a stance foot position in the ground plane (what the creep model, contact.sole_creep, leaves of a loaded sole's slide; the slip of each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of the contact noise keys are the simulated Talos's, fitted against its ground truth (README, "Consistency"); config/icub.yaml shows hardware margins (range [0.0, 1.0]; default 1.5e-05)
       foot_position_walk: 1.0e-05
-      # Random walk of a stance foot height (what the sinking model, contact.sole_normal_compliance, leaves; ins) [m/sqrt(s)] (range [0.0, 1.0]; default 5.0e-06)
+      # Random walk of a stance foot height (what the sinking model, contact.sole_normal_compliance, leaves: the simulated Talos's soles keep their height within 1-2 um over a stance; ins) [m/sqrt(s)] (range [0.0, 1.0]; default 2.0e-06)
       foot_height_walk: 1.0e-05
       # Random walk of a stance foot tilt (roll and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks elastically (and returns) rather than drifts (range [0.0, 1.0]; default 1.0e-06)
       foot_orientation_walk: 1.0e-05
-      # Extra noise of the foot pose from leg kinematics (model error: link lengths, joint offsets; the sinking of a sole is contact.sole_normal_compliance) [m], on top of the encoder noise through the leg Jacobians; the rotational part is contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm) (range [0.0, 1.0]; default 5.0e-05)
+      # Extra noise of the foot position from leg kinematics in the sole plane (model error: link lengths, joint offsets) [m], on top of the encoder noise through the leg Jacobians (both estimators); along the sole normal it is contact.kinematics_vertical_noise, the rotational part contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm) (range [0.0, 1.0]; default 5.0e-05)
       kinematics_noise: 0.002
+      # Extra noise of the foot position from leg kinematics along the sole normal [m] (both estimators): the sinking of a sole is modelled (contact.sole_normal_compliance), and a loaded sole keeps its height better than its place in the plane: on the simulated Talos the height innovations were a fifteenth of what 5e-5 assumed; on hardware as contact.kinematics_noise (range [0.0, 1.0]; default 2.0e-05)
+      kinematics_vertical_noise: 0.002
       # Extra noise of the sole orientation from leg kinematics (model error; the tilt under the sole torque is modelled, contact.sole_*_compliance) [rad] (both estimators): 2e-5 on the simulated Talos, whose compensated soles stay level within 0.01 mrad; raise it on hardware (flexible joints, a compliance not identified) (range [0.0, 1.0]; default 2.0e-05)
       kinematics_rotation_noise: 0.005
       # Kinematic updates rejected for this long re-anchor the stance feet at their measured pose (slip) [s] (range [0.0, 10.0]; default 0.1)

@@ -32,6 +32,7 @@ ICUB_VALUES = {
     'joints.position_noise': 4.3e-4,
     'joints.velocity_noise': 0.05,
     'contact.kinematics_noise': 2.0e-3,
+    'contact.kinematics_vertical_noise': 2.0e-3,
     'contact.kinematics_rotation_noise': 5.0e-3,
     # Hardware margins the simulated Talos's defaults leave out: a real floor is not flat to
     # 0.05 mrad, and a real sole slides and twists more than the creep model says.

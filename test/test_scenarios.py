@@ -54,24 +54,25 @@ def test_dynamics_at_least_as_good_on_velocity_and_tilt(scored):
 
 
 # Mean pose NEES against its 95 % band (effective samples), measured with config/talos.yaml
-# (the simulated Talos's noise): turn ins 4.60 [5.8, 6.2], dynamics 4.24 [5.1, 7.0]; heavier
-# ins 4.99 [4.8, 7.3] (orientation 4.05: the feet slip at two touchdowns, and without the
-# slip isolation's variance it was 6.7), dynamics 5.51 [3.3, 9.5] (178 before the anchors
-# waited for the loaded sole to be at rest). The turn's band is narrow: with the sinking of
-# the soles modelled (contact.sole_normal_compliance) its height error no longer drifts, and
-# the NEES decorrelates within tens of milliseconds; ins is 14 % wide in sigma there (it was
-# 5.05 [4.9, 7.2] before, when an unmodelled sinking of 0.1 mm per stance filled the height
-# variance). With the margins of a real robot they were 0.2-2.8.
-FLOOR = {'ins': 0.75, 'dynamics': 0.6}
+# (the simulated Talos's noise): turn ins 4.98 [4.7, 7.5], dynamics 5.04 [4.0, 8.4]; heavier
+# ins 5.60 [4.7, 7.5], dynamics 6.71 [3.0, 10.0]. Before the base pose took the torso's encoder
+# noise (ins), the start was linearised about level soles (ins), and the height rows got their
+# own kinematic noise (contact.kinematics_vertical_noise, 2e-5 instead of 5e-5) the turn was
+# 4.60 [5.8, 6.2] and 4.24 [5.1, 7.0]: under-confident, mostly in height (NEES 0.33 of 1).
+# Heavier: the feet slip at two touchdowns (orientation 6.7 without the slip isolation's
+# variance); dynamics 178 before the anchors waited for the loaded sole to be at rest. With
+# the margins of a real robot they were 0.2-2.8. The runs are deterministic; TOLERANCE only
+# allows for another machine's rounding.
+TOLERANCE = 0.05
 
 
-def test_pose_covariance_is_not_over_confident(scored):
-    """Mean pose NEES inside its 95 % band, within FLOOR of its bottom and 1.2 of its top."""
+def test_pose_covariance_is_consistent(scored):
+    """Mean pose NEES inside its 95 % band (within TOLERANCE of its ends)."""
     name, metrics = scored
     for estimator, m in metrics.items():
         nees = m['nees']['pose']
         lo, hi = nees['band']
         where = (estimator, name, nees['mean'], lo, hi)
-        assert FLOOR[estimator] * lo <= nees['mean'] <= 1.2 * hi, where
+        assert (1 - TOLERANCE) * lo <= nees['mean'] <= (1 + TOLERANCE) * hi, where
         for block in ('position', 'orientation'):
             assert 0.03 <= m['nees'][block]['mean'] <= 6.0, (block, *where)

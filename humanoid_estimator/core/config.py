@@ -147,17 +147,23 @@ SCHEMA: tuple[Param, ...] = (
           'each single support is contact.support_slip_std; ins) [m/sqrt(s)]. The defaults of '
           'the contact noise keys are the simulated Talos\'s, fitted against its ground truth '
           '(README, "Consistency"); config/icub.yaml shows hardware margins', 0.0, 1.0),
-    Param('contact.foot_height_walk', 5.0e-6, 'Random walk of a stance foot height (what '
-          'the sinking model, contact.sole_normal_compliance, leaves; ins) [m/sqrt(s)]', 0.0,
-          1.0),
+    Param('contact.foot_height_walk', 2.0e-6, 'Random walk of a stance foot height (what '
+          'the sinking model, contact.sole_normal_compliance, leaves: the simulated Talos\'s '
+          'soles keep their height within 1-2 um over a stance; ins) [m/sqrt(s)]', 0.0, 1.0),
     Param('contact.foot_orientation_walk', 1.0e-6, 'Random walk of a stance foot tilt (roll '
           'and pitch about the sole axes; ins) [rad/sqrt(s)]: small, a sole rocks '
           'elastically (and returns) rather than drifts', 0.0, 1.0),
-    Param('contact.kinematics_noise', 5.0e-5, 'Extra noise of the foot pose from leg kinematics '
-          '(model error: link lengths, joint offsets; the sinking of a sole is '
-          'contact.sole_normal_compliance) [m], on '
-          'top of the encoder noise through the leg Jacobians; the rotational part is '
+    Param('contact.kinematics_noise', 5.0e-5, 'Extra noise of the foot position from leg '
+          'kinematics in the sole plane (model error: link lengths, joint offsets) [m], on '
+          'top of the encoder noise through the leg Jacobians (both estimators); along the '
+          'sole normal it is contact.kinematics_vertical_noise, the rotational part '
           'contact.kinematics_rotation_noise. Raise it on hardware (0.5 mm to a few mm)',
+          0.0, 1.0),
+    Param('contact.kinematics_vertical_noise', 2.0e-5, 'Extra noise of the foot position from '
+          'leg kinematics along the sole normal [m] (both estimators): the sinking of a sole '
+          'is modelled (contact.sole_normal_compliance), and a loaded sole keeps its height '
+          'better than its place in the plane: on the simulated Talos the height innovations '
+          'were a fifteenth of what 5e-5 assumed; on hardware as contact.kinematics_noise',
           0.0, 1.0),
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '

@@ -157,12 +157,31 @@ class ContactDetector:
 def kinematics_sd(config: Config) -> np.ndarray:
     """Return the model error of a sole pose from leg kinematics, as standard deviations (6,).
 
-    On top of the encoder noise through the leg Jacobians: position [m] (x3,
-    ``contact.kinematics_noise``), then rotation [rad] (x3,
+    On top of the encoder noise through the leg Jacobians, in the sole frame: position [m]
+    in the sole plane (x2, ``contact.kinematics_noise``) and along its normal
+    (``contact.kinematics_vertical_noise``), then rotation [rad] (x3,
     ``contact.kinematics_rotation_noise``).
     """
-    return np.array([float(config['contact.kinematics_noise'])] * 3
+    horizontal = float(config['contact.kinematics_noise'])
+    return np.array([horizontal, horizontal, float(config['contact.kinematics_vertical_noise'])]
                     + [float(config['contact.kinematics_rotation_noise'])] * 3)
+
+
+def kinematics_noise_block(R: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Return the model noise of one sole pose as a 6 x 6 covariance, position rows turned.
+
+    Args:
+        R: Rotation from the sole frame into the frame of the position rows (3, 3).
+        var: ``kinematics_sd(config) ** 2`` (6,): sole-frame variances.
+
+    Returns:
+        blockdiag(R diag(var[:3]) R^T, diag(var[3:])).
+
+    """
+    out = np.zeros((6, 6))
+    out[:3, :3] = (R * var[:3]) @ R.T
+    out[3:, 3:] = np.diag(var[3:])
+    return out
 
 
 def support_variance(config: Config) -> np.ndarray:

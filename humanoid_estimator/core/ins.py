@@ -76,6 +76,7 @@ from humanoid_estimator.core.contact import (
     SOLE_STORAGE,
     ContactDetector,
     SoleCompliance,
+    kinematics_noise_block,
     kinematics_sd,
     support_variance,
 )
@@ -308,9 +309,9 @@ class InsEstimator(Estimator):
                              [float(config['contact.foot_orientation_walk']) ** 2] * 2,
                              float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = support_variance(config)
-        kin_noise = kinematics_sd(config) ** 2
-        self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
-        buf[_k.B_RDIAG:_k.B_RDIAG + 12] = self._rdiag[2]
+        # Model noise of a sole pose from kinematics, sole-frame variances (6,).
+        self._kin_var = kinematics_sd(config) ** 2
+        buf[_k.B_RDIAG:_k.B_RDIAG + 12] = np.tile(self._kin_var, 2)
         self._rot = buf[_k.B_ROT:_k.B_ROT + 27].reshape(3, 3, 3)   # R, left and right soles
         self._R = self._rot[0]
         self.foot_R = {foot: self._rot[1 + k] for k, foot in enumerate(FEET)}
@@ -772,7 +773,10 @@ class InsEstimator(Estimator):
         J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.jac[6:18]
         Rn = J.dot(J.T)
         Rn *= self._sq2
-        Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
+        for b, foot in enumerate(stance):     # the model noise, position rows turned from the sole
+            o = 6 * b
+            Rn[o:o + 6, o:o + 6] += kinematics_noise_block(
+                kin.se3[1 + FEET.index(foot), :3], self._kin_var)
         return Rn
 
     def _add_foot(self, foot: str, kin: Kinematics, settled: bool = True) -> None:

@@ -615,7 +615,8 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     Takes the residual ``r`` and H that ``stance_residual`` left, and ``pin.log3`` of its
     rotation errors for the rotation rows. The products run on the active block of P only
     (the core state and the feet in the state). S = H P H^T + R_n with R_n = sq2 J J^T +
-    diag(rdiag) (J: the stance soles' relative Jacobians); L L^T = S by LAPACK ``dpotrf``;
+    the model noise (J: the stance soles' relative Jacobians; ``rdiag`` per sole in its own
+    frame, the position rows turned into the IMU frame); L L^T = S by LAPACK ``dpotrf``;
     K^T = S^-1 H P and NIS = |L^-1 r|^2 by two BLAS ``dtrsm`` with L
     (``linalg.solve_columns``, on H P with r appended as a column);
     P <- (I - K H) P (I - K H)^T + K R_n K^T evaluated as
@@ -713,7 +714,18 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     for i in range(m):
         for j in range(m):
             Rn[i, j] *= sq2
-        Rn[i, i] += rdiag[i]
+    # The model noise: rotation rows diagonal (the sole frame), position rows given in the sole
+    # frame (in its plane, along its normal) and turned into the IMU frame, R_if D R_if^T.
+    kse3 = buf[B_SE3:B_SE3 + 36].reshape((3, 4, 3))
+    for b in range(m // 6):
+        r0 = 6 * b
+        R_if = kse3[1 + first + b, :3]
+        for i in range(3):
+            for j in range(3):
+                Rn[r0 + i, r0 + j] += (R_if[i, 0] * R_if[j, 0] * rdiag[r0]
+                                       + R_if[i, 1] * R_if[j, 1] * rdiag[r0 + 1]
+                                       + R_if[i, 2] * R_if[j, 2] * rdiag[r0 + 2])
+            Rn[r0 + 3 + i, r0 + 3 + i] += rdiag[r0 + 3 + i]
     # H is zero on the bias and velocity columns (6:15, between the IMU pose and the feet):
     # the products with it run on the other two column blocks.
     gemm(1.0, Ha[:, :6], False, Pa[:6], False, 0.0, HP)          # H P = (P H^T)^T

@@ -15,7 +15,11 @@ import pinocchio as pin
 from scipy.linalg import cho_factor, cho_solve
 
 from humanoid_estimator.core.config import Config
-from humanoid_estimator.core.contact import ContactDetector, SoleCompliance
+from humanoid_estimator.core.contact import (
+    ContactDetector,
+    SoleCompliance,
+    kinematics_noise_block,
+)
 from humanoid_estimator.core.ekf import kalman_update
 from humanoid_estimator.core.estimator import Estimator
 from humanoid_estimator.core.ins import level_soles
@@ -210,9 +214,10 @@ class ReferenceInsEstimator(Estimator):
                              float(config['contact.foot_yaw_walk']) ** 2]
         self._support_var = np.array([float(config['contact.support_slip_std']) ** 2] * 2
                                      + [float(config['contact.support_twist_std']) ** 2])
-        kin_noise = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 3,
-                          [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
-        self._rdiag = {1: kin_noise, 2: np.tile(kin_noise, 2)}
+        # Model noise of a sole pose (sole frame: in its plane, along its normal; rotation).
+        self._kin_var = np.r_[[float(config['contact.kinematics_noise']) ** 2] * 2,
+                              float(config['contact.kinematics_vertical_noise']) ** 2,
+                              [float(config['contact.kinematics_rotation_noise']) ** 2] * 3]
         # Preallocated work arrays (constant blocks set once).
         self.P = np.zeros((NSTATE, NSTATE))
         self._Pdiag = self.P.reshape(-1)[::NSTATE + 1]
@@ -527,7 +532,9 @@ class ReferenceInsEstimator(Estimator):
         J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.stacked_foot_jacobian()
         Rn = J @ J.T
         Rn *= self._sq2
-        Rn.reshape(-1)[::Rn.shape[0] + 1] += self._rdiag[len(stance)]
+        for b, foot in enumerate(stance):   # model noise in the sole frame, position rows turned
+            Rn[6 * b:6 * b + 6, 6 * b:6 * b + 6] += kinematics_noise_block(
+                kin.iMf[foot].rotation, self._kin_var)
         return Rn
 
     def _add_foot(self, foot: str, kin: Kinematics, settled: bool = True) -> None:

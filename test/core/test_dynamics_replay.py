@@ -63,14 +63,14 @@ def _assert_consistent(result):
 
 
 def test_walk_consistency(walk):
-    # Measured: pose NEES 4.40 [4.1, 8.2] (position 1.41, orientation 3.15, velocity 0.47).
+    # Measured: pose NEES 5.75 [4.5, 7.7] (position 2.80, orientation 3.13, velocity 0.47).
     _assert_consistent(walk[0])
 
 
 def test_sway_consistency(sway):
     """Standing on both feet: the odom frame is the initial pose, nothing slips.
 
-    Measured: pose NEES 6.77 [3.6, 9.0] (position 4.26, orientation 2.03, velocity 0.44);
+    Measured: pose NEES 6.68 [3.6, 9.0] (position 4.23, orientation 1.99, velocity 0.44);
     ATE 0.06 mm, tilt 0.0013 deg.
     """
     _assert_consistent(sway)

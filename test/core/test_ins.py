@@ -135,10 +135,11 @@ def errors(states, ticks):
     return np.array(pos), np.array(tilt), np.array(vel), np.array(nees)
 
 
-# Noise of the shared contact keys tuned for the simulated Talos (consistent pose NEES on
-# bags/walk); recommended as config/talos.yaml values.
-TUNED = {'contact.kinematics_noise': 5.0e-4, 'contact.foot_position_walk': 5.0e-5,
-         'contact.foot_orientation_walk': 1.0e-4}
+# Margins of the contact keys for this file's synthetic standing robot: its soles stay level
+# at z = 0 whatever they carry, which the sole models of config/talos.yaml (fitted to the
+# simulated Talos: they sink and tilt under load) do not expect.
+TUNED = {'contact.kinematics_noise': 5.0e-4, 'contact.kinematics_vertical_noise': 5.0e-4,
+         'contact.foot_position_walk': 5.0e-5, 'contact.foot_orientation_walk': 1.0e-4}
 
 
 @pytest.fixture(scope='module')

@@ -6,8 +6,8 @@ sole and base positions, derived from that tilt just before, kept second-order e
 linearised update cannot remove: the base height was 45 um off 2 ms after the start, 78 um
 after 5 ms, and stayed 40 um off (a third of the sway's height RMSE): 40 um at most over the
 first second. Now the initial tilt and accelerometer bias are those that put the soles level
-(``ins.level_soles``): 24 um at most, the rest being the kinematic noise of the first
-samples.
+(``ins.level_soles``): 24 um at most (17 um with the height rows' own kinematic noise,
+contact.kinematics_vertical_noise), the rest being the encoder noise of the first samples.
 """
 
 import numpy as np

@@ -64,7 +64,7 @@ def test_sway_within_bounds(talos_config, talos):
 def _assert_near_band(nees):
     """Assert the mean pose NEES inside its 95 % band (with a fifth of slack either side).
 
-    Measured (config/talos.yaml): walk 5.29 [4.9, 7.2], sway 7.02 [4.0, 8.4]. The defaults are
+    Measured (config/talos.yaml): walk 5.79 [4.9, 7.2], sway 7.79 [4.1, 8.2]. The defaults are
     the simulated Talos's noise (README, "Consistency"): with the margins a real floor and
     robot need (config/icub.yaml's) the filter was 10 times too conservative (walk 0.52), and
     that fails here, as does over-confidence. The 3-dof blocks are bounded loosely (1/6 to 3
