@@ -429,6 +429,7 @@ class InsEstimator(Estimator):
             self._set_active(k, False)
         self.P[:] = 0.0
         self._buf[_k.B_XN:_k.B_XN + 6 * NSTATE] = 0.0    # the encoder cross-covariance
+        self._params[_k.P_XN] = 0.0
         self._qdiag[NCORE:] = 0.0
         self._ground_z = 0.0
         self._gyro[:] = 0.0

@@ -79,8 +79,8 @@ def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
 
 
 # Scratch of kinematic_update (the largest user): H, two n x n, four m x n, two m x m, ...,
-# and two m x 6 for the encoder cross-covariance.
-WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + NSTATE + 2 * 12 * 6
+# and m x 6 for the encoder cross-covariance.
+WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + NSTATE + 12 * 6
 # One float64 buffer per estimator holds its state, covariance, parameters, the last joint
 # sample's kinematics, the sole model and the scratch space, and one int64 buffer its feet
 # and joint columns: the per-tick kernels take these two instead of a dozen arrays (each
@@ -102,8 +102,9 @@ B_SOLE, B_CREEP, B_XN, B_XO = _B['sole'], _B['creep'], _B['xn'], _B['xo']
 B_PATCH, B_OFFSET, B_CREEP_RATE = B_SOLE, B_SOLE + 18, B_SOLE + 24
 # params: gyro noise density^2 [rad^2/s], last step [s], sole rate variance [rad^2/s^2],
 # rate gate, joint position noise^2 [rad^2], kinematic gates for 6 and 12 rows, joint
-# velocity noise^2 [rad^2/s^2], 1.0 when the soles creep (0.0 otherwise).
-P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12, P_SQD2, P_CREEP = range(9)
+# velocity noise^2 [rad^2/s^2], 1.0 when the soles creep (0.0 otherwise), 1.0 when the encoder
+# cross-covariance at ``B_XN`` is set (0.0: zero, nothing to carry).
+P_SG2, P_LAST_DT, P_RATE2, P_RATE_GATE, P_SQ2, P_GATE6, P_GATE12, P_SQD2, P_CREEP, P_XN = range(10)
 # Int buffer: feet in the state (2), feet whose kinematics are used (2), feet whose soles are
 # moved onto their ground patches (2), the number of supporting joint columns, the columns.
 I_ACT, I_STANCE, I_PATCH, I_NCOLS, I_COLS = 0, 2, 4, 6, 7
@@ -148,6 +149,32 @@ def _matmul3(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 
 
 # ---------------------------------------------------------------------- propagation
+
+@njit(**_FAST)
+def _carry_cross_covariance(F: np.ndarray, W: np.ndarray, tmp: np.ndarray, dt: float) -> None:
+    """W[:NCORE] <- F W[:NCORE] on F's nonzero blocks (``propagate``'s transition).
+
+    F is the identity but for the position rows (rotation, accelerometer bias, velocity), the
+    velocity rows (rotation, accelerometer bias) and the rotation rows (rotation, gyro bias).
+    ``tmp`` (3, 6) holds the new rotation rows while the old ones are still read.
+    """
+    for c in range(6):
+        for i in range(3):
+            sp = dt * W[IV + i, c]
+            sv = 0.0
+            sr = 0.0
+            for j in range(3):
+                wr = W[ITH + j, c]
+                wa = W[IBA + j, c]
+                sp += F[IP + i, ITH + j] * wr + F[IP + i, IBA + j] * wa
+                sv += F[IV + i, ITH + j] * wr + F[IV + i, IBA + j] * wa
+                sr += F[ITH + i, ITH + j] * wr + F[ITH + i, IBG + j] * W[IBG + j, c]
+            W[IP + i, c] += sp
+            W[IV + i, c] += sv
+            tmp[i, c] = sr
+        for i in range(3):
+            W[ITH + i, c] = tmp[i, c]
+
 
 @njit(**_FAST)
 def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
@@ -197,7 +224,7 @@ def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.nda
     T = work[:NCORE * NSTATE].reshape((NCORE, NSTATE))
     R1 = work[NCORE * NSTATE:NCORE * NSTATE + 9].reshape((3, 3))
     vec = work[NCORE * NSTATE + 9:NCORE * NSTATE + 15].reshape((2, 3))
-    FW = work[NCORE * NSTATE + 15:NCORE * NSTATE + 15 + NCORE * 6].reshape((NCORE, 6))
+    FW = work[NCORE * NSTATE + 15:NCORE * NSTATE + 15 + 3 * 6].reshape((3, 6))
     W = buf[B_XN:B_XN + NSTATE * 6].reshape((NSTATE, 6))
     a, acc = vec[0], vec[1]
     R = rot[0]
@@ -238,9 +265,8 @@ def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.nda
                 P[j, i] = T[i, j]
         for i in range(NSTATE):
             P[i, i] += qdiag[i] * dt
-        # The state's cross-covariance with the last joint sample's encoder noise: W <- F W.
-        gemm(1.0, F, False, W[:NCORE], False, 0.0, FW)
-        W[:NCORE] = FW
+        if buf[B_PARAMS + P_XN] != 0.0:
+            _carry_cross_covariance(F, W, FW, dt)
     for i in range(3):
         buf[B_GYRO + i] = gyro[i]
     buf[B_PARAMS + P_LAST_DT] = dt
@@ -407,7 +433,9 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
     sqd2 = buf[B_PARAMS + P_SQD2]
     rate2 = buf[B_PARAMS + P_RATE2]
     # A new joint sample: its encoder noise is not in the state yet.
-    buf[B_XN:B_XN + NSTATE * 6] = 0.0
+    if buf[B_PARAMS + P_XN] != 0.0:
+        buf[B_XN:B_XN + NSTATE * 6] = 0.0
+        buf[B_PARAMS + P_XN] = 0.0
     _relative(R_oi, t_oi, R_ob, t_ob, kse3[0])
     _relative(R_oi, t_oi, R_ol, t_ol, kse3[1])
     _relative(R_oi, t_oi, R_or, t_or, kse3[2])
@@ -775,15 +803,24 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     W = buf[B_XN:B_XN + NSTATE * 6].reshape((NSTATE, 6))
     o += n      # past dxa
     HW = work[o:o + m * 6].reshape((m, 6))
-    o += m * 6
-    DJ = work[o:o + m * 6].reshape((m, 6))
-    gemm(sq2, Js, False, kjac[0:6, lo:hi], True, 0.0, DJ)
-    for j in range(m):
-        for c in range(6):
-            s = DJ[j, c]
-            for i in range(n):
-                s += Ha[j, i] * W[idx[i], c]
-            HW[j, c] = s
+    # sq2 Js Ji^T: Ji (the IMU relative to the base) is zero but on the torso's joints.
+    imu_mask = buf[B_JAC + 19 * nj:B_JAC + 20 * nj]
+    cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
+    HW[:] = 0.0
+    for c in cols:
+        if imu_mask[c] != 0.0:
+            for j in range(m):
+                js = sq2 * kjac[6 + 6 * first + j, c]
+                for a in range(6):
+                    HW[j, a] += js * kjac[a, c]
+    if buf[B_PARAMS + P_XN] != 0.0:         # a second update on this joint sample
+        for j in range(m):
+            for c in range(6):
+                s = HW[j, c]
+                for i in range(n):
+                    s += Ha[j, i] * W[idx[i], c]
+                HW[j, c] = s
+    buf[B_PARAMS + P_XN] = 1.0
     for i in range(n):
         for c in range(6):
             s = 0.0
@@ -928,16 +965,48 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     for i in range(6):
         for j in range(3):
             T[i, 3 + j] = G[i, ITH + j]
-    gemm(1.0, G[:6], False, W[:NCORE], False, 0.0, GW)
-    gemm(buf[B_PARAMS + P_SQ2], kjac[0:6, lo:hi], False, kjac[0:6, lo:hi], True, 0.0, JJ)
-    gemm(1.0, T, False, JJ, False, 0.0, TJ)
-    gemm(1.0, TJ, False, T, True, 0.0, JJ)
+    sq2 = buf[B_PARAMS + P_SQ2]
+    imu_mask = buf[B_JAC + 19 * nj:B_JAC + 20 * nj]    # Ji is zero but on the torso's joints
+    JJ[:] = 0.0
+    for c in range(lo, hi):
+        if imu_mask[c] != 0.0:
+            for a in range(6):
+                ja = sq2 * kjac[a, c]
+                for b in range(a, 6):
+                    JJ[a, b] += ja * kjac[b, c]
+    for a in range(6):
+        for b in range(a + 1, 6):
+            JJ[b, a] = JJ[a, b]
     for i in range(6):
         for j in range(6):
             s = 0.0
             for k in range(6):
+                s += T[i, k] * JJ[k, j]
+            TJ[i, j] = s
+    for i in range(6):
+        for j in range(i, 6):
+            s = 0.0
+            for k in range(6):
+                s += TJ[i, k] * T[j, k]
+            JJ[i, j] = s       # T Ji Ji^T T^T sq2, upper triangle
+    if buf[B_PARAMS + P_XN] != 0.0:
+        # G W: G's pose rows are (I, G_theta) on the position and rotation columns.
+        for i in range(6):
+            for c in range(6):
+                s = W[IP + i, c] if i < 3 else 0.0
+                for j in range(3):
+                    s += G[i, ITH + j] * W[ITH + j, c]
+                GW[i, c] = s
+    else:
+        GW[:] = 0.0
+    for i in range(6):
+        for j in range(i, 6):
+            s = JJ[i, j]
+            for k in range(6):
                 s += GW[i, k] * T[j, k] + T[i, k] * GW[j, k]
-            Cov[i, j] += s + JJ[i, j]
+            Cov[i, j] += s
+            if j != i:
+                Cov[j, i] += s
     Cq = ktwist[1]
     for i in range(6):
         for j in range(6):
