@@ -110,6 +110,46 @@ _F64 = np.dtype(np.float64)
 _SHAPE3 = (3,)
 
 
+def at_rest_prior(f: np.ndarray, accel_var: float, span: float, yaw_var: float,
+                  bias_var: float) -> np.ndarray:
+    """Return the covariance of the initial (local) tilt and accelerometer bias errors (6, 6).
+
+    At rest the mean specific force is f = R^T g_up + ba, so with a zero bias guess
+    [f]x dtheta = -dba: dtheta = A dba + (tilt noise) + (yaw), A = [f]x / |f|^2.
+
+    Args:
+        f: Mean specific force over the rest [m/s^2, IMU frame].
+        accel_var: Accelerometer white-noise density squared [m^2/s^3].
+        span: Length of the rest [s].
+        yaw_var: Variance of the initial yaw [rad^2].
+        bias_var: Prior variance of the accelerometer bias per axis [m^2/s^4].
+
+    """
+    fn2 = float(f @ f)
+    u = f / math.sqrt(fn2)
+    A = _skew(f) / fn2
+    uu = np.outer(u, u)
+    P6 = np.empty((6, 6))
+    P6[:3, :3] = (accel_var / span / fn2 + 1e-8) * (_I3 - uu) + yaw_var * uu + bias_var * (A @ A.T)
+    P6[:3, 3:] = bias_var * A
+    P6[3:, :3] = P6[:3, 3:].T
+    P6[3:, 3:] = bias_var * _I3
+    return P6
+
+
+def with_base_yaw(R: np.ndarray, R_ib: np.ndarray, yaw: float) -> np.ndarray:
+    """Return the IMU orientation R turned about the vertical so that the base yaw is ``yaw``.
+
+    Args:
+        R: World-from-IMU rotation (3, 3).
+        R_ib: IMU-from-base rotation (3, 3).
+        yaw: The base yaw wanted [rad].
+
+    """
+    Rb = R @ R_ib
+    return _exp3(np.array([0.0, 0.0, yaw - math.atan2(Rb[1, 0], Rb[0, 0])])) @ R
+
+
 def level_soles(R: np.ndarray, P6: np.ndarray, soles: list[np.ndarray],
                 noises: list[np.ndarray], ground_tilt2: float, gate: float
                 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -558,25 +598,11 @@ class InsEstimator(Estimator):
             self._restart_init()
             return
         u = f / fn   # world up, in the IMU frame
-        R = pin.Quaternion.FromTwoVectors(u, _EZ).matrix()
-        # Rotate about the vertical so that the base yaw is init.yaw.
+        # The base yaw is init.yaw.
         R_ib = kin.se3[0, :3]
-        Rb = R @ R_ib
-        yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
-        R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
+        R = with_base_yaw(pin.Quaternion.FromTwoVectors(u, _EZ).matrix(), R_ib, self._init_yaw)
         span = max(t - self._init_t0, 1e-3)
-
-        # Covariance of the tilt and accelerometer bias: at rest the mean specific force is
-        # f = R^T g_up + ba, so with a zero bias guess [f]x dtheta = -dba: dtheta = A dba +
-        # (tilt noise) + (yaw), A = [f]x / |f|^2.
-        A = _skew(f) / (fn * fn)
-        uu = np.outer(u, u)
-        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
-        P6 = np.zeros((6, 6))
-        P6[:3, :3] = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
-        P6[:3, 3:] = self._ba_prior2 * A
-        P6[3:, :3] = P6[:3, 3:].T
-        P6[3:, 3:] = self._ba_prior2 * _I3
+        P6 = at_rest_prior(f, self._sa2, span, self._init_yaw2, self._ba_prior2)
         ba = np.zeros(3)
         # Linearise about the tilt (and so the bias) that puts the soles on the flat floor.
         stance = [k for k, foot in enumerate(FEET) if self.contacts.in_contact(foot)]
@@ -588,9 +614,7 @@ class InsEstimator(Estimator):
             if out is not None:
                 level = True
                 R, ba = out
-                Rb = R @ R_ib
-                yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
-                R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
+                R = with_base_yaw(R, R_ib, self._init_yaw)
         # Position: base at init.position, or its height from the stance soles at z = 0.
         t_ib = kin.se3[0, 3].copy()
         base = self._init_position.copy()

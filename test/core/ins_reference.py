@@ -22,7 +22,7 @@ from humanoid_estimator.core.contact import (
 )
 from humanoid_estimator.core.ekf import kalman_update
 from humanoid_estimator.core.estimator import Estimator
-from humanoid_estimator.core.ins import level_soles
+from humanoid_estimator.core.ins import at_rest_prior, level_soles, with_base_yaw
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
@@ -379,23 +379,11 @@ class ReferenceInsEstimator(Estimator):
             self._restart_init()
             return
         u = f / fn   # world up, in the IMU frame
-        R = pin.Quaternion.FromTwoVectors(u, _EZ).matrix()
-        # Rotate about the vertical so that the base yaw is init.yaw.
-        Rb = R @ kin.iMb.rotation
-        yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
-        R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
+        R_ib = kin.iMb.rotation
+        R = with_base_yaw(pin.Quaternion.FromTwoVectors(u, _EZ).matrix(), R_ib, self._init_yaw)
         span = max(t - self._init_t0, 1e-3)
-        # Tilt and accelerometer bias: at rest the mean specific force is f = R^T g_up + ba,
-        # so with a zero bias guess [f]x dtheta = -dba: dtheta = A dba + (tilt noise) +
-        # (yaw), A = [f]x / |f|^2; then the soles on the flat floor (level_soles).
-        A = _skew(f) / (fn * fn)
-        uu = np.outer(u, u)
-        tilt2 = self._sa2 / span / (fn * fn) + 1e-8
-        P6 = np.zeros((6, 6))
-        P6[:3, :3] = tilt2 * (_I3 - uu) + self._init_yaw2 * uu + self._ba_prior2 * (A @ A.T)
-        P6[:3, 3:] = self._ba_prior2 * A
-        P6[3:, :3] = P6[:3, 3:].T
-        P6[3:, 3:] = self._ba_prior2 * _I3
+        # Tilt and accelerometer bias at rest, then the soles on the flat floor (level_soles).
+        P6 = at_rest_prior(f, self._sa2, span, self._init_yaw2, self._ba_prior2)
         ba = np.zeros(3)
         stance = [foot for foot in FEET if self.contacts.in_contact(foot)]
         level = False
@@ -406,9 +394,7 @@ class ReferenceInsEstimator(Estimator):
             if out is not None:
                 level = True
                 R, ba = out
-                Rb = R @ kin.iMb.rotation
-                yaw_b = math.atan2(Rb[1, 0], Rb[0, 0])
-                R = pin.exp3(np.array([0.0, 0.0, self._init_yaw - yaw_b])) @ R
+                R = with_base_yaw(R, R_ib, self._init_yaw)
         # Position: base at init.position, or its height from the stance soles at z = 0.
         t_ib = kin.iMb.translation.copy()
         base = self._init_position.copy()
