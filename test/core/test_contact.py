@@ -1,7 +1,12 @@
 import numpy as np
+import pinocchio as pin
 import pytest
 
-from humanoid_estimator.core.contact import ContactDetector
+from humanoid_estimator.core.contact import (
+    ContactDetector,
+    kinematics_noise_block,
+    kinematics_sd,
+)
 from humanoid_estimator.core.measurements import WrenchSample
 
 
@@ -112,3 +117,22 @@ def test_a_foot_is_loaded_from_the_anchor_threshold_until_the_contact_ends(talos
     det.update(wrench(0.004, 0.0))                  # lift-off
     assert not det.in_contact('left') and not det.loaded('left')
     assert not det.loaded('right')
+
+
+def test_kinematic_model_noise_is_given_in_the_sole_frame(talos_config):
+    """In the sole plane, along its normal, then rotation; the position block turned by R."""
+    config = talos_config.replace(**{'contact.kinematics_noise': 5e-5,
+                                     'contact.kinematics_vertical_noise': 2e-5,
+                                     'contact.kinematics_rotation_noise': 3e-5})
+    var = kinematics_sd(config) ** 2
+    np.testing.assert_allclose(var, np.array([5e-5, 5e-5, 2e-5, 3e-5, 3e-5, 3e-5]) ** 2)
+    R = pin.rpy.rpyToMatrix(0.3, -1.2, 2.0)
+    block = kinematics_noise_block(R, var)
+    # Along the sole normal (R's third column, in the rows' frame) the variance is the
+    # vertical one, in the sole plane the horizontal one; no cross terms with the rotation.
+    n, x = R[:, 2], R[:, 0]
+    assert n @ block[:3, :3] @ n == pytest.approx(4e-10, rel=1e-12)
+    assert x @ block[:3, :3] @ x == pytest.approx(2.5e-9, rel=1e-12)
+    np.testing.assert_array_equal(block[:3, 3:], 0.0)
+    np.testing.assert_allclose(block[3:, 3:], np.diag(var[3:]), rtol=0, atol=0)
+    np.testing.assert_allclose(block, block.T, rtol=0, atol=1e-24)
