@@ -290,17 +290,6 @@ class SoleCompliance:
             self._offset[foot][2] = 0.0
             self._rate[foot][:] = 0.0
 
-    def set_torque(self, foot: str, torque: np.ndarray) -> None:
-        """Take the torque of an accepted (finite) wrench of ``foot`` [N m, sole frame]."""
-        self._set_tilt(foot, float(torque[0]), float(torque[1]))
-
-    def _set_tilt(self, foot: str, tx: float, ty: float) -> None:
-        """Keep the torque about x and y [N m]; the patch rotation is refreshed when it changed."""
-        tilt = (tx, ty)
-        if tilt != self._tilt[foot]:
-            self._tilt[foot] = tilt
-            self._stale[foot] = True
-
     def set_wrench(self, foot: str, force: np.ndarray, torque: np.ndarray) -> None:
         """Take an accepted (finite) wrench of ``foot`` [N, N m, sole frame]."""
         self.set_wrench_values(foot, float(force[0]), float(force[1]), float(force[2]),
@@ -321,7 +310,11 @@ class SoleCompliance:
 
         """
         if self.enabled:
-            self._set_tilt(foot, tx, ty)
+            # The torque about x and y; the patch rotation is refreshed when it changed.
+            tilt = (tx, ty)
+            if tilt != self._tilt[foot]:
+                self._tilt[foot] = tilt
+                self._stale[foot] = True
             # A sole pulled off the ground (a negative reading) does not rise out of it.
             self._offset[foot][2] = self._cn * max(fz, 0.0)
         if self.creep_enabled:

@@ -1079,17 +1079,14 @@ class InsEstimator(Estimator):
             plain = (torque.__class__ is _NDARRAY and torque.dtype is _F64
                      and torque.shape == _SHAPE3)
             try:
-                tx, ty, tz = torque.tolist() if plain else torque
+                tx, ty, tz = torque.tolist() if plain else map(float, torque)
                 finite = math.isfinite(tx + ty + tz)
             except (TypeError, ValueError):
                 finite = False
             if not finite:
                 self._reject_input('wrench_input', t, 'non-finite or malformed torque')
                 return
-            if plain:
-                sole.set_wrench_values(foot, fx, fy, fz, tx, ty, tz)
-            else:
-                sole.set_wrench(foot, force, torque)
+            sole.set_wrench_values(foot, fx, fy, fz, tx, ty, tz)
         if not self.contacts.update_force(foot, t, fz):
             return
         state = self.contacts.in_contact(foot)

@@ -90,12 +90,13 @@ _B, B_JAC = _layout((('rot', 27), ('x', NSTATE), ('P', NSTATE * NSTATE), ('qdiag
                      ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 10),
                      ('rdiag', 12), ('gravity', 3), ('gyro', 3), ('se3', 36), ('twist', 72),
                      ('rate', 8), ('err', 18), ('dx', NSTATE), ('rob', 9), ('sole', SOLE_STORAGE),
-                     ('creep', 12), ('xn', NSTATE * 6), ('xo', 4 * 36), ('work', WORK)))
+                     ('creep', 12), ('xn', NSTATE * 6), ('jj', 36), ('xo', 3 * 36),
+                     ('work', WORK)))
 B_ROT, B_X, B_P, B_QDIAG, B_F = _B['rot'], _B['x'], _B['P'], _B['qdiag'], _B['F']
 B_G, B_C, B_PARAMS, B_RDIAG = _B['G'], _B['C'], _B['params'], _B['rdiag']
 B_GRAVITY, B_GYRO, B_SE3, B_TWIST = _B['gravity'], _B['gyro'], _B['se3'], _B['twist']
 B_RATE, B_ERR, B_DX, B_ROB, B_WORK = _B['rate'], _B['err'], _B['dx'], _B['rob'], _B['work']
-B_SOLE, B_CREEP, B_XN, B_XO = _B['sole'], _B['creep'], _B['xn'], _B['xo']
+B_SOLE, B_CREEP, B_XN, B_JJ, B_XO = _B['sole'], _B['creep'], _B['xn'], _B['jj'], _B['xo']
 # The sole model (``core.contact.SoleCompliance`` keeps its arrays in the buffer): per foot
 # the patch rotation (2, 3, 3), offset (2, 3) and creep rates (2, 3). The summed creep per
 # foot (2, 6) is a twist: (dx, dy, 0) [m], (0, 0, yaw) [rad].
@@ -118,6 +119,7 @@ def buffer_sizes(nj: int) -> tuple[int, int]:
     return B_JAC + _NJ_ROWS * nj, I_COLS + nj
 
 
+@njit(**_FAST)
 def masks_offset(nj: int) -> int:
     """Return the offset of the supporting-joint masks (3, nj) in the float buffer."""
     return B_JAC + 19 * nj
@@ -187,8 +189,8 @@ def propagate(buf: np.ndarray, ibuf: np.ndarray, gyro: np.ndarray, accel: np.nda
     feet's identity rows left out of the products; the state's cross-covariance with the last
     joint sample's encoder noise (``B_XN``, see ``kinematic_update``) goes along, W <- F W.
     The rotation vector is the same in every step (the bias does not change during
-    propagation), so the caller evaluates its
-    exponential and right Jacobian once, with Pinocchio. When the soles creep
+    propagation), so the caller evaluates its exponential and right Jacobian once, with
+    Pinocchio. When the soles creep
     (``P_CREEP``), the creep of each foot in the state over ``dt_total`` (its rates times
     ``dt_total``) is added to the summed creep at ``B_CREEP`` (applied later by
     ``creep_soles`` or ``stance_residual``).
@@ -416,7 +418,7 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
             [rad^2/s^2] (``P_RATE2``, 0 skips the rates) and the sole model read; the
             kinematics written: placements (``B_SE3``), Jacobians and joint velocities
             (``B_JAC``), twist transform and noise (``B_TWIST``), sole rates and weights
-            (``B_RATE``); the encoder cross-covariance (``B_XN``) zeroed.
+            (``B_RATE``), Ji Ji^T (``B_JJ``); the encoder cross-covariance (``B_XN``) zeroed.
         ibuf: An estimator's int buffer: the joints supporting any of the three frames (the
             Jacobians' other columns are zero and left as they are) and the feet whose soles
             are moved onto their patches.
@@ -427,7 +429,7 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
     kjac = buf[B_JAC:B_JAC + 19 * nj].reshape((19, nj))
     ktwist = buf[B_TWIST:B_TWIST + 72].reshape((2, 6, 6))
     krate = buf[B_RATE:B_RATE + 8].reshape((2, 4))
-    o = B_JAC + 19 * nj
+    o = masks_offset(nj)
     masks = buf[o:o + 3 * nj].reshape((3, nj))
     cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
     sqd2 = buf[B_PARAMS + P_SQD2]
@@ -484,12 +486,15 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
         X[0, 3 + j] = t_bi[1] * r2 - t_bi[2] * r1
         X[1, 3 + j] = t_bi[2] * r0 - t_bi[0] * r2
         X[2, 3 + j] = t_bi[0] * r1 - t_bi[1] * r0
+    # Ji Ji^T (Ji: the IMU relative to the base), kept for the base pose covariance
+    # (``estimate``); times the joint velocity noise, the IMU twist's noise.
+    JJ = buf[B_JJ:B_JJ + 36].reshape((6, 6))
     Cq = ktwist[1]
     lo, hi = _joint_span(ibuf)
-    gemm(1.0, kjac[0:6, lo:hi], False, kjac[0:6, lo:hi], True, 0.0, Cq)
+    gemm(1.0, kjac[0:6, lo:hi], False, kjac[0:6, lo:hi], True, 0.0, JJ)
     for i in range(6):
         for j in range(6):
-            Cq[i, j] *= sqd2
+            Cq[i, j] = JJ[i, j] * sqd2
     # IMU rate implied by each static sole: minus the sole's rate relative to the IMU.
     if rate2 > 0.0:
         for k in range(2):
@@ -804,7 +809,7 @@ def kinematic_update(buf: np.ndarray, ibuf: np.ndarray, r: np.ndarray, S: np.nda
     o += n      # past dxa
     HW = work[o:o + m * 6].reshape((m, 6))
     # sq2 Js Ji^T: Ji (the IMU relative to the base) is zero but on the torso's joints.
-    imu_mask = buf[B_JAC + 19 * nj:B_JAC + 20 * nj]
+    imu_mask = buf[masks_offset(nj):masks_offset(nj) + nj]
     cols = ibuf[I_COLS:I_COLS + ibuf[I_NCOLS]]
     HW[:] = 0.0
     for c in cols:
@@ -956,8 +961,9 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     # that sample's noise is also in the state (W = cov(e, Ji n)). Pose covariance:
     # G P G^T + G W T^T + T W^T G^T + sq2 T Ji Ji^T T^T.
     W = buf[B_XN:B_XN + NSTATE * 6].reshape((NSTATE, 6))
-    xo = buf[B_XO:B_XO + 4 * 36].reshape((4, 6, 6))
-    T, GW, JJ, TJ = xo[0], xo[1], xo[2], xo[3]
+    xo = buf[B_XO:B_XO + 3 * 36].reshape((3, 6, 6))
+    T, GW, TJ = xo[0], xo[1], xo[2]
+    JJ = buf[B_JJ:B_JJ + 36].reshape((6, 6))       # Ji Ji^T of the joint sample
     for i in range(3):
         for j in range(3):
             T[i, j] = R[i, j]
@@ -966,29 +972,12 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
         for j in range(3):
             T[i, 3 + j] = G[i, ITH + j]
     sq2 = buf[B_PARAMS + P_SQ2]
-    imu_mask = buf[B_JAC + 19 * nj:B_JAC + 20 * nj]    # Ji is zero but on the torso's joints
-    JJ[:] = 0.0
-    for c in range(lo, hi):
-        if imu_mask[c] != 0.0:
-            for a in range(6):
-                ja = sq2 * kjac[a, c]
-                for b in range(a, 6):
-                    JJ[a, b] += ja * kjac[b, c]
-    for a in range(6):
-        for b in range(a + 1, 6):
-            JJ[b, a] = JJ[a, b]
     for i in range(6):
         for j in range(6):
             s = 0.0
             for k in range(6):
                 s += T[i, k] * JJ[k, j]
-            TJ[i, j] = s
-    for i in range(6):
-        for j in range(i, 6):
-            s = 0.0
-            for k in range(6):
-                s += TJ[i, k] * T[j, k]
-            JJ[i, j] = s       # T Ji Ji^T T^T sq2, upper triangle
+            TJ[i, j] = sq2 * s
     if buf[B_PARAMS + P_XN] != 0.0:
         # G W: G's pose rows are (I, G_theta) on the position and rotation columns.
         for i in range(6):
@@ -1001,9 +990,9 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
         GW[:] = 0.0
     for i in range(6):
         for j in range(i, 6):
-            s = JJ[i, j]
+            s = 0.0
             for k in range(6):
-                s += GW[i, k] * T[j, k] + T[i, k] * GW[j, k]
+                s += TJ[i, k] * T[j, k] + GW[i, k] * T[j, k] + T[i, k] * GW[j, k]
             Cov[i, j] += s
             if j != i:
                 Cov[j, i] += s

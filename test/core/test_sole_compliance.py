@@ -41,7 +41,7 @@ def test_patch_is_the_sole_turned_back_by_its_torque(talos_config):
     cx, cy = (talos_config[f'contact.sole_{axis}_compliance'] for axis in ('roll', 'pitch'))
     np.testing.assert_array_equal(comp.patch_from_sole('left'), np.eye(3))
     tau = np.array([12.0, -30.0, 4.0])
-    comp.set_torque('left', tau)
+    comp.set_wrench('left', np.zeros(3), tau)
     # The loaded side sinks: the sole is at R_patch exp3(-c tau), so R_patch = R_sole exp3(c tau).
     np.testing.assert_allclose(comp.patch_from_sole('left'),
                                pin.exp3(np.array([cx * 12.0, -cy * 30.0, 0.0])), atol=1e-15)
