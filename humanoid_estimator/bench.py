@@ -202,23 +202,34 @@ def _time_call(fn: Any, args_list: list[tuple[Any, ...]], repeat: int) -> np.nda
 
 
 def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str, WrenchSample]]],
-                    repeat: int = 5) -> dict[str, dict[str, float]]:
+                    repeat: int = 5, kinematic_model: tuple[pin.Model, np.ndarray] | None = None
+                    ) -> dict[str, dict[str, float]]:
     """Time the Pinocchio kernels a tick cannot avoid, on the given joint states [us].
+
+    Args:
+        robot: The robot model.
+        inputs: Joint samples with the latest wrenches.
+        repeat: Timed passes over the inputs.
+        kinematic_model: The model an estimator runs its kinematics on and its joints'
+            indices in the joint vector (``ins``: the joints that move the IMU, base and
+            soles), for the kinematics floor; None for the full model.
 
     Returns:
         'kinematics' (forwardKinematics with velocities, computeJointJacobians,
         updateFramePlacements) and 'aba_derivatives' (computeABADerivatives with the foot
-        wrenches as external forces) -> percentiles per call.
+        wrenches as external forces, on the full model) -> percentiles per call.
 
     """
     model = robot.model
     data = model.createData()
+    kmodel, kcols = kinematic_model or (model, np.arange(robot.nj))
+    kdata = kmodel.createData()
     oMb = pin.SE3.Identity()
     kin_args, aba_args = [], []
     for joints, wrenches in inputs:
         q = robot.configuration(oMb, joints.q)
         v = np.concatenate((np.zeros(6), joints.v))
-        kin_args.append((q, v))
+        kin_args.append((np.r_[q[:7], joints.q[kcols]], np.r_[v[:6], joints.v[kcols]]))
         tau = np.concatenate((np.zeros(6), joints.tau))
         fext = pin.StdVec_Force()
         for _ in range(model.njoints):
@@ -232,9 +243,9 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
         aba_args.append((q, v, tau, fext))
 
     def kinematics(q: np.ndarray, v: np.ndarray) -> None:
-        pin.forwardKinematics(model, data, q, v)
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
+        pin.forwardKinematics(kmodel, kdata, q, v)
+        pin.computeJointJacobians(kmodel, kdata, q)
+        pin.updateFramePlacements(kmodel, kdata)
 
     def aba_derivatives(q, v, tau, fext) -> None:
         pin.computeABADerivatives(model, data, q, v, tau, fext)
@@ -373,7 +384,9 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     best = max(runs, key=lambda r: r.timing.summary()['realtime_factor'] or 0.0)
     timing = best.timing.summary()
     ticks = _percentiles(np.concatenate([r.timing.tick_ns for r in runs]) * 1e-3)
-    floor = pinocchio_floor(robot, timer.floor_inputs)
+    inner = timer.inner
+    floor = pinocchio_floor(robot, timer.floor_inputs, kinematic_model=(
+        (inner.model, inner.kinematic_joints) if hasattr(inner, 'kinematic_joints') else None))
     kin = floor.get('kinematics', {}).get('median', float('nan'))
     aba = floor.get('aba_derivatives', {}).get('median', float('nan'))
     floor_us = kin + (aba if name == 'dynamics' else 0.0)

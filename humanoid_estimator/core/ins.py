@@ -43,7 +43,8 @@ libraries: Pinocchio for the kinematics and for SO(3), LAPACK/BLAS (``dpotrf``, 
 - IMU: the rotation vector (gyro - bg) dt, ``pin.exp3`` and ``pin.Jexp3`` of it, then
   ``propagate`` (strapdown, the transition, P = F P F^T + Q without the feet's identity rows,
   the stance soles' creep summed).
-- joints: ``prepare_joints`` (checks, configuration), Pinocchio's ``computeJointJacobians``
+- joints: ``prepare_joints`` (checks; the configuration of the joints that move the IMU,
+  base and sole frames, on Talos the legs and torso), Pinocchio's ``computeJointJacobians``
   and ``updateFramePlacement`` (read through views of ``data.J`` and ``data.oMf`` taken once),
   ``pin.exp3`` of each loaded sole's compliance turn, ``kinematics`` (placements and relative
   sole Jacobians, soles moved onto their ground patches); for the stance feet ``pin.exp3``
@@ -202,43 +203,58 @@ class Kinematics:
     """Leg and torso kinematics of one joint sample, relative to the IMU frame.
 
     Plain arrays filled by ``ins_kernels.kinematics`` (layouts in its module docstring); the
-    estimator keeps one and overwrites it with every joint sample.
+    estimator keeps one and overwrites it with every joint sample. The Jacobians are taken on
+    the joints that move the IMU, base and sole frames (``RobotModel.frame_support_model``;
+    on Talos the legs and the torso), the columns ``cols`` of the joint vector: the others
+    do not move these frames.
 
     Attributes:
         t: Stamp of the joint sample [s].
+        cols: Joint-vector indices of the Jacobians' columns (int64, nk, ascending).
+        nj: Size of the joint vector.
         se3: IMU-from-base, IMU-from-left-sole, IMU-from-right-sole (3, 4, 3): rotation rows,
             then the translation [m].
         jac: IMU local Jacobian relative to the base (rows 0-5), relative sole Jacobians
-            (6-11 left, 12-17 right), joint velocities [rad/s] (row 18); (19, nj).
+            (6-11 left, 12-17 right), joint velocities [rad/s] (row 18); (19, nk), columns
+            ``cols``.
         twist: Base-from-IMU twist transform and the IMU twist's joint-velocity noise (2, 6, 6).
         rate: Per sole, the IMU rate it implies [rad/s] (unweighted) and its weight (2, 4).
 
     """
 
-    __slots__ = ('t', 'se3', 'jac', 'twist', 'rate')
+    __slots__ = ('t', 'cols', 'nj', 'se3', 'jac', 'twist', 'rate')
 
-    def __init__(self, nj: int, buf: np.ndarray | None = None):
+    def __init__(self, cols: np.ndarray, nj: int, buf: np.ndarray | None = None):
         self.t = math.nan
+        self.cols = cols
+        self.nj = nj
+        nk = cols.size
         if buf is None:
             self.se3 = np.zeros((3, 4, 3))
-            self.jac = np.zeros((19, nj))
+            self.jac = np.zeros((19, nk))
             self.twist = np.zeros((2, 6, 6))
             self.rate = np.zeros((2, 4))
         else:   # views of an estimator's float buffer (ins_kernels layout)
             self.se3 = buf[_k.B_SE3:_k.B_SE3 + 36].reshape(3, 4, 3)
-            self.jac = buf[_k.B_JAC:_k.B_JAC + 19 * nj].reshape(19, nj)
+            self.jac = buf[_k.B_JAC:_k.B_JAC + 19 * nk].reshape(19, nk)
             self.twist = buf[_k.B_TWIST:_k.B_TWIST + 72].reshape(2, 6, 6)
             self.rate = buf[_k.B_RATE:_k.B_RATE + 8].reshape(2, 4)
 
+    def _full(self, rows: np.ndarray) -> np.ndarray:
+        """Return Jacobian rows on every joint (zero on those outside ``cols``), a new array."""
+        out = np.zeros((rows.shape[0], self.nj))
+        out[:, self.cols] = rows
+        return out
+
     @property
     def v(self) -> np.ndarray:
-        """Joint velocities [rad/s] (nj,)."""
+        """Joint velocities of the columns ``cols`` [rad/s] (nk,), a view."""
         return self.jac[18]
 
     @property
     def Ji(self) -> np.ndarray:  # noqa: N802 (Jacobian, the usual capital)
-        """6 x nj local Jacobian of the IMU frame relative to the base."""
-        return self.jac[0:6]
+        """6 x nj local Jacobian of the IMU frame relative to the base (a new array)."""
+        return self._full(self.jac[0:6])
 
     @property
     def iMb(self) -> pin.SE3:  # noqa: N802 (Pinocchio naming)
@@ -251,20 +267,24 @@ class Kinematics:
         return {foot: pin.SE3(self.se3[1 + k, :3].copy(), self.se3[1 + k, 3].copy())
                 for k, foot in enumerate(FEET)}
 
+    def sole_rows(self, foot: str) -> np.ndarray:
+        """Return the relative sole Jacobian of ``foot`` (6, nk, columns ``cols``), a view."""
+        o = 6 + 6 * FEET.index(foot)
+        return self.jac[o:o + 6]
+
     def foot_jacobian(self, foot: str) -> np.ndarray:
-        """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame (a view).
+        """Return the 6 x nj Jacobian of the sole pose relative to the IMU frame (a new array).
 
         Rows: sole position in the IMU frame [m/rad], then sole rotation in its own frame
         [rad/rad] (a right perturbation), the convention of the kinematic measurement. It is
         the sole's own Jacobian: the ground patch a loaded sole is mapped onto (``se3``)
         differs from the sole by the compliance's offset and turn, which change it by ~1e-4.
         """
-        o = 6 + 6 * FEET.index(foot)
-        return self.jac[o:o + 6]
+        return self._full(self.sole_rows(foot))
 
     def copy(self) -> Kinematics:
         """Return an independent copy."""
-        out = Kinematics(self.jac.shape[1])
+        out = Kinematics(self.cols, self.nj)
         out.t = self.t
         for name in ('se3', 'jac', 'twist', 'rate'):
             getattr(out, name)[:] = getattr(self, name)
@@ -280,6 +300,9 @@ class InsEstimator(Estimator):
             time.max_dt).
 
     Attributes:
+        model: The Pinocchio model of the kinematics: the robot's, reduced to the joints
+            that move the IMU, base and sole frames (``RobotModel.frame_support_model``).
+        data: Its data.
         contacts: The contact detector; its state decides which feet are in the filter.
         initialised: True once the rest phase has been averaged and the state set.
         t: Filter time [s] (stamp of the last IMU sample), None before the first sample.
@@ -296,8 +319,13 @@ class InsEstimator(Estimator):
 
     def __init__(self, robot: RobotModel, config: Config):
         super().__init__(robot, config)
-        self.model = robot.model
-        self.data = robot.create_data()
+        # Kinematics on the joints that move the IMU, base and sole frames (Talos: the legs and
+        # the torso, 14 of 32): the same placements and Jacobians at about half the cost.
+        model, ids, self._kin_cols = robot.frame_support_model(
+            (robot.imu_frame_id, robot.base_frame_id,
+             *(robot.feet[foot].frame_id for foot in FEET)))
+        self.model = model
+        self.data = model.createData()
         self.contacts = ContactDetector(robot, config)
         self._drifting = False      # creep summed in the buffer, not yet applied to the soles
         self._gate = float(config['filter.nis_gate'])
@@ -319,14 +347,15 @@ class InsEstimator(Estimator):
         self._init_pos2 = float(config['init.position_std']) ** 2
         self._init_vel2 = float(config['init.velocity_std']) ** 2
         self._init_yaw2 = float(config['init.yaw_std']) ** 2
-        self._imu_id = robot.imu_frame_id
-        self._base_id = robot.base_frame_id
-        self._foot_ids = tuple(robot.feet[foot].frame_id for foot in FEET)
+        self._imu_id, self._base_id = ids[0], ids[1]
+        self._foot_ids = ids[2:]
         self._nj = robot.nj
         self._nj_shape = (robot.nj,)
+        self._nk = self._kin_cols.size          # joints of the kinematics
+        self._v_kin = np.zeros(self._nk)        # their velocities in the last joint sample
         # State, covariance, parameters, kinematics and work arrays: views of two buffers
         # allocated once (the kernels take the buffers and write into them in place).
-        nbuf, nibuf = _k.buffer_sizes(self._nj)
+        nbuf, nibuf = _k.buffer_sizes(self._nk)
         self._buf = buf = np.zeros(nbuf)
         self._ibuf = ibuf = np.zeros(nibuf, np.int64)
         # The sole model keeps its patches, offsets and creep rates in the buffer (read by the
@@ -389,7 +418,7 @@ class InsEstimator(Estimator):
         self._params[_k.P_CREEP] = 1.0 if self.compliance.creep_enabled else 0.0
         self._params[_k.P_GATE6] = chi2_gate(self._gate, 6)
         self._params[_k.P_GATE12] = chi2_gate(self._gate, 12)
-        self._kin_buffer = Kinematics(self._nj, buf)
+        self._kin_buffer = Kinematics(self._kin_cols, self._nj, buf)
         self.reset()
 
     def _setup_kinematics(self) -> None:
@@ -398,14 +427,14 @@ class InsEstimator(Estimator):
         # Configuration with the free flyer at the identity: frame placements are then relative
         # to the root joint, and relative placements do not depend on the base pose.
         self._q = pin.neutral(model)
-        masks = np.zeros((3, self._nj))
+        masks = np.zeros((3, self._nk))
         for row, fid in enumerate((self._imu_id, *self._foot_ids)):
             for jid in model.supports[model.frames[fid].parentJoint]:
                 joint = model.joints[jid]
                 for col in range(joint.idx_v, joint.idx_v + joint.nv):
                     if col >= 6:
                         masks[row, col - 6] = 1.0
-        o = _k.masks_offset(self._nj)
+        o = _k.masks_offset(self._nk)
         self._buf[o:o + masks.size] = masks.ravel()
         cols = np.flatnonzero(masks.any(axis=0))
         self._ibuf[_k.I_NCOLS] = cols.size
@@ -430,6 +459,11 @@ class InsEstimator(Estimator):
                               views[1][0], views[1][1], views[2][0], views[2][1])
 
     # ------------------------------------------------------------------ state handling
+
+    @property
+    def kinematic_joints(self) -> np.ndarray:
+        """Indices in the joint vector of the joints ``model`` keeps (``Kinematics.cols``)."""
+        return self._kin_cols
 
     @property
     def R(self) -> np.ndarray:  # noqa: N802 (rotation matrix)
@@ -681,14 +715,15 @@ class InsEstimator(Estimator):
                 when ``out`` is that object.
 
         """
-        self._q[7:] = q
-        v = np.ascontiguousarray(v, dtype=float)
+        cols = self._kin_cols
+        self._q[7:] = np.asarray(q, dtype=float)[cols]
+        v = np.ascontiguousarray(np.asarray(v, dtype=float)[cols])
         if out is self._kin_buffer:
             self._kinematics(v, True)
             out.t = t
             return out
         # Into a copy of the buffer (the kernel writes the kinematics there).
-        kin = Kinematics(self._nj, self._kinematics(v, False))
+        kin = Kinematics(self._kin_cols, self._nj, self._kinematics(v, False))
         kin.t = t
         if out is None:
             return kin
@@ -701,7 +736,8 @@ class InsEstimator(Estimator):
         """Write the kinematics of the joint positions in self._q into the float buffer.
 
         Args:
-            v: Joint velocities [rad/s] (nj,), contiguous float64.
+            v: Velocities [rad/s] of the kinematics' joints (nk, ``Kinematics.cols``),
+                contiguous float64.
             own: Into the estimator's buffer (those of its last joint sample); when false,
                 into a copy of it.
 
@@ -753,11 +789,11 @@ class InsEstimator(Estimator):
             t = float(t)
         q, v = contiguous_pair(joints.q, joints.v)
         if (q.shape != self._nj_shape or v.shape != self._nj_shape or not math.isfinite(t)
-                or not _k.prepare_joints(q, v, self._q)):
+                or not _k.prepare_joints(q, v, self._kin_cols, self._q, self._v_kin)):
             self._reject_input('joints_input', t,
                                f'expected {self._nj} finite positions and velocities')
             return
-        self._kinematics(v, True)
+        self._kinematics(self._v_kin, True)
         kin = self._kin_buffer
         kin.t = t
         self._kin = kin
@@ -795,7 +831,7 @@ class InsEstimator(Estimator):
 
     def _foot_noise(self, stance: tuple[str, ...], kin: Kinematics) -> np.ndarray:
         """Covariance of the stacked sole poses relative to the IMU (encoders + model error)."""
-        J = kin.foot_jacobian(stance[0]) if len(stance) == 1 else kin.jac[6:18]
+        J = kin.sole_rows(stance[0]) if len(stance) == 1 else kin.jac[6:18]
         Rn = J.dot(J.T)
         Rn *= self._sq2
         for b, foot in enumerate(stance):     # the model noise, position rows turned from the sole

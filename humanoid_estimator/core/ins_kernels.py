@@ -351,24 +351,30 @@ def creep_soles(buf: np.ndarray, ibuf: np.ndarray, turn_left: np.ndarray,
 # ---------------------------------------------------------------------- kinematics
 
 @njit(**_FAST)
-def prepare_joints(q: np.ndarray, v: np.ndarray, q_full: np.ndarray) -> bool:
-    """Check a joint sample and copy its positions into the configuration for Pinocchio.
+def prepare_joints(q: np.ndarray, v: np.ndarray, cols: np.ndarray, q_full: np.ndarray,
+                   v_kin: np.ndarray) -> bool:
+    """Check a joint sample and copy the kinematics' joints into the Pinocchio configuration.
 
     Args:
         q: Joint positions [rad] (nj,).
         v: Joint velocities [rad/s] (nj,).
-        q_full: Configuration (7 + nj,): free flyer at the identity, joints written.
+        cols: Joints of the kinematic model, indices into q (int64, nk).
+        q_full: Configuration of the kinematic model (7 + nk,): free flyer at the identity,
+            joints written.
+        v_kin: Output: velocities of those joints (nk,).
 
     Returns:
-        False (nothing written) when a position or velocity is not finite.
+        False (nothing written) when any position or velocity is not finite.
 
     """
     nj = q.shape[0]
     for c in range(nj):
         if not (math.isfinite(q[c]) and math.isfinite(v[c])):
             return False
-    for c in range(nj):
-        q_full[7 + c] = q[c]
+    for i in range(cols.shape[0]):
+        c = cols[i]
+        q_full[7 + i] = q[c]
+        v_kin[i] = v[c]
     return True
 
 

@@ -174,6 +174,40 @@ class RobotModel:
             raise ModelError(f'frame {name!r} is not in the URDF {self.urdf_path.name}')
         return self.model.getFrameId(name)
 
+    def frame_support_model(self, frame_ids: tuple[int, ...]
+                            ) -> tuple[pin.Model, tuple[int, ...], np.ndarray]:
+        """Return the model reduced to the joints that move these frames relative to the root.
+
+        A frame's placement is the product of the joint placements along its support chain:
+        the other joints (on Talos the arms, grippers and head, when the frames are the IMU,
+        base and soles) do not change it, and ``pin.buildReducedModel`` locks them out. The
+        frames keep their names and placements.
+
+        Args:
+            frame_ids: Frames of ``self.model``.
+
+        Returns:
+            The reduced model (the full one when every joint supports a frame), the frames'
+            ids in it (same order), and the kept joints' indices in the joint vector (int64,
+            ascending: the reduced model's joint order).
+
+        """
+        model = self.model
+        keep = {0, 1}
+        for fid in frame_ids:
+            keep.update(model.supports[model.frames[fid].parentJoint])
+        cols = np.array([model.joints[j].idx_v - 6 for j in range(2, model.njoints)
+                         if j in keep], dtype=np.int64)
+        if cols.size == self.nj:
+            return model, tuple(frame_ids), cols
+        locked = [j for j in range(2, model.njoints) if j not in keep]
+        reduced = pin.buildReducedModel(model, locked, pin.neutral(model))
+        if tuple(reduced.names[2:]) != tuple(self.joint_names[c] for c in cols):
+            raise ModelError('the reduced kinematic model does not keep the joint order')
+        ids = tuple(reduced.getFrameId(model.frames[fid].name, model.frames[fid].type)
+                    for fid in frame_ids)
+        return reduced, ids, cols
+
     def configuration(self, oMb: pin.SE3, joint_q: np.ndarray) -> np.ndarray:
         """Return q (nq) from the world-from-base placement and the joint positions."""
         oMj = oMb * self.jMb.inverse()

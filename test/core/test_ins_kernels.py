@@ -36,7 +36,7 @@ def test_kinematics_kernel_matches_pinocchio_frame_jacobians(talos, filters):
                 (mine.iMf[f], theirs.iMf[f]) for f in ('left', 'right'))):
             np.testing.assert_allclose(M_mine.homogeneous, M_ref.homogeneous, atol=TOL)
         np.testing.assert_allclose(mine.Ji, theirs.Ji, atol=TOL)
-        np.testing.assert_array_equal(mine.v, v)
+        np.testing.assert_array_equal(mine.v, v[mine.cols])
         for foot in ('left', 'right'):
             np.testing.assert_allclose(mine.foot_jacobian(foot), theirs.foot_jacobian(foot),
                                        atol=TOL)
@@ -52,8 +52,8 @@ def test_kinematics_kernel_matches_pinocchio_frame_jacobians(talos, filters):
 def test_kinematics_views_follow_pinocchio_data(talos, filters):
     # The kernel reads data.J and data.oMf through views taken once: they must stay live.
     fast, _ = filters
-    model = talos.model
-    fids = (talos.imu_frame_id, talos.feet['left'].frame_id, talos.feet['right'].frame_id)
+    model = fast.model
+    fids = (fast._imu_id, *fast._foot_ids)
     arrays = fast._frame_arrays
     views = ((arrays[0], arrays[1]), (arrays[4], arrays[5]), (arrays[6], arrays[7]))
     rng = np.random.default_rng(6)
@@ -62,13 +62,43 @@ def test_kinematics_views_follow_pinocchio_data(talos, filters):
         fast.kinematics(0.0, q, np.zeros(talos.nj))
         data = model.createData()
         qf = pin.neutral(model)
-        qf[7:] = q
+        qf[7:] = q[fast._kin_cols]
         pin.computeJointJacobians(model, data, qf)
         np.testing.assert_array_equal(fast._Jw, data.J)
         for fid, (R, t) in zip(fids, views, strict=True):
             M = pin.updateFramePlacement(model, data, fid)
             np.testing.assert_array_equal(R, M.rotation)
             np.testing.assert_array_equal(t, M.translation)
+
+
+def test_kinematic_model_keeps_the_frames_of_the_full_model(talos, filters):
+    # The kinematics run on the legs and torso only (RobotModel.frame_support_model): the
+    # IMU and sole placements and their Jacobians are those of the full model, whose other
+    # joints (arms, grippers, head) do not move these frames.
+    fast, _ = filters
+    kept = [talos.joint_names[c] for c in fast._kin_cols]
+    assert kept == [n for n in talos.joint_names if n.startswith(('leg_', 'torso_'))]
+    full, data = talos.model, talos.model.createData()
+    cols = np.r_[np.arange(6), 6 + fast._kin_cols]
+    others = np.setdiff1d(np.arange(talos.nv), cols)
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        q = rng.uniform(-0.5, 0.5, talos.nj)
+        fast.kinematics(0.0, q, np.zeros(talos.nj))
+        qf = pin.neutral(full)
+        qf[7:] = q
+        pin.computeJointJacobians(full, data, qf)
+        for fid_full, fid in zip((talos.imu_frame_id, talos.feet['left'].frame_id,
+                                  talos.feet['right'].frame_id),
+                                 (fast._imu_id, *fast._foot_ids), strict=True):
+            M = pin.updateFramePlacement(full, data, fid_full)
+            np.testing.assert_allclose(fast.data.oMf[fid].homogeneous, M.homogeneous,
+                                       atol=TOL)
+            J = pin.getFrameJacobian(full, data, fid_full, pin.LOCAL)
+            assert not J[:, others].any()
+            np.testing.assert_allclose(
+                pin.getFrameJacobian(fast.model, fast.data, fid, pin.LOCAL), J[:, cols],
+                atol=TOL)
 
 
 def _random_state(est, rng, active):
