@@ -117,7 +117,8 @@ from humanoid_estimator.core.dynamics_kernels import (
     STATUS_NON_FINITE,
     STATUS_SINGULAR,
     STATUS_UPDATED,
-    force_norm,
+    all_finite,
+    finite,
     fuse,
     innovation_nis,
     input_covariance,
@@ -140,12 +141,22 @@ from humanoid_estimator.core.robot import FEET, RobotModel
 GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
 TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
 _LOCAL = pin.ReferenceFrame.LOCAL
+_NDARRAY = np.ndarray
+_F64 = np.dtype(np.float64)
+_STRIDE = (8,)   # a contiguous float64 vector
+_SHAPE3 = (3,)
 _ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 
 
 def skew(w: np.ndarray) -> np.ndarray:
     """Return the 3x3 cross-product matrix of ``w`` (skew(w) @ u == cross(w, u))."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _plain(a: object) -> bool:
+    """Return whether ``a`` is a contiguous float64 vector (the layout the kernels take)."""
+    return (a.__class__ is _NDARRAY and a.dtype is _F64  # type: ignore[attr-defined]
+            and a.strides == _STRIDE)  # type: ignore[attr-defined]
 
 
 _EZ = np.array([0.0, 0.0, 1.0])
@@ -632,6 +643,11 @@ class DynamicsEstimator(Estimator):
         self.relinearise = bool(c['dynamics.relinearise_process'])
         self.init_duration = float(c['init.duration'])
         nv, nj = robot.nv, robot.nj
+        self._joint_shape = (nj,)
+        self._sole_to_joint = self.dyn._sole_to_joint
+        self._foot_index = {f: i for i, f in enumerate(FEET)}
+        # Sole-to-patch placement of each foot (SoleCompliance.patch_se3), reused per update.
+        self._patch_X = {f: pin.SE3.Identity() for f in FEET}
         self._jq_sel = np.arange(6, nv)
         self._jv_sel = np.arange(nv + 6, 2 * nv)
         self._jq_var = np.full(nj, self.jq_sigma ** 2)
@@ -702,10 +718,12 @@ class DynamicsEstimator(Estimator):
         # Loaded soles found at rest after the last update (dynamics.anchor_at_rest).
         self._at_rest = dict.fromkeys(FEET, False)
         self._rest_since: dict[str, float | None] = dict.fromkeys(FEET)
-        self.tau = np.zeros(self.robot.nj)
+        self._tau_in[:] = 0.0
+        # The last valid joint torques (nj,): a view of the dynamics input tau (updated in
+        # place by process_joints).
+        self.tau = self._tau_in[6:]
         self._have_tau = False   # no initialisation before the first measured torques
         self.wrenches = {f: np.zeros(6) for f in FEET}
-        self._tau_in[:] = 0.0
         for jid in range(len(self._fext)):
             self._fext[jid] = pin.Force.Zero()
         self._joints: JointSample | None = None
@@ -725,8 +743,12 @@ class DynamicsEstimator(Estimator):
 
     def process_imu(self, imu: ImuSample) -> None:
         """Fuse the previous tick's measurements, then propagate the dynamics to ``imu.t``."""
-        if not (np.isfinite(imu.gyro).all() and np.isfinite(imu.accel).all()
-                and math.isfinite(imu.t)):
+        gyro, accel = imu.gyro, imu.accel
+        if _plain(gyro) and _plain(accel):
+            sample_ok = all_finite(gyro, accel)    # one compiled check
+        else:
+            sample_ok = bool(np.isfinite(gyro).all() and np.isfinite(accel).all())
+        if not (sample_ok and math.isfinite(imu.t)):
             self.stats.rejected['imu_input'] += 1
             return
         if self.q is None:
@@ -767,7 +789,8 @@ class DynamicsEstimator(Estimator):
             self.t = imu.t
             if p_finite is None:
                 p_finite = bool(np.isfinite(self.P.diagonal()).all())
-            if not (p_finite and np.isfinite(self.v).all()):
+            v = self.v
+            if not (p_finite and (finite(v) if _plain(v) else np.isfinite(v).all())):
                 self.stats.events.append((imu.t, 'non-finite state after propagation: filter '
                                           'reset'))
                 self.reset()
@@ -775,19 +798,21 @@ class DynamicsEstimator(Estimator):
         self._pending_imu = imu
         phases['total'] += self.clock() - t0
         self.timings.add(phases)
-        self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
+        for p in TIMING_PHASES:     # TickTimings.add copied the values
+            phases[p] = 0.0
 
     def process_joints(self, joints: JointSample) -> None:
         """Take encoder readings: torques become the dynamics input, q and v measurements."""
-        nj = self.robot.nj
-        if (joints.q.shape != (nj,) or joints.v.shape != (nj,)
-                or not np.isfinite(joints.q).all() or not np.isfinite(joints.v).all()):
+        shape = self._joint_shape
+        jq, jv, tau = joints.q, joints.v, joints.tau
+        if jq.shape != shape or jv.shape != shape or not (
+                all_finite(jq, jv) if _plain(jq) and _plain(jv)
+                else np.isfinite(jq).all() and np.isfinite(jv).all()):
             self.stats.rejected['joints_input'] += 1
             return
-        if (joints.tau is not None and joints.tau.shape == (nj,)
-                and np.isfinite(joints.tau).all()):
-            self.tau = np.asarray(joints.tau, float).copy()
-            self._tau_in[6:] = self.tau
+        if (tau is not None and tau.shape == shape
+                and (finite(tau) if _plain(tau) else np.isfinite(tau).all())):
+            self.tau[:] = tau      # self.tau is a view of the dynamics input _tau_in
             self._have_tau = True
         else:
             self.stats.rejected['joint_torques'] += 1
@@ -883,32 +908,48 @@ class DynamicsEstimator(Estimator):
             self._apply(dx[self._active_index(active)], active)
 
     def process_wrench(self, wrench: WrenchSample) -> None:
-        """Take a foot wrench: dynamics input and contact detection."""
+        """Take a foot wrench: dynamics input and contact detection.
+
+        A wrench that is not two 3-vectors, not finite, of an unknown foot or with a force
+        above ``feet.max_force`` is rejected and counted under 'wrench_input'.
+        """
         force, torque = wrench.force, wrench.torque
-        if np.shape(force) != (3,) or np.shape(torque) != (3,):
+        if (force.__class__ is _NDARRAY and torque.__class__ is _NDARRAY
+                and force.dtype is _F64 and torque.dtype is _F64
+                and force.shape == _SHAPE3 and torque.shape == _SHAPE3):
+            # As Python floats from here on (cheaper than numpy scalars and slices).
+            fx, fy, fz = force.tolist()
+            tx, ty, tz = torque.tolist()
+        elif np.shape(force) != _SHAPE3 or np.shape(torque) != _SHAPE3:
             self.stats.rejected['wrench_input'] += 1
             return
-        w = np.empty(6)
-        w[:3] = force
-        w[3:] = torque
-        # Force norm, NaN when any component is not finite (one compiled call).
-        norm = force_norm(w)
-        if wrench.foot not in self.wrenches or not norm <= self.max_force:
+        else:
+            w = np.empty(6)
+            w[:3] = force
+            w[3:] = torque
+            fx, fy, fz, tx, ty, tz = w.tolist()
+        foot = wrench.foot
+        # A sum of finite values is finite unless it overflows: then each value is checked.
+        if (foot not in self.wrenches
+                or not (math.isfinite(fx + fy + fz + tx + ty + tz)
+                        or all(map(math.isfinite, (fx, fy, fz, tx, ty, tz))))
+                or not math.sqrt(fx * fx + fy * fy + fz * fz) <= self.max_force):
             self.stats.rejected['wrench_input'] += 1
             return
-        self.wrenches[wrench.foot] = w
-        if self.compliance.enabled or self.compliance.creep_enabled:
-            self.compliance.set_wrench(wrench.foot, w[:3], w[3:])
+        w = self.wrenches[foot] = np.array((fx, fy, fz, tx, ty, tz))
+        sole = self.compliance
+        if sole.enabled or sole.creep_enabled:
+            sole.set_wrench_values(foot, fx, fy, fz, tx, ty, tz)
         views = self._fext_views
         if views is not None:
-            np.dot(self.dyn._sole_to_joint[wrench.foot], w, out=views[wrench.foot])
+            np.dot(self._sole_to_joint[foot], w, out=views[foot])
         else:
-            for jid, force in enumerate(self.dyn.external_forces(self.wrenches)):
-                self._fext[jid] = force
-        if self.contacts.update(wrench):
-            state = self.contacts.in_contact(wrench.foot)
+            for jid, f in enumerate(self.dyn.external_forces(self.wrenches)):
+                self._fext[jid] = f
+        if self.contacts.update_force(foot, wrench.t, fz):
+            state = self.contacts.in_contact(foot)
             self.stats.events.append(
-                (wrench.t, f'{wrench.foot} foot {"touch-down" if state else "lift-off"}'))
+                (wrench.t, f'{foot} foot {"touch-down" if state else "lift-off"}'))
             self.stats.contacts = self.contacts.state
 
     def estimate(self) -> BaseState | None:
@@ -1092,12 +1133,19 @@ class DynamicsEstimator(Estimator):
         """Move the stance anchors by their soles' creep over ``dt`` [s] (``SoleCompliance``).
 
         A known input in the anchor's own frame, anchor <- anchor exp6(creep dt): the anchor
-        error (a right perturbation) is carried along, so P is left as it is.
+        error (a right perturbation) is carried along, so P is left as it is. The twist is
+        ``SoleCompliance.creep(foot) * dt``, (v_x, v_y, 0, 0, 0, w_z) dt, formed from its rates.
         """
-        for foot in FEET:
+        rates = None
+        zero = 0.0 * dt
+        for i, foot in enumerate(FEET):
             anchor = self.anchors[foot]
             if anchor is not None:
-                self.anchors[foot] = anchor * pin.exp6(self.compliance.creep(foot) * dt)
+                if rates is None:
+                    rates = self.compliance.rates.tolist()
+                vx, vy, wz = rates[i]
+                self.anchors[foot] = anchor * pin.exp6(
+                    np.array((vx * dt, vy * dt, zero, zero, zero, wz * dt)))
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
@@ -1127,14 +1175,19 @@ class DynamicsEstimator(Estimator):
             # Encoders measure error-state coordinates directly (H = rows of I): slices.
             np.subtract(joints.q, self.q[7:], out=r[:nj])
             np.subtract(joints.v, self.v[6:], out=r[nj:2 * nj])
-            var[:2 * nj] = self._enc_var
+            # (var[:2 nj], the encoders' noise, is constant: written with the layout.)
+        sole = self.compliance
         for k, foot in enumerate(pose_feet):
             E = anchors[foot].actInv(ev.oMf[foot])
             self._pose_Ad[k] = E.toActionMatrixInverse()
-            if self.compliance.enabled:
+            if sole.enabled:
                 # The anchor is the ground patch; the sole is tilted on it by its torque:
                 # predicted sole anchor X^-1, so E = X anchor^-1 oMf (and d/d anchor as above).
-                E = self.compliance.patch_se3(foot) * E
+                # X is SoleCompliance.patch_se3, written into one SE3 per foot.
+                X = self._patch_X[foot]
+                X.rotation = sole.patch_from_sole(foot)
+                X.translation = sole.offsets[self._foot_index[foot]]
+                E = X * E
             self._pose_h[k] = pin.log6(E).vector
             self._pose_Jl[k] = pin.Jlog6(E)
         ms = lay.ms
@@ -1156,13 +1209,9 @@ class DynamicsEstimator(Estimator):
                 ev.foot_v_dq, ev.foot_jac, lay.stance, lay.pose_feet, lay.pose_col,
                 self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
                 self._outage_pose_var if self._outage else self.foot_pose_var,
-                self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv)
-        if self.compliance.creep_enabled:
-            # A stance sole's measured velocity is its creep, not zero.
-            o = ms + (6 if imu is not None else 0)
-            for f in lay.stance.tolist():
-                r[o:o + 6] += self.compliance.creep(FEET[f])
-                o += 6
+                self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv,
+                # A stance sole's measured velocity is its creep, not zero.
+                sole.creep_enabled, sole.rates)
         if imu is not None:
             # Input noise of this state, for the next propagation (with the ABA derivatives).
             self._q_in = self._q_in_buf
@@ -1176,13 +1225,12 @@ class DynamicsEstimator(Estimator):
         stats = self.stats
         accepted, rejected, last = stats.accepted, stats.rejected, stats.last
         # EstimatorStats.record, inlined: a Counter and the group's last update.
-        for (name, ro, so, m), g_nis, g_ok, g_rows in zip(lay.groups, nis.tolist(), ok.tolist(),
-                                                          rows.tolist(), strict=True):
+        for (name, ro, re, so, se, shape, m), g_nis, g_ok, g_rows in zip(
+                lay.spans, nis.tolist(), ok.tolist(), rows.tolist(), strict=True):
             (accepted if g_ok else rejected)[name] += 1
             if g_ok and g_rows < m:
                 stats.isolated[name] += m - g_rows
-            last[name] = UpdateInfo(name, r[ro:ro + m], S_out[so:so + m * m].reshape(m, m),
-                                    g_nis, g_ok)
+            last[name] = UpdateInfo(name, r[ro:re], S_out[so:se].reshape(shape), g_nis, g_ok)
         if status == STATUS_SINGULAR:
             self.stats.rejected['batch'] += 1
         t3 = self.clock()
@@ -1218,9 +1266,14 @@ class DynamicsEstimator(Estimator):
         nsel = len(sel_start)
         ms = int(offsets[nsel])
         idx = self._active_index(active)
+        var = np.empty(int(offsets[-1]))
+        if joints:
+            var[:2 * nj] = self._enc_var      # constant; measure writes the dense rows' noise
+        spans = [(name, int(offsets[g]), int(offsets[g]) + m, int(s_off[g]), int(s_off[g]) + m * m,
+                  (m, m), m) for g, (name, m) in enumerate(groups)]
         return _Layout(
-            groups=[(name, int(offsets[g]), int(s_off[g]), m)
-                    for g, (name, m) in enumerate(groups)],
+            groups=[(name, ro, so, m) for name, ro, _, so, _, _, m in spans],
+            spans=spans,
             m=int(offsets[-1]), ms=ms, ng=len(groups), s_size=int(s_off[-1]),
             idx=idx, full=idx.size == self.n,
             thr=np.array([chi2_gate(self.gate, m) for m in sizes]),
@@ -1231,7 +1284,7 @@ class DynamicsEstimator(Estimator):
             stance=np.array([FEET.index(f) for f in stance], dtype=np.int64),
             pose_feet=np.array([FEET.index(f) for f in pose_feet], dtype=np.int64),
             pose_col=np.array([nx + 6 * k for k in range(len(pose_feet))], dtype=np.int64),
-            var=np.empty(int(offsets[-1])), nis=np.empty(len(groups)),
+            var=var, nis=np.empty(len(groups)),
             ok=np.empty(len(groups), dtype=np.bool_),
             rows=np.empty(len(groups), dtype=np.int64))
 
@@ -1411,8 +1464,10 @@ class DynamicsEstimator(Estimator):
         twist = np.empty(6)
         # Root error (local twist) -> base local -> world (position, rotation).
         output_covariances(self.P, self.nv, R, self._bXj, self.v, pose_cov, twist_cov, twist)
-        return BaseState(self.t, oMb.translation.copy(), pin.Quaternion(R).coeffs().copy(),
-                         twist[:3], twist[3:], pose_cov, twist_cov, self.contacts.state)
+        # Position and quaternion (x, y, z, w) of oMb in one new array: pin.Quaternion(R).
+        xyzquat = pin.SE3ToXYZQUAT(oMb)
+        return BaseState(self.t, xyzquat[:3], xyzquat[3:], twist[:3], twist[3:], pose_cov,
+                         twist_cov, self.contacts.state)
 
 
 @dataclass
@@ -1422,6 +1477,8 @@ class _Layout:
     Attributes:
         groups: (name, offset in the residual, offset in the S blocks, rows) per group:
             the encoder selections first, then the dense groups.
+        spans: (name, first and end row in the residual, first and end entry in the S
+            blocks, S's shape, rows) per group, in the same order.
         m: Rows in all.
         ms: Rows of the selection groups.
         ng: Number of groups.
@@ -1436,7 +1493,8 @@ class _Layout:
         stance: Foot indices (FEET order) with a velocity row.
         pose_feet: Foot indices with a pose row.
         pose_col: Active-state column of each pose foot's anchor error.
-        var: Work buffer of the rows' noise variances (m,).
+        var: Work buffer of the rows' noise variances (m,); the encoder rows' are written
+            here once.
         nis: Work buffer of the groups' NIS (ng,).
         ok: Work buffer of whether each group is applied (ng,).
         rows: Work buffer of the rows applied per group (ng,).
@@ -1444,6 +1502,7 @@ class _Layout:
     """
 
     groups: list[tuple[str, int, int, int]]
+    spans: list[tuple[str, int, int, int, int, tuple[int, int], int]]
     m: int
     ms: int
     ng: int

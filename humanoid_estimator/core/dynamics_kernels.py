@@ -14,10 +14,10 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
   correction on its lower block triangle (:func:`_joseph_lower`);
 - :func:`output_covariances`: the base pose and twist covariances of the published estimate.
 
-(:func:`force_norm` checks each foot wrench sample.) The arithmetic is BLAS's and LAPACK's:
-core/linalg.py's dgemm on row-contiguous views, dsyrk, dtrsm and dpotrf, plus two transposed
-twins (``solve_columns``, ``syrk_t_lower``: dtrsm from the right and dsyrk on a matrix stored
-as its transpose, so that the n x m factors of the update are m rows of n)
+(:func:`all_finite` and :func:`finite` check the samples.) The arithmetic is BLAS's and
+LAPACK's: core/linalg.py's dgemm on row-contiguous views, dsyrk, dtrsm and dpotrf, plus two
+transposed twins (``solve_columns``, ``syrk_t_lower``: dtrsm from the right and dsyrk on a
+matrix stored as its transpose, so that the n x m factors of the update are m rows of n)
 and a Cholesky factorisation by 32-blocks of dpotrf, dtrsm and dsyrk above 32 rows, where one
 dpotrf call is slower; the loops here only copy, scale, gather and add. Every kernel takes
 float64 arrays (C order, or Pinocchio's column-major 3x3 rotations) and int64 index arrays,
@@ -199,7 +199,7 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
             pose_col: np.ndarray, pose_h: np.ndarray, pose_Jl: np.ndarray,
             pose_Ad: np.ndarray, foot_v_var: np.ndarray, foot_pose_var: np.ndarray,
             torque_sigma: float, wrench_sd: np.ndarray, a_dq_keep: np.ndarray,
-            a_dv_keep: np.ndarray) -> None:
+            a_dv_keep: np.ndarray, creep_on: bool, creep: np.ndarray) -> None:
     """Write the dense measurement rows, residuals and noise of one update.
 
     Row order: gyro (3) and accelerometer (3) when ``has_imu``, then the velocity of each
@@ -243,6 +243,10 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
         wrench_sd: Foot-wrench noise (6,).
         a_dq_keep: Output: a copy of ``a_dq`` (for the next propagation).
         a_dv_keep: Output: a copy of ``a_dv``.
+        creep_on: Whether a stance sole's measured velocity is its creep (else zero).
+        creep: Creep rates (v_x, v_y [m/s], w_z [rad/s]) of each foot (nfeet, 3)
+            (``SoleCompliance.rates``): the twist (v_x, v_y, 0, 0, 0, w_z) is added to the
+            sole's velocity residual.
 
     """
     nv = v.shape[0]
@@ -312,6 +316,12 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
                 s += foot_jac[6 * f + i, j] * v[j]
             r[row + i] = -s
             var[row + i] = foot_v_var[i]
+        if creep_on:
+            r[row] += creep[f, 0]
+            r[row + 1] += creep[f, 1]
+            for i in range(2, 5):
+                r[row + i] += 0.0       # the creep twist's zeros, as an added vector has
+            r[row + 5] += creep[f, 2]
         row += 6
     for k in range(pose_feet.size):
         f = pose_feet[k]
@@ -711,12 +721,18 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
 
 
 @njit(cache=True)
-def force_norm(w: np.ndarray) -> float:
-    """Return the norm of w[:3] (a wrench's force [N]), or NaN when any of w is not finite."""
-    for x in w:
+def finite(a: np.ndarray) -> bool:
+    """Return whether every entry of the vector ``a`` is finite."""
+    for x in a:
         if not math.isfinite(x):
-            return math.nan
-    return math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            return False
+    return True
+
+
+@njit(cache=True)
+def all_finite(a: np.ndarray, b: np.ndarray) -> bool:
+    """Return whether every entry of the vectors ``a`` and ``b`` is finite (one sample's check)."""
+    return finite(a) and finite(b)
 
 
 @njit(cache=True)

@@ -1,6 +1,5 @@
 """The dynamics EKF's compiled kernels against the plain numpy/Pinocchio formulas they replace."""
 
-import math
 
 import numpy as np
 import pinocchio as pin
@@ -98,7 +97,8 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
                lin.oMi.rotation, dyn.gravity, lin.imu_v_dq, lin.imu_a_dq, lin.imu_a_dv,
                lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac,
                np.array([0, 1]), np.array([0, 1]), np.array([nx, nx + 6]), pose_h, pose_Jl,
-               pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v)
+               pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v, False,
+               np.zeros((2, 3)))
     np.testing.assert_array_equal(keep_q, lin.a_dq)
     np.testing.assert_array_equal(keep_v, lin.a_dv)
     cov = dyn.input_covariance(lin, *sig)
@@ -130,6 +130,22 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
         np.testing.assert_allclose(Hd[rows, nx + 6 * k:nx + 6 * k + 6], ha, atol=TOL)
         np.testing.assert_array_equal(Hd[rows, nx + 6 * (1 - k):nx + 6 * (2 - k)], 0.0)
         np.testing.assert_array_equal(var[rows], fp_var)
+    # With the sole model's creep, a stance sole's velocity residual is the creep twist
+    # (v_x, v_y, 0, 0, 0, w_z) minus the predicted velocity; nothing else changes.
+    creep = rng.normal(0.0, 1e-3, (2, 3))
+    r2, Hd2 = np.empty(30), Hd.copy()
+    dk.measure(Hd2, r2, var, Ra, q_in, True, gyro, accel, 1e-4, 2e-3, v, lin.imu_a,
+               lin.oMi.rotation, dyn.gravity, lin.imu_v_dq, lin.imu_a_dq, lin.imu_a_dv,
+               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac,
+               np.array([0, 1]), np.array([0, 1]), np.array([nx, nx + 6]), pose_h, pose_Jl,
+               pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v, True, creep)
+    np.testing.assert_array_equal(Hd2, Hd)
+    np.testing.assert_array_equal(r2[:6], r[:6])
+    np.testing.assert_array_equal(r2[18:], r[18:])
+    for k in range(2):
+        twist = np.zeros(6)
+        twist[[0, 1, 5]] = creep[k]
+        np.testing.assert_array_equal(r2[6 + 6 * k:12 + 6 * k], r[6 + 6 * k:12 + 6 * k] + twist)
 
 
 def test_propagate_covariance_matches_the_dense_transition(talos, dyn, state):
@@ -314,7 +330,7 @@ def test_fuse_isolates_the_failing_channels_of_an_encoder_group():
     np.testing.assert_array_equal(P2, P)
 
 
-def test_output_covariances_and_force_norm():
+def test_output_covariances_and_finite_checks():
     rng = np.random.default_rng(4)
     nv = 8
     P = spd(rng, 2 * nv + 12)
@@ -329,5 +345,10 @@ def test_output_covariances_and_force_norm():
     np.testing.assert_allclose(pose, T @ P[:6, :6] @ T.T, atol=1e-12)
     np.testing.assert_allclose(twist_cov, bXj @ P[nv:nv + 6, nv:nv + 6] @ bXj.T, atol=1e-12)
     np.testing.assert_allclose(twist, bXj @ v[:6], atol=1e-12)
-    assert dk.force_norm(np.array([3.0, 4.0, 0.0, 1e9, 0.0, 0.0])) == pytest.approx(5.0)
-    assert math.isnan(dk.force_norm(np.array([3.0, 4.0, 0.0, 0.0, np.inf, 0.0])))
+    ok = np.array([3.0, -4.0, 1e308])
+    assert dk.finite(ok) and dk.all_finite(ok, ok)
+    for bad in (np.inf, -np.inf, np.nan):
+        x = ok.copy()
+        x[1] = bad
+        assert not dk.finite(x)
+        assert not dk.all_finite(x, ok) and not dk.all_finite(ok, x)
