@@ -125,6 +125,7 @@ from humanoid_estimator.core.dynamics_kernels import (
     measure,
     output_covariances,
     propagate_covariance,
+    velocity_step,
 )
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
@@ -155,8 +156,10 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 def _plain(a: object) -> bool:
     """Return whether ``a`` is a contiguous float64 vector (the layout the kernels take)."""
-    return (a.__class__ is _NDARRAY and a.dtype is _F64  # type: ignore[attr-defined]
-            and a.strides == _STRIDE)  # type: ignore[attr-defined]
+    if a.__class__ is not _NDARRAY:
+        return False
+    dtype = a.dtype  # type: ignore[attr-defined]
+    return (dtype is _F64 or dtype == _F64) and a.strides == _STRIDE  # type: ignore[attr-defined]
 
 
 _EZ = np.array([0.0, 0.0, 1.0])
@@ -674,6 +677,7 @@ class DynamicsEstimator(Estimator):
         self._Hd = np.zeros((6 + 12 * nf, self.n))
         self._Ra = np.zeros((3, 3))
         self._dx = np.zeros(self.n)
+        self._u = np.zeros(nv)                 # the propagation step's v+ dt
         self._zero3 = np.zeros(3)
         self._pose_h = np.zeros((nf, 6))
         self._pose_Jl = np.zeros((nf, 6, 6))
@@ -789,8 +793,8 @@ class DynamicsEstimator(Estimator):
             self.t = imu.t
             if p_finite is None:
                 p_finite = bool(np.isfinite(self.P.diagonal()).all())
-            v = self.v
-            if not (p_finite and (finite(v) if _plain(v) else np.isfinite(v).all())):
+            # (self.v is always a contiguous float64 vector of the filter's own.)
+            if not (p_finite and finite(self.v)):
                 self.stats.events.append((imu.t, 'non-finite state after propagation: filter '
                                           'reset'))
                 self.reset()
@@ -874,6 +878,8 @@ class DynamicsEstimator(Estimator):
 
     def _fuse_pending(self, phases: dict[str, float]) -> None:
         """Fuse the pending measurements, then the flat-ground prior of new anchors."""
+        if self._pending_imu is None and self._pending_joints is None:
+            return
         unanchored = [f for f in FEET if self.anchors[f] is None]
         self._update(phases)
         if not unanchored or self.q is None or self.ground_tilt_var <= 0.0:
@@ -915,8 +921,9 @@ class DynamicsEstimator(Estimator):
         """
         force, torque = wrench.force, wrench.torque
         if (force.__class__ is _NDARRAY and torque.__class__ is _NDARRAY
-                and force.dtype is _F64 and torque.dtype is _F64
-                and force.shape == _SHAPE3 and torque.shape == _SHAPE3):
+                and force.shape == _SHAPE3 and torque.shape == _SHAPE3
+                and (force.dtype is _F64 or force.dtype == _F64)
+                and (torque.dtype is _F64 or torque.dtype == _F64)):
             # As Python floats from here on (cheaper than numpy scalars and slices).
             fx, fy, fz = force.tolist()
             tx, ty, tz = torque.tolist()
@@ -1056,8 +1063,9 @@ class DynamicsEstimator(Estimator):
             a = pin.aba(dyn.model, dyn.data, q, v, self._tau_in, self._fext)
             q_in = self._q_in
         t1 = self.clock()
-        v1 = v + a * dt
-        u = v1 * dt
+        v1 = np.empty(self.nv)
+        u = self._u
+        velocity_step(v, a, dt, v1, u)     # v + a dt and its step (v + a dt) dt
         if self._structured:
             root = self._root_model
             mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)

@@ -14,7 +14,8 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
   correction on its lower block triangle (:func:`_joseph_lower`);
 - :func:`output_covariances`: the base pose and twist covariances of the published estimate.
 
-(:func:`all_finite` and :func:`finite` check the samples.) The arithmetic is BLAS's and
+(:func:`velocity_step` is the step's v+ and u; :func:`all_finite` and :func:`finite` check the
+samples.) The arithmetic is BLAS's and
 LAPACK's: core/linalg.py's dgemm on row-contiguous views, dsyrk, dtrsm and dpotrf, plus two
 transposed twins (``solve_columns``, ``syrk_t_lower``: dtrsm from the right and dsyrk on a
 matrix stored as its transpose, so that the n x m factors of the update are m rows of n)
@@ -133,6 +134,24 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in
     for k in range(n - nx):
         P[nx + k, nx + k] += walk[k] * dt
     return _diagonal_finite(P)
+
+
+@njit(cache=True)
+def velocity_step(v: np.ndarray, a: np.ndarray, dt: float, v1: np.ndarray, u: np.ndarray
+                  ) -> None:
+    """Write v+ = v + a dt and the step u = v+ dt of the semi-implicit Euler step.
+
+    Args:
+        v: Generalised velocity (nv,).
+        a: Generalised acceleration (nv,).
+        dt: Step [s].
+        v1: Output: v+ (nv,).
+        u: Output: u (nv,).
+
+    """
+    for i in range(v.size):
+        v1[i] = v[i] + a[i] * dt
+        u[i] = v1[i] * dt
 
 
 @njit(cache=True)
