@@ -678,6 +678,7 @@ class DynamicsEstimator(Estimator):
         self._Ra = np.zeros((3, 3))
         self._dx = np.zeros(self.n)
         self._u = np.zeros(nv)                 # the propagation step's v+ dt
+        self._creep_twist = np.zeros(6)        # an anchor's creep over one step
         self._zero3 = np.zeros(3)
         self._pose_h = np.zeros((nf, 6))
         self._pose_Jl = np.zeros((nf, 6, 6))
@@ -1145,15 +1146,17 @@ class DynamicsEstimator(Estimator):
         ``SoleCompliance.creep(foot) * dt``, (v_x, v_y, 0, 0, 0, w_z) dt, formed from its rates.
         """
         rates = None
-        zero = 0.0 * dt
+        twist = self._creep_twist      # its zeros stay: 0 dt = 0 (dt > 0)
         for i, foot in enumerate(FEET):
             anchor = self.anchors[foot]
             if anchor is not None:
                 if rates is None:
                     rates = self.compliance.rates.tolist()
                 vx, vy, wz = rates[i]
-                self.anchors[foot] = anchor * pin.exp6(
-                    np.array((vx * dt, vy * dt, zero, zero, zero, wz * dt)))
+                twist[0] = vx * dt
+                twist[1] = vy * dt
+                twist[5] = wz * dt
+                self.anchors[foot] = anchor * pin.exp6(twist)
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
