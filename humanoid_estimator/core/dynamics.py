@@ -87,10 +87,13 @@ block triangle and mirrored, so the posterior is exactly symmetric without anoth
 Pinocchio's results are read in place (its derivative matrices) or copied once into the
 kernels' buffers (the sole rows), the measured torques and foot wrenches are written into
 Pinocchio's tau and fext as they arrive, and each group's diagnostics (UpdateInfo) are views
-of the kernels' outputs. What is left per tick is mostly Pinocchio (computeABADerivatives,
-the frame-derivative calls, ABA at the corrected state), BLAS at sizes where it runs well
-below its peak (a triangular solve of 32 rows on 88 columns takes ~6 us; an update has two
-per stage), and Python around the calls. test/core/dynamics_reference.py keeps the
+of the kernels' outputs. An IMU or joint sample is checked by one compiled call, a wrench
+on its six values as Python floats; the step's v+ and u are one compiled pass, and the
+stance soles' creep is added to their velocity residuals in the measurement kernel. What is
+left per tick is mostly Pinocchio (computeABADerivatives, the frame-derivative calls, ABA at
+the corrected state), BLAS at sizes where it runs well below its peak (a triangular solve
+of 32 rows on 88 columns takes ~6 us; an update has two per stage), and Python around the
+calls. test/core/dynamics_reference.py keeps the
 straightforward filter, and test_dynamics_equivalence.py checks that every output agrees with
 it within 1e-9; test_dynamics_kernels.py checks each kernel against the numpy and Pinocchio
 formulas.
