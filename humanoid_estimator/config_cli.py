@@ -45,6 +45,9 @@ ICUB_VALUES = {
     'contact.foot_yaw_walk': 2.0e-4,
     'contact.support_slip_std': 1.5e-4,
     'contact.support_twist_std': 3.0e-4,
+    # Its soft soles rock under the centre-of-mass shifts (above): the stance legs' rate is
+    # held as loosely as before the simulated Talos's default was fitted.
+    'contact.angular_rate_noise': 0.01,
     'dynamics.anchor_orientation_walk': 1.0e-5,
     'dynamics.anchor_yaw_walk': 2.0e-4,
     # Its feet measure the normal force only: no sole torque or tangential force to use, and

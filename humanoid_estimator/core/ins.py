@@ -222,7 +222,7 @@ class Kinematics:
 
     """
 
-    __slots__ = ('t', 'cols', 'nj', 'se3', 'jac', 'twist', 'rate')
+    __slots__ = ('t', 'cols', 'nj', 'se3', 'jac', 'twist', 'rate', 'rrot')
 
     def __init__(self, cols: np.ndarray, nj: int, buf: np.ndarray | None = None):
         self.t = math.nan
@@ -234,11 +234,13 @@ class Kinematics:
             self.jac = np.zeros((19, nk))
             self.twist = np.zeros((2, 6, 6))
             self.rate = np.zeros((2, 4))
+            self.rrot = np.zeros((2, 3, 3))
         else:   # views of an estimator's float buffer (ins_kernels layout)
             self.se3 = buf[_k.B_SE3:_k.B_SE3 + 36].reshape(3, 4, 3)
             self.jac = buf[_k.B_JAC:_k.B_JAC + 19 * nk].reshape(19, nk)
             self.twist = buf[_k.B_TWIST:_k.B_TWIST + 72].reshape(2, 6, 6)
             self.rate = buf[_k.B_RATE:_k.B_RATE + 8].reshape(2, 4)
+            self.rrot = buf[_k.B_RROT:_k.B_RROT + 18].reshape(2, 3, 3)
 
     def _full(self, rows: np.ndarray) -> np.ndarray:
         """Return Jacobian rows on every joint (zero on those outside ``cols``), a new array."""
@@ -286,7 +288,7 @@ class Kinematics:
         """Return an independent copy."""
         out = Kinematics(self.cols, self.nj)
         out.t = self.t
-        for name in ('se3', 'jac', 'twist', 'rate'):
+        for name in ('se3', 'jac', 'twist', 'rate', 'rrot'):
             getattr(out, name)[:] = getattr(self, name)
         return out
 
@@ -728,7 +730,7 @@ class InsEstimator(Estimator):
         if out is None:
             return kin
         out.t = t
-        for name in ('se3', 'jac', 'twist', 'rate'):
+        for name in ('se3', 'jac', 'twist', 'rate', 'rrot'):
             getattr(out, name)[:] = getattr(kin, name)
         return out
 
@@ -1143,7 +1145,10 @@ class InsEstimator(Estimator):
         by the static stance soles (isotropic variances: the gyro's white noise per sample,
         the joint-velocity noise through the leg Jacobians plus contact.angular_rate_noise,
         0 turning fusion off); when the two disagree beyond the 99.99 % chi-square bound
-        (3 dof) a sole is rolling or slipping and the gyro is used alone.
+        (3 dof) a sole is rolling or slipping and the gyro is used alone. The twist
+        covariance maps the joint-velocity noise through the legs' rate and the IMU's motion
+        relative to the base together: the torso joints, in both, cancel but for the gyro's
+        share (added separately they counted twice, ~5 mrad/s in pitch and yaw on Talos).
 
         """
         kin = self._kin

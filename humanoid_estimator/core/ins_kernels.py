@@ -89,13 +89,17 @@ WORK = 12 * NSTATE + 2 * NSTATE * NSTATE + 4 * NSTATE * 12 + 12 + 2 * 12 * 12 + 
 _B, B_JAC = _layout((('rot', 27), ('x', NSTATE), ('P', NSTATE * NSTATE), ('qdiag', NSTATE),
                      ('F', NCORE * NCORE), ('G', 12 * NCORE), ('C', 12 * 39), ('params', 10),
                      ('rdiag', 12), ('gravity', 3), ('gyro', 3), ('se3', 36), ('twist', 72),
-                     ('rate', 8), ('err', 18), ('dx', NSTATE), ('rob', 9), ('sole', SOLE_STORAGE),
+                     ('rate', 8), ('rrot', 18), ('err', 18), ('dx', NSTATE), ('rob', 9),
+                     ('sole', SOLE_STORAGE),
                      ('creep', 12), ('xn', NSTATE * 6), ('jj', 36), ('xo', 3 * 36),
                      ('work', WORK)))
 B_ROT, B_X, B_P, B_QDIAG, B_F = _B['rot'], _B['x'], _B['P'], _B['qdiag'], _B['F']
 B_G, B_C, B_PARAMS, B_RDIAG = _B['G'], _B['C'], _B['params'], _B['rdiag']
 B_GRAVITY, B_GYRO, B_SE3, B_TWIST = _B['gravity'], _B['gyro'], _B['se3'], _B['twist']
 B_RATE, B_ERR, B_DX, B_ROB, B_WORK = _B['rate'], _B['err'], _B['dx'], _B['rob'], _B['work']
+# IMU-from-sole rotations of the joint sample's soles before their patches (2, 3, 3): the
+# frames of the sole rates at ``B_RATE``.
+B_RROT = _B['rrot']
 B_SOLE, B_CREEP, B_XN, B_JJ, B_XO = _B['sole'], _B['creep'], _B['xn'], _B['jj'], _B['xo']
 # The sole model (``core.contact.SoleCompliance`` keeps its arrays in the buffer): per foot
 # the patch rotation (2, 3, 3), offset (2, 3) and creep rates (2, 3). The summed creep per
@@ -424,7 +428,8 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
             [rad^2/s^2] (``P_RATE2``, 0 skips the rates) and the sole model read; the
             kinematics written: placements (``B_SE3``), Jacobians and joint velocities
             (``B_JAC``), twist transform and noise (``B_TWIST``), sole rates and weights
-            (``B_RATE``), Ji Ji^T (``B_JJ``); the encoder cross-covariance (``B_XN``) zeroed.
+            (``B_RATE``) and their frames (``B_RROT``), Ji Ji^T (``B_JJ``); the encoder
+            cross-covariance (``B_XN``) zeroed.
         ibuf: An estimator's int buffer: the joints supporting any of the three frames (the
             Jacobians' other columns are zero and left as they are) and the feet whose soles
             are moved onto their patches.
@@ -516,6 +521,8 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
             Rf = kse3[1 + k, :3]
             for i in range(3):
                 krate[k, i] = Rf[i, 0] * g[0] + Rf[i, 1] * g[1] + Rf[i, 2] * g[2]
+            rrot = buf[B_RROT + 9 * k:B_RROT + 9 * k + 9].reshape((3, 3))
+            rrot[:] = Rf
             krate[k, 3] = 1.0 / (sqd2 * ss / 3.0 + rate2)
     patches = buf[B_PATCH:B_PATCH + 18].reshape((2, 3, 3))
     offsets = buf[B_OFFSET:B_OFFSET + 6].reshape((2, 3))
@@ -857,7 +864,10 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     with IMU-from-base, the base twist the IMU twist minus the IMU's motion relative to the
     base, moved to the base frame. Covariances through one 12 x 15 output Jacobian G; the
     pose covariance adds the encoder noise of IMU-from-base and its cross-covariance with the
-    state (``B_XN``).
+    state (``B_XN``). The twist covariance takes the joint-velocity noise through everything
+    that reads the joint velocities: the stance legs' rate in omega and the IMU's motion
+    relative to the base, whose torso joints cancel (the legs' rate is relative to the IMU);
+    the white noise of omega is the gyro's and the soles' own rates, each with its weight.
 
     Args:
         buf: The estimator's float buffer: state, P, the last joint sample's kinematics, the
@@ -897,9 +907,10 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
     var_g = sg2 / last_dt
     w_gyro = 1.0
     var_w = var_g
+    fused = False
+    info = 0.0
     if not (rate2 <= 0.0 or var_g <= 0.0) and (active[0] != 0 or active[1] != 0):
         total = np.zeros(3)
-        info = 0.0
         for k in range(2):
             if active[k] != 0:
                 w = krate[k, 3]
@@ -916,10 +927,18 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
             d[i] = omega[i] - rate[i]
             dd += d[i] * d[i]
         if not dd > rate_gate * (var_g + var_k):
+            fused = True
             w_gyro = var_k / (var_g + var_k)
             for i in range(3):
                 omega[i] = rate[i] + d[i] * w_gyro
-            var_w = w_gyro * var_g
+            # The white noise the joint velocities do not carry: the gyro's, and each sole's
+            # own rate (rocking), weighted as they enter omega.
+            s2 = 0.0
+            for k in range(2):
+                if active[k] != 0:
+                    a = krate[k, 3] / info
+                    s2 += a * a
+            var_w = w_gyro * w_gyro * var_g + (1.0 - w_gyro) * (1.0 - w_gyro) * s2 * rate2
     # Base pose: (R, p) * iMb.
     Rob = buf[B_ROB:B_ROB + 9].reshape((3, 3))
     _matmul3(R, Rb, Rob)
@@ -1002,10 +1021,46 @@ def estimate(buf: np.ndarray, ibuf: np.ndarray, out: np.ndarray) -> bool:
             Cov[i, j] += s
             if j != i:
                 Cov[j, i] += s
+    # Joint-velocity noise n of the IMU twist relative to the base, A n: the kinematic rate
+    # enters omega as (1 - w_gyro) sum_k a_k M_k n (M_k = -R_if_k Jrot_k, a_k its weight),
+    # and nu subtracts Ji n. The torso joints are in both (the soles are reached from the
+    # IMU through them): they cancel but for the gyro's share. A = B - Ji with B's rotation
+    # rows beta = (1 - w_gyro) sum_k a_k M_k, so A A^T = Ji Ji^T - Ji B^T - B Ji^T + B B^T
+    # (Ji Ji^T times the joint velocity noise is Cq).
     Cq = ktwist[1]
     for i in range(6):
         for j in range(6):
             Cov[6 + i, 6 + j] += Cq[i, j]
+    if fused:
+        sqd2 = buf[B_PARAMS + P_SQD2]
+        nb = hi - lo
+        beta = np.zeros((3, nb))
+        for k in range(2):
+            if active[k] != 0:
+                a = -(1.0 - w_gyro) * krate[k, 3] / info
+                R_if = buf[B_RROT + 9 * k:B_RROT + 9 * k + 9].reshape((3, 3))
+                o = 9 + 6 * k
+                for c in range(nb):
+                    j0, j1, j2 = kjac[o, lo + c], kjac[o + 1, lo + c], kjac[o + 2, lo + c]
+                    for i in range(3):
+                        beta[i, c] += a * (R_if[i, 0] * j0 + R_if[i, 1] * j1 + R_if[i, 2] * j2)
+        JB = np.zeros((6, 3))      # Ji beta^T
+        BB = np.zeros((3, 3))      # beta beta^T
+        for c in range(nb):
+            for i in range(6):
+                ji = kjac[i, lo + c]
+                for a in range(3):
+                    JB[i, a] += ji * beta[a, c]
+            for i in range(3):
+                for a in range(3):
+                    BB[i, a] += beta[i, c] * beta[a, c]
+        for i in range(6):
+            for a in range(3):
+                Cov[6 + i, 9 + a] -= sqd2 * JB[i, a]
+                Cov[9 + a, 6 + i] -= sqd2 * JB[i, a]
+        for i in range(3):
+            for a in range(3):
+                Cov[9 + i, 9 + a] += sqd2 * BB[i, a]
     for i in range(3):
         Cov[9 + i, 9 + i] += var_w
     XC = C[:6, 27:33]

@@ -150,6 +150,27 @@ class Kinematics:
             self._imu_rate[stance] = out
         return out
 
+    def stance_rate_map(self, stance: tuple[str, ...], joint_velocity_var: float,
+                        rate_var: float) -> tuple[np.ndarray, float]:
+        """Return how the joint velocities enter ``stance_rate``, and its rocking variance.
+
+        Returns:
+            M (3 x nj) with rate = M v (IMU frame), and the variance per axis of the weighted
+            sum of the soles' own rates (contact.angular_rate_noise) [rad^2/s^2].
+
+        """
+        ws = []
+        for foot in stance:
+            flat = self.foot_jacobian(foot)[3:].reshape(-1)
+            ws.append(1.0 / (joint_velocity_var * float(flat @ flat) / 3.0 + rate_var))
+        info = sum(ws)
+        M = np.zeros((3, self.Ji.shape[1]))
+        s2 = 0.0
+        for foot, w in zip(stance, ws, strict=True):
+            M -= (w / info) * (self.iMs[foot].rotation @ self.foot_jacobian(foot)[3:])
+            s2 += (w / info) ** 2
+        return M, s2 * rate_var
+
 
 class ReferenceInsEstimator(Estimator):
     """Error-state EKF on SO(3) fusing the IMU with leg kinematics of the stance feet.
@@ -719,29 +740,34 @@ class ReferenceInsEstimator(Estimator):
 
     # ------------------------------------------------------------------ output
 
-    def _imu_rate(self, kin: Kinematics) -> tuple[np.ndarray, float, float]:
+    def _imu_rate(self, kin: Kinematics
+                  ) -> tuple[np.ndarray, float, float, np.ndarray | None]:
         """Fuse the gyro with the angular rate implied by the static stance soles.
 
-        Isotropic variances: the gyro's white noise per sample, and for the soles the
-        joint-velocity noise through the leg Jacobians plus contact.angular_rate_noise (0
-        turns fusion off). When the soles' rate disagrees with the gyro beyond the 99.99 %
-        chi-square bound (3 dof), a sole is rolling or slipping and the gyro is used alone.
+        Isotropic variances for the weights: the gyro's white noise per sample, and for the
+        soles the joint-velocity noise through the leg Jacobians plus
+        contact.angular_rate_noise (0 turns fusion off). When the soles' rate disagrees with
+        the gyro beyond the 99.99 % chi-square bound (3 dof), a sole is rolling or slipping
+        and the gyro is used alone.
 
         Returns:
-            IMU angular velocity [rad/s, IMU frame], the weight of the gyro in it, and the
-            variance of its white-noise part [rad^2/s^2 per axis].
+            IMU angular velocity [rad/s, IMU frame], the weight of the gyro in it, the
+            variance of the white noise in it that the joint velocities do not carry (the
+            gyro's and the soles' own rates) [rad^2/s^2 per axis], and the 3 x nj map of the
+            joint velocities into it (None: the gyro alone).
 
         """
         omega = self._gyro - self.bg
         var_g = self._sg2 / self._last_dt
         if self._rate2 <= 0.0 or var_g <= 0.0 or not self._stance:
-            return omega, 1.0, var_g
+            return omega, 1.0, var_g, None
         rate, var_k = kin.stance_rate(self._stance, self._sqd2, self._rate2)
         d = omega - rate
         if float(d @ d) > _RATE_GATE * (var_g + var_k):
-            return omega, 1.0, var_g
+            return omega, 1.0, var_g, None
         w = var_k / (var_g + var_k)   # weight of the gyro
-        return rate + d * w, w, w * var_g
+        M, var_rock = kin.stance_rate_map(self._stance, self._sqd2, self._rate2)
+        return rate + d * w, w, w * w * var_g + (1.0 - w) ** 2 * var_rock, (1.0 - w) * M
 
     def estimate(self) -> BaseState | None:
         """Return the base estimate (pose in odom, twist in the base frame), or None.
@@ -758,7 +784,7 @@ class ReferenceInsEstimator(Estimator):
         pq = pin.SE3ToXYZQUAT(pin.SE3(R, self.p) * kin.iMb)   # base position, (x, y, z, w)
         # IMU twist (local) minus the IMU's motion relative to the base, moved to the base.
         Rt_v = R.T @ self.v
-        omega, w_gyro, var_w = self._imu_rate(kin)
+        omega, w_gyro, var_w, beta = self._imu_rate(kin)
         nu = self._nu
         nu[:3] = Rt_v
         nu[3:] = omega
@@ -783,6 +809,13 @@ class ReferenceInsEstimator(Estimator):
         C[:6, :6] += X + X.T + self._sq2 * T @ kin.Ji @ kin.Ji.T @ T.T
         Ci = C[6:, 6:]
         Ci += Cq
+        if beta is not None:
+            # Joint-velocity noise n: nu takes beta n - Ji n. The torso joints are in both
+            # (the soles' rates are relative to the IMU) and cancel but for the gyro's share.
+            B = np.zeros_like(kin.Ji)
+            B[3:] = beta
+            BJ = B @ kin.Ji.T
+            Ci += self._sqd2 * (B @ B.T - BJ - BJ.T)
         Ci[3, 3] += var_w
         Ci[4, 4] += var_w
         Ci[5, 5] += var_w
