@@ -105,7 +105,7 @@ humanoid_estimator:
       slip_timeout: 0.1
       # In double stance, kinematic updates rejected for this long are tried sole by sole: when one sole alone passes the gate and the other does not, the other slipped and is re-anchored at once (ins) [s]; shorter rejections (an encoder glitch) are only rejected (range [0.0, 10.0]; default 0.002)
       slip_confirm: 0.002
-      # Angular rate of a stance sole (rocking, twist) for the output twist, which fuses the gyro with the rate the stance legs imply [rad/s], on top of the joint-velocity noise through the legs; 0 uses the gyro alone. On the simulated Talos without sensor noise the stance legs' rate is off by under 1 mrad/s about the sole axes and 3-4 mrad/s about the normal (walk, turn); raise it on hardware (soft soles rock) (range [0.0, 10.0]; default 0.004)
+      # Angular rate of a stance sole (rocking) for the output twist, which fuses the gyro with the rate the stance legs imply (with the sole's creep about its normal) [rad/s], on top of the joint-velocity noise through the legs; 0 uses the gyro alone. On the simulated Talos without sensor noise the stance legs' rate is off by 0.5-0.75 mrad/s about the sole axes and under 0.1 mrad/s about the normal (walk, turn); raise it on hardware (soft soles rock) (range [0.0, 10.0]; default 0.003)
       angular_rate_noise: 0.01
       # Flat-ground prior: tilt of a sole at touchdown [rad] (the flatness of the floor and the settling of a sole landing on it: the simulated soles land level within about 1e-5, a real floor wants some 5e-4; gated: a sole on a slope of more than a few tenths of a degree is not forced level; both estimators); 0 turns it off (range [0.0, 1.0]; default 2.0e-05)
       ground_tilt_std: 0.0005

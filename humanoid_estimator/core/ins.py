@@ -218,7 +218,8 @@ class Kinematics:
             (6-11 left, 12-17 right), joint velocities [rad/s] (row 18); (19, nk), columns
             ``cols``.
         twist: Base-from-IMU twist transform and the IMU twist's joint-velocity noise (2, 6, 6).
-        rate: Per sole, the IMU rate it implies [rad/s] (unweighted) and its weight (2, 4).
+        rate: Per sole, the IMU rate it implies [rad/s] (unweighted; the sole's creep about
+            its normal included) and its weight (2, 4).
 
     """
 

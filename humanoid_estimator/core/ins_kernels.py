@@ -409,7 +409,9 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
     frame's motion relative to the IMU: Ad(sole <- world) (J_sole - J_imu), position rows
     rotated into the IMU frame. Last, the soles of the feet flagged at ``I_PATCH`` are moved
     onto their ground patches (``patch_soles``, with the sole model's arrays at ``B_SOLE``);
-    the sole rates and Jacobians are those of the soles themselves.
+    the sole rates and Jacobians are those of the soles themselves. The IMU rate a stance sole
+    implies adds the sole's own turn about its normal when the soles creep (its creep rate,
+    ``B_CREEP_RATE``: the last wrench's -k_z tau_z).
 
     Args:
         Jw: ``data.J`` (6, 6 + nj).
@@ -519,8 +521,12 @@ def kinematics(Jw: np.ndarray, R_oi: np.ndarray, t_oi: np.ndarray, R_ob: np.ndar
                 for c in cols:
                     g[i] += kjac[o + i, c] * -v[c]
             Rf = kse3[1 + k, :3]
+            # The sole itself turns about its normal at its creep rate (``SoleCompliance``:
+            # -k_z tau_z, a known input): the IMU turns at that plus its rate relative to it.
+            yaw = buf[B_CREEP_RATE + 3 * k + 2] if buf[B_PARAMS + P_CREEP] != 0.0 else 0.0
             for i in range(3):
-                krate[k, i] = Rf[i, 0] * g[0] + Rf[i, 1] * g[1] + Rf[i, 2] * g[2]
+                krate[k, i] = (Rf[i, 0] * g[0] + Rf[i, 1] * g[1] + Rf[i, 2] * g[2]
+                               + Rf[i, 2] * yaw)
             rrot = buf[B_RROT + 9 * k:B_RROT + 9 * k + 9].reshape((3, 3))
             rrot[:] = Rf
             krate[k, 3] = 1.0 / (sqd2 * ss / 3.0 + rate2)

@@ -56,16 +56,20 @@ class Kinematics:
         iMs: IMU-from-sole placement per foot as the joints give it (the Jacobians' frames).
         Ji: 6 x nj local Jacobian of the IMU frame relative to the base.
         Jf: 6 x nj local Jacobian of each sole relative to the base.
+        sole_yaw_rate: Per foot, the sole's own turn about its normal at the joint sample
+            (its creep, ``SoleCompliance``) [rad/s].
 
     """
 
-    __slots__ = ('t', 'v', 'iMb', 'iMf', 'iMs', 'Ji', 'Jf', '_J', '_Jm', '_imu_rate',
-                 '_twist')
+    __slots__ = ('t', 'v', 'iMb', 'iMf', 'iMs', 'Ji', 'Jf', 'sole_yaw_rate', '_J', '_Jm',
+                 '_imu_rate', '_twist')
 
     def __init__(self, t: float, v: np.ndarray, iMb: pin.SE3, iMf: dict[str, pin.SE3],
                  Ji: np.ndarray, Jf: dict[str, np.ndarray],
-                 iMs: dict[str, pin.SE3] | None = None):
+                 iMs: dict[str, pin.SE3] | None = None,
+                 sole_yaw_rate: dict[str, float] | None = None):
         self.t = t
+        self.sole_yaw_rate = sole_yaw_rate or dict.fromkeys(FEET, 0.0)
         self.v = v
         self.iMb = iMb
         self.iMf = iMf
@@ -139,12 +143,14 @@ class Kinematics:
             total = np.zeros(3)
             info = 0.0
             for foot in stance:
-                # Sole fixed in the world: the IMU turns at minus the sole's rate relative to
-                # it. The Gram trace is rotation invariant: taken on the sole-frame rows.
+                # The IMU turns at the sole's own rate (its creep about its normal) minus
+                # the sole's rate relative to it. The Gram trace is rotation invariant: taken
+                # on the sole-frame rows.
                 Jr = self.foot_jacobian(foot)[3:]
                 flat = Jr.reshape(-1)
                 w = 1.0 / (joint_velocity_var * float(flat @ flat) / 3.0 + rate_var)
-                total += self.iMs[foot].rotation @ (Jr @ -self.v) * w
+                R = self.iMs[foot].rotation
+                total += (R @ (Jr @ -self.v) + R[:, 2] * self.sole_yaw_rate[foot]) * w
                 info += w
             out = (total / info, 1.0 / info)
             self._imu_rate[stance] = out
@@ -493,7 +499,9 @@ class ReferenceInsEstimator(Estimator):
         if self.compliance.enabled:   # the ground patches under compliant soles
             iMf = {foot: M * self.compliance.patch_se3(foot)
                    for foot, M in iMs.items()}
-        return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf, iMs)
+        yaw = {foot: (float(self.compliance.creep(foot)[5]) if self.compliance.creep_enabled
+                      else 0.0) for foot in FEET}
+        return Kinematics(t, v, iMo * data.oMf[self._base_id], iMf, Ji, Jf, iMs, yaw)
 
     def process_joints(self, joints: JointSample) -> None:
         """Apply the leg-kinematics update of every stance foot at the current filter time.

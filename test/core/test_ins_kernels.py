@@ -101,6 +101,27 @@ def test_kinematic_model_keeps_the_frames_of_the_full_model(talos, filters):
                 atol=TOL)
 
 
+def test_stance_rate_takes_the_soles_twist_creep(talos, talos_config):
+    # A stance sole creeps about its normal at -k_z tau_z (SoleCompliance): the IMU rate it
+    # implies is that turn plus the IMU's rate relative to the sole, R_is (e_z yaw - J_rot v),
+    # R_is the IMU-from-sole rotation as the joints give it (not the patch's).
+    fast, ref = InsEstimator(talos, talos_config), ReferenceInsEstimator(talos, talos_config)
+    k_z = float(talos_config['contact.sole_twist_creep'])
+    assert fast.compliance.creep_enabled and k_z > 0.0
+    rng = np.random.default_rng(8)
+    q, v = rng.uniform(-0.3, 0.3, talos.nj), rng.normal(size=talos.nj) * 0.1
+    torques = {'left': 2.0, 'right': -1.5}
+    for foot, tz in torques.items():
+        fast.compliance.set_wrench_values(foot, 3.0, -2.0, 400.0, 0.0, 0.0, tz)
+    kin, theirs = fast.kinematics(0.0, q, v), ref.kinematics(0.0, q, v.copy())
+    for i, (foot, tz) in enumerate(torques.items()):
+        R = theirs.iMs[foot].rotation
+        Jr = theirs.foot_jacobian(foot)[3:]
+        assert abs(k_z * tz) > 1e-3      # the creep term is not negligible here
+        np.testing.assert_allclose(kin.rate[i, :3], R @ (-Jr @ v) + R[:, 2] * (-k_z * tz),
+                                   atol=1e-12)
+
+
 def _random_state(est, rng, active):
     """Put a random state and covariance (feet out of the state: zero rows) into ``est``."""
     n = 27
