@@ -336,9 +336,16 @@ class SoleCompliance:
             self._stale[foot] = False
         return patch
 
-    def patch_se3(self, foot: str) -> pin.SE3:
-        """Return the sole-to-patch placement X (``patch = sole * X``), a new SE3."""
-        return pin.SE3(self.patch_from_sole(foot), self._offset[foot].copy())
+    def patch_se3(self, foot: str, out: pin.SE3 | None = None) -> pin.SE3:
+        """Return the sole-to-patch placement X (``patch = sole * X``).
+
+        A new SE3, or ``out`` overwritten (a caller's own, reused per update).
+        """
+        if out is None:
+            return pin.SE3(self.patch_from_sole(foot), self._offset[foot].copy())
+        out.rotation = self.patch_from_sole(foot)
+        out.translation = self._offset[foot]
+        return out
 
     def creep(self, foot: str) -> np.ndarray:
         """Return the patch's creep twist (linear [m/s], angular [rad/s], its frame) (6,).

@@ -132,7 +132,7 @@ from humanoid_estimator.core.dynamics_kernels import (
 )
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
 from humanoid_estimator.core.estimator import Estimator
-from humanoid_estimator.core.linalg import contiguous_pair
+from humanoid_estimator.core.linalg import contiguous_pair, plain_vector
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
@@ -145,9 +145,6 @@ from humanoid_estimator.core.robot import FEET, RobotModel
 GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
 TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
 _LOCAL = pin.ReferenceFrame.LOCAL
-_NDARRAY = np.ndarray
-_F64 = np.dtype(np.float64)
-_STRIDE = (8,)   # a contiguous float64 vector
 _SHAPE3 = (3,)
 _ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 
@@ -155,14 +152,6 @@ _ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 def skew(w: np.ndarray) -> np.ndarray:
     """Return the 3x3 cross-product matrix of ``w`` (skew(w) @ u == cross(w, u))."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def _plain(a: object) -> bool:
-    """Return whether ``a`` is a contiguous float64 vector (the layout the kernels take)."""
-    if a.__class__ is not _NDARRAY:
-        return False
-    dtype = a.dtype  # type: ignore[attr-defined]
-    return (dtype is _F64 or dtype == _F64) and a.strides == _STRIDE  # type: ignore[attr-defined]
 
 
 _EZ = np.array([0.0, 0.0, 1.0])
@@ -651,7 +640,6 @@ class DynamicsEstimator(Estimator):
         nv, nj = robot.nv, robot.nj
         self._joint_shape = (nj,)
         self._sole_to_joint = self.dyn._sole_to_joint
-        self._foot_index = {f: i for i, f in enumerate(FEET)}
         # Sole-to-patch placement of each foot (SoleCompliance.patch_se3), reused per update.
         self._patch_X = {f: pin.SE3.Identity() for f in FEET}
         self._jq_sel = np.arange(6, nv)
@@ -681,7 +669,6 @@ class DynamicsEstimator(Estimator):
         self._Ra = np.zeros((3, 3))
         self._dx = np.zeros(self.n)
         self._u = np.zeros(nv)                 # the propagation step's v+ dt
-        self._creep_twist = np.zeros(6)        # an anchor's creep over one step
         self._zero3 = np.zeros(3)
         self._pose_h = np.zeros((nf, 6))
         self._pose_Jl = np.zeros((nf, 6, 6))
@@ -752,7 +739,7 @@ class DynamicsEstimator(Estimator):
     def process_imu(self, imu: ImuSample) -> None:
         """Fuse the previous tick's measurements, then propagate the dynamics to ``imu.t``."""
         gyro, accel = imu.gyro, imu.accel
-        if _plain(gyro) and _plain(accel):
+        if plain_vector(gyro) and plain_vector(accel):
             sample_ok = all_finite(gyro, accel)    # one compiled check
         else:
             sample_ok = bool(np.isfinite(gyro).all() and np.isfinite(accel).all())
@@ -814,12 +801,12 @@ class DynamicsEstimator(Estimator):
         shape = self._joint_shape
         jq, jv, tau = joints.q, joints.v, joints.tau
         if jq.shape != shape or jv.shape != shape or not (
-                all_finite(jq, jv) if _plain(jq) and _plain(jv)
+                all_finite(jq, jv) if plain_vector(jq) and plain_vector(jv)
                 else np.isfinite(jq).all() and np.isfinite(jv).all()):
             self.stats.rejected['joints_input'] += 1
             return
         if (tau is not None and tau.shape == shape
-                and (finite(tau) if _plain(tau) else np.isfinite(tau).all())):
+                and (finite(tau) if plain_vector(tau) else np.isfinite(tau).all())):
             self.tau[:] = tau      # self.tau is a view of the dynamics input _tau_in
             self._have_tau = True
         else:
@@ -924,10 +911,8 @@ class DynamicsEstimator(Estimator):
         above ``feet.max_force`` is rejected and counted under 'wrench_input'.
         """
         force, torque = wrench.force, wrench.torque
-        if (force.__class__ is _NDARRAY and torque.__class__ is _NDARRAY
-                and force.shape == _SHAPE3 and torque.shape == _SHAPE3
-                and (force.dtype is _F64 or force.dtype == _F64)
-                and (torque.dtype is _F64 or torque.dtype == _F64)):
+        if (plain_vector(force) and plain_vector(torque)
+                and force.shape == _SHAPE3 and torque.shape == _SHAPE3):
             # As Python floats from here on (cheaper than numpy scalars and slices).
             fx, fy, fz = force.tolist()
             tx, ty, tz = torque.tolist()
@@ -1145,21 +1130,12 @@ class DynamicsEstimator(Estimator):
         """Move the stance anchors by their soles' creep over ``dt`` [s] (``SoleCompliance``).
 
         A known input in the anchor's own frame, anchor <- anchor exp6(creep dt): the anchor
-        error (a right perturbation) is carried along, so P is left as it is. The twist is
-        ``SoleCompliance.creep(foot) * dt``, (v_x, v_y, 0, 0, 0, w_z) dt, formed from its rates.
+        error (a right perturbation) is carried along, so P is left as it is.
         """
-        rates = None
-        twist = self._creep_twist      # its zeros stay: 0 dt = 0 (dt > 0)
-        for i, foot in enumerate(FEET):
+        for foot in FEET:
             anchor = self.anchors[foot]
             if anchor is not None:
-                if rates is None:
-                    rates = self.compliance.rates.tolist()
-                vx, vy, wz = rates[i]
-                twist[0] = vx * dt
-                twist[1] = vy * dt
-                twist[5] = wz * dt
-                self.anchors[foot] = anchor * pin.exp6(twist)
+                self.anchors[foot] = anchor * pin.exp6(self.compliance.creep(foot) * dt)
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
@@ -1197,11 +1173,7 @@ class DynamicsEstimator(Estimator):
             if sole.enabled:
                 # The anchor is the ground patch; the sole is tilted on it by its torque:
                 # predicted sole anchor X^-1, so E = X anchor^-1 oMf (and d/d anchor as above).
-                # X is SoleCompliance.patch_se3, written into one SE3 per foot.
-                X = self._patch_X[foot]
-                X.rotation = sole.patch_from_sole(foot)
-                X.translation = sole.offsets[self._foot_index[foot]]
-                E = X * E
+                E = sole.patch_se3(foot, self._patch_X[foot]) * E
             self._pose_h[k] = pin.log6(E).vector
             self._pose_Jl[k] = pin.Jlog6(E)
         ms = lay.ms
@@ -1286,7 +1258,6 @@ class DynamicsEstimator(Estimator):
         spans = [(name, int(offsets[g]), int(offsets[g]) + m, int(s_off[g]), int(s_off[g]) + m * m,
                   (m, m), m) for g, (name, m) in enumerate(groups)]
         return _Layout(
-            groups=[(name, ro, so, m) for name, ro, _, so, _, _, m in spans],
             spans=spans,
             m=int(offsets[-1]), ms=ms, ng=len(groups), s_size=int(s_off[-1]),
             idx=idx, full=idx.size == self.n,
@@ -1489,10 +1460,9 @@ class _Layout:
     """Rows and groups of one kind of update (which measurements, stance and anchors).
 
     Attributes:
-        groups: (name, offset in the residual, offset in the S blocks, rows) per group:
-            the encoder selections first, then the dense groups.
         spans: (name, first and end row in the residual, first and end entry in the S
-            blocks, S's shape, rows) per group, in the same order.
+            blocks, S's shape, rows) per group: the encoder selections first, then the dense
+            groups.
         m: Rows in all.
         ms: Rows of the selection groups.
         ng: Number of groups.
@@ -1515,7 +1485,6 @@ class _Layout:
 
     """
 
-    groups: list[tuple[str, int, int, int]]
     spans: list[tuple[str, int, int, int, int, tuple[int, int], int]]
     m: int
     ms: int

@@ -45,6 +45,14 @@ _F64 = np.dtype(np.float64)
 _STRIDE = (8,)   # a contiguous float64 vector
 
 
+def plain_vector(a: object) -> bool:
+    """Return whether ``a`` is a contiguous float64 vector (the layout the kernels take)."""
+    if a.__class__ is not np.ndarray:
+        return False
+    dtype = a.dtype  # type: ignore[attr-defined]
+    return (dtype is _F64 or dtype == _F64) and a.strides == _STRIDE  # type: ignore[attr-defined]
+
+
 def contiguous_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return ``a`` and ``b`` as contiguous float64 vectors for the kernels (copies if needed).
 
