@@ -24,7 +24,12 @@ For each estimator, on one bag (default: the bundled walk), in one run:
 - the Pinocchio kernels a tick cannot avoid, timed in the same process on the bag's own
   configurations: forward kinematics with the joint Jacobians and frame placements (both
   estimators) and ``computeABADerivatives`` with the foot wrenches (the dynamics EKF). The ratio
-  tick / floor does not depend much on the machine.
+  tick / floor does not depend much on the machine;
+- for the dynamics EKF, the linear algebra its covariance cannot avoid at the sizes of the bag's
+  own ticks (:func:`linear_algebra_floor`): the two dense products of the propagation and, per
+  sequential update stage, the Cholesky factor, the two triangular solves and the two
+  rank-m products of the Joseph form, each one BLAS call timed alone in one compiled pass. With
+  it, tick / (Pinocchio + linear-algebra floor) is the share of a tick spent on anything else.
 
 The per-tick figures and the replay speed come from ``--repeat`` plain replays (no phase timer
 in the way; ticks pooled, speed of the best and the median run), and the harness alone is timed
@@ -50,10 +55,12 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 from numba.core import event
 
 from humanoid_estimator.core.config import Config, load_config
 from humanoid_estimator.core.estimator import Estimator, make_estimator
+from humanoid_estimator.core.linalg import cholesky, gemm, solve_columns, syrk_t_lower
 from humanoid_estimator.core.measurements import (
     BaseState,
     ImuSample,
@@ -90,6 +97,9 @@ class PhaseTimer(Estimator):
         self.joints: list[JointSample] = []
         self.wrenches: dict[str, WrenchSample] = {}
         self.floor_inputs: list[tuple[JointSample, dict[str, WrenchSample]]] = []
+        # Sizes of the covariance work of every n-th tick, when the estimator tells them.
+        self.covariance_sizes: list[tuple[int, int, int, tuple[int, ...]]] = []
+        self._sizes = getattr(inner, 'covariance_sizes', None)
         self._keep_every = keep_every
         self._count = 0
         self.ticks: list[int] = []          # CPU time per IMU tick, all phases [ns]
@@ -113,6 +123,10 @@ class PhaseTimer(Estimator):
         self.samples['process_imu'].append(dt)
         self.ticks.append(dt)
         self.emitted.append(False)
+        if self._sizes is not None and len(self.ticks) % self._keep_every == 0:
+            sizes = self._sizes()
+            if sizes is not None:
+                self.covariance_sizes.append(sizes)
 
     def process_joints(self, joints: JointSample) -> None:
         """Time the inner call; keep every n-th sample with the latest wrenches."""
@@ -258,6 +272,91 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
     return floor
 
 
+def covariance_multiply_adds(sizes: tuple[int, int, int, tuple[int, ...]]) -> int:
+    """Return the multiply-adds of the linear-algebra floor of one tick of these sizes.
+
+    Propagation (n, nv): Fv P[:2nv] (nv x 2nv by 2nv x n) and Y Fv^T (2nv x 2nv by
+    2nv x nv). Each update stage of m rows over the a active indices: the Cholesky factor
+    of S (m^3 / 6), the two triangular solves of the n x m gain (m^2 a in all), and the two
+    rank-m products of the Joseph form on the lower triangle of P (a (a + 1) m / 2 each).
+    """
+    n, nv, a, stages = sizes
+    nx = 2 * nv
+    total = nv * nx * n + nx * nx * nv
+    for m in stages:
+        total += m ** 3 // 6 + m * m * a + a * (a + 1) * m
+    return total
+
+
+@njit(cache=True)
+def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarray,
+                      M: np.ndarray, A: np.ndarray, WT0: np.ndarray, WT: np.ndarray,
+                      S0: np.ndarray, S: np.ndarray, stages: np.ndarray) -> None:
+    """Run the BLAS calls of :func:`covariance_multiply_adds` once (the values are random).
+
+    The solves' right-hand sides and S are copied from fixed ones first, so that repeated
+    passes neither factor a factor nor drift into denormals; the rank-m products subtract
+    a tiny multiple from A, which stays positive definite for any number of passes.
+    """
+    nx = Y.shape[0]
+    gemm(1.0, Fv, False, P[:nx], False, 0.0, G)
+    gemm(1.0, Y, False, Fv, True, 0.0, M)
+    for m in stages:
+        Sm = S[:m, :m]
+        Sm[:] = S0[:m, :m]
+        Wm = WT[:m]
+        Wm[:] = WT0[:m]
+        cholesky(Sm)
+        solve_columns(Sm, Wm, True)
+        syrk_t_lower(-1e-9, Wm, A)
+        solve_columns(Sm, Wm, False)
+        syrk_t_lower(-1e-9, Wm, A)      # the Joseph product's lower triangle: same work
+
+
+def linear_algebra_floor(samples: list[tuple[int, int, int, tuple[int, ...]]], repeat: int = 200
+                         ) -> dict[str, Any]:
+    """Time the linear algebra a dynamics tick cannot avoid, at the sizes of ``samples``.
+
+    What is left out is structure-dependent (the Jacobian products H P and H P H^T, over
+    each group's nonzero columns) or small (the 6 x 6 blocks of the root): the figure is a
+    lower bound of the covariance work of a tick, as BLAS does it on this machine.
+
+    Args:
+        samples: Sizes of sampled ticks (``DynamicsEstimator.covariance_sizes``).
+        repeat: Timed passes per distinct size (the median is taken).
+
+    Returns:
+        'us' (percentiles over the sampled ticks of the floor at each tick's sizes),
+        'multiply_adds' (median per tick) and 'gflops' (2 multiply-adds / median time).
+
+    """
+    rng = np.random.default_rng(0)
+    clock = time.perf_counter_ns
+    per_size: dict[tuple[int, int, int, tuple[int, ...]], float] = {}
+    for sizes in sorted(set(samples)):
+        n, nv, a, stages = sizes
+        nx, m_max = 2 * nv, max(stages, default=1)
+        X = rng.standard_normal((n, n))
+        P = X @ X.T + n * np.eye(n)
+        A = P[:a, :a].copy()
+        S0 = P[:m_max, :m_max].copy()
+        WT0 = rng.standard_normal((m_max, a))
+        args = (P, rng.standard_normal((nv, nx)), rng.standard_normal((nx, nx)),
+                np.empty((nv, n)), np.empty((nx, nv)), A, WT0, np.empty_like(WT0), S0,
+                np.empty_like(S0), np.array(stages, dtype=np.int64))
+        _covariance_floor(*args)
+        times = np.empty(repeat)
+        for k in range(repeat):
+            t0 = clock()
+            _covariance_floor(*args)
+            times[k] = clock() - t0
+        per_size[sizes] = float(np.median(times)) * 1e-3
+    us = np.array([per_size[s] for s in samples])
+    fma = np.array([covariance_multiply_adds(s) for s in samples], float)
+    return {'us': _percentiles(us), 'multiply_adds': float(np.median(fma)),
+            'gflops': float(np.median(2e-3 * fma / us))}
+
+
 class NullEstimator(Estimator):
     """Do nothing and report a fixed, valid estimate each tick: times the harness alone.
 
@@ -390,6 +489,9 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     kin = floor.get('kinematics', {}).get('median', float('nan'))
     aba = floor.get('aba_derivatives', {}).get('median', float('nan'))
     floor_us = kin + (aba if name == 'dynamics' else 0.0)
+    la_floor = (linear_algebra_floor(timer.covariance_sizes) if timer.covariance_sizes
+                else None)
+    full_floor_us = floor_us + la_floor['us']['median'] if la_floor else None
     inner_timings = getattr(timer.inner, 'timings', None)
     return {
         'estimator': name,
@@ -405,6 +507,9 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
         'pinocchio_floor': floor,
         'floor_us': floor_us,
         'tick_over_floor': ticks['median'] / floor_us if floor_us > 0 else None,
+        'linear_algebra_floor': la_floor,
+        'full_floor_us': full_floor_us,
+        'tick_over_full_floor': ticks['median'] / full_floor_us if full_floor_us else None,
         'accuracy': {k: (result.metrics or {}).get(k) for k in (
             'ate_rmse_m', 'final_horizontal_drift_percent', 'tilt_rmse_deg',
             'linear_velocity_rmse_mps')},
@@ -456,6 +561,14 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
         if r['tick_over_floor'] is not None:
             lines.append(f"  tick / floor         {r['tick_over_floor']:.2f}x "
                          f"(floor {r['floor_us']:.1f} us)")
+        la = r.get('linear_algebra_floor')
+        if la:
+            lines.append(f"  linear-algebra floor {la['us']['median']:.1f} us median "
+                         f"({la['multiply_adds'] / 1e6:.2f} M multiply-adds per tick at "
+                         f"{la['gflops']:.1f} GFLOP/s: propagation and Joseph-form stages, "
+                         'BLAS alone)')
+            lines.append(f"  tick / full floor    {r['tick_over_full_floor']:.2f}x "
+                         f"(Pinocchio + linear algebra {r['full_floor_us']:.1f} us)")
         acc = r['accuracy']
         shown = [(label, acc[key] * scale, unit) for key, label, scale, unit in (
             ('ate_rmse_m', 'ATE', 1e3, '.1f} mm'),

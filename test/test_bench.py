@@ -94,3 +94,35 @@ def test_first_use_counts_only_the_calls_clearly_slower_than_their_warm_counterp
     cold['process_wrench'][7] = 4_000_000            # (contention): not first use
     extra = bench._first_use_s(SimpleNamespace(samples=cold), SimpleNamespace(samples=warm))
     assert extra == pytest.approx(3.04, abs=3e-5)     # those two calls, their noise included
+
+
+def test_dynamics_bench_times_its_linear_algebra_floor_at_the_ticks_sizes(tmp_path,
+                                                                          talos_config, talos):
+    bag = tmp_path / 'head'
+    head_of_bag(BAG_DIR / 'walk', bag, 1.5)
+    result = bench_estimator(bag, talos_config, 'dynamics', talos, repeat=1)
+    la = result['linear_algebra_floor']
+    assert la is not None and 0 < la['us']['median'] <= la['us']['max']
+    # At rest on both feet: 88 error-state coordinates (x and two anchors), all active; the
+    # dense stage is the gyro, the accelerometer and each sole's velocity and pose (6 + 24
+    # rows), then the two encoder groups of Talos' 32 joints.
+    n, nv, a, stages = 88, 38, 88, (30, 32, 32)
+    nx = 2 * nv
+    expected = nv * nx * n + nx * nx * nv + sum(
+        m ** 3 // 6 + m * m * a + a * (a + 1) * m for m in stages)
+    assert la['multiply_adds'] == expected
+    assert la['gflops'] > 0
+    assert result['full_floor_us'] > result['floor_us'] > 0
+    assert result['tick_over_full_floor'] == pytest.approx(
+        result['ticks']['median'] / result['full_floor_us'])
+    text = format_report([result])
+    assert 'linear-algebra floor' in text and 'tick / full floor' in text
+
+
+def test_covariance_sizes_follow_the_stance(talos_config, talos):
+    est = make_estimator('dynamics', talos, talos_config)
+    assert est.covariance_sizes() is None           # before the first update
+    est._last_layout = est._layout(True, True, ['left'], ['left'], ['left'])
+    assert est.covariance_sizes() == (88, 38, 82, (18, 32, 32))
+    est._last_layout = est._layout(True, False, [], [], [])
+    assert est.covariance_sizes() == (88, 38, 76, (32, 32))

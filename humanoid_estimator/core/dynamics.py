@@ -648,6 +648,7 @@ class DynamicsEstimator(Estimator):
         self._jv_var = np.full(nj, self.jv_sigma ** 2)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
         self._layouts: dict[tuple, _Layout] = {}
+        self._last_layout: _Layout | None = None
         # Structure of the transition: a free-flyer root and one-coordinate joints make
         # dIntegrate the identity on the joints, so F is propagated by blocks.
         joints = robot.model.joints
@@ -822,6 +823,22 @@ class DynamicsEstimator(Estimator):
             if last is not None and joints.t - last.t > self.encoder_gap:
                 self._reseed_joints(joints, joints.t - last.t)
             self._pending_joints = joints
+
+    def covariance_sizes(self) -> tuple[int, int, int, tuple[int, ...]] | None:
+        """Return the sizes of the last tick's covariance work (None before an update).
+
+        (n, nv, active, stages): the error-state size that the propagation carries, nv, the
+        active error-state size of the update and the rows of each of its sequential stages
+        (the dense rows, then each encoder group), as ``fuse`` applies them when every group
+        passes its gate. The benchmark times its linear-algebra floor at these sizes.
+        """
+        lay = self._last_layout
+        if lay is None:
+            return None
+        nsel = lay.sel_start.size
+        sel = [int(lay.sel_off[g + 1] - lay.sel_off[g]) for g in range(nsel)]
+        dense = lay.m - lay.ms
+        return self.n, self.nv, int(lay.idx.size), tuple(([dense] if dense else []) + sel)
 
     def _encoders_silent(self, t: float) -> bool:
         """Return whether the joint encoders have been silent at ``t`` for over encoder_gap."""
@@ -1158,6 +1175,7 @@ class DynamicsEstimator(Estimator):
         if lay is None:
             lay = self._layouts[key] = self._layout(joints is not None, imu is not None, stance,
                                                     active, pose_feet)
+        self._last_layout = lay
         r = np.empty(lay.m)     # fresh: the groups' UpdateInfo keep views of r and S_out
         var = lay.var
         nj = self.robot.nj
