@@ -37,6 +37,7 @@ from humanoid_estimator.core.linalg import (
     cholesky,
     gemm,
     solve_columns,
+    solve_columns_back,
     solve_right,
     symmetrise,
     symmetrise_lower,
@@ -660,7 +661,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         solve_columns(Sk, WT, True)           # W^T = (P H^T L^-T)^T
         syrk_t_lower(-1.0, WT, A)          # A = (I - K H) P = P - W W^T
         symmetrise_lower(A)
-        solve_columns(Sk, WT, False)          # K^T = (W L^-1)^T
+        solve_columns_back(Sk, WT)            # K^T = (W L^-1)^T
         KT = WT
         for a in range(mk):
             for i in range(n):
@@ -718,7 +719,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         # Only A's lower triangle is read until _joseph_lower mirrors it (the upper one of
         # its diagonal blocks is overwritten there): no symmetrising pass after dsyrk.
         syrk_t_lower(-1.0, W2T, A)
-        solve_columns(S2, W2T, False)
+        solve_columns_back(S2, W2T)
         K2T = W2T
         left2T = np.empty((m2, n))
         for a in range(m2):

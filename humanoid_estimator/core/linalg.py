@@ -162,6 +162,36 @@ def solve_columns(L: np.ndarray, BT: np.ndarray, transpose: bool) -> None:
 
 
 @njit(cache=True)
+def solve_columns_back(L: np.ndarray, BT: np.ndarray) -> None:
+    """Overwrite BT with L^-T BT, i.e. ``solve_columns(L, BT, False)``, by a forward dtrsm.
+
+    The back substitution written as a forward one: with J the reversal of the m indices,
+    L^-T = J (J L^T J)^-1 J and J L^T J is lower triangular, so the solve is dtrsm's forward
+    variant (the one ``solve_columns(L, BT, True)`` calls) on BT's rows in reverse order.
+    OpenBLAS runs that variant about twice as fast as the back substitution at the filters'
+    sizes; the reversed copies of L and BT cost a few percent of that.
+
+    Args:
+        L: Lower-triangular factor (m, m), row-contiguous (strict upper triangle ignored).
+        BT: Right-hand sides as columns (m, n), row-contiguous; overwritten.
+
+    """
+    m, n = BT.shape
+    if m == 0 or n == 0:
+        return
+    M = np.empty((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            M[i, j] = L[m - 1 - j, m - 1 - i]
+    R = np.empty((m, n))
+    for i in range(m):
+        R[i] = BT[m - 1 - i]
+    solve_columns(M, R, True)
+    for i in range(m):
+        BT[i] = R[m - 1 - i]
+
+
+@njit(cache=True)
 def gemm(alpha: float, A: np.ndarray, trans_a: bool, B: np.ndarray, trans_b: bool,
          beta: float, C: np.ndarray) -> None:
     """Compute C = alpha op(A) op(B) + beta C in place (BLAS dgemm); op(X) = X or X^T.

@@ -117,3 +117,15 @@ def test_solve_columns_is_solve_right_on_the_transpose(rng, transpose):
     X = B.copy()
     linalg.solve_right(L, X, transpose)
     np.testing.assert_allclose(BT, X.T, atol=1e-12)
+
+
+@pytest.mark.parametrize('m', [1, 7, 32])
+def test_solve_columns_back_is_the_back_substitution(rng, m):
+    L = np.linalg.cholesky(spd(rng, m)) + np.triu(rng.normal(size=(m, m)), 1)
+    BT = rng.normal(size=(m, 13))
+    back = BT.copy()
+    linalg.solve_columns_back(L, back)
+    expect = BT.copy()
+    linalg.solve_columns(L, expect, False)
+    np.testing.assert_allclose(back, expect, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(np.tril(L).T @ back, BT, atol=1e-12)
