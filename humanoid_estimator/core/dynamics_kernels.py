@@ -10,8 +10,9 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
   poses) written into one stacked H, their residuals and noise, and the input-noise covariance;
 - :func:`fuse`: per-group gating on the prior marginals and the sequential Joseph-form update
   (dense rows, then each encoder selection), with Cholesky factorisations, the dense rows'
-  products taken over each group's nonzero columns (:func:`_rows_times`) and each Joseph
-  correction on its lower block triangle (:func:`_joseph_lower`);
+  products taken over each group's runs of nonzero columns (:func:`_rows_times`,
+  :func:`_times_rows_t`) and each Joseph correction on its lower block triangle
+  (:func:`_joseph_lower`);
 - :func:`output_covariances`: the base pose and twist covariances of the published estimate.
 
 (:func:`velocity_step` writes the step's v+ and u; :func:`all_finite` and :func:`finite`
@@ -420,51 +421,106 @@ def _scatter(A: np.ndarray, P: np.ndarray, idx: np.ndarray, full: bool) -> None:
 
 
 @njit(cache=True)
-def _group_columns(H: np.ndarray, off: np.ndarray, cols: np.ndarray, ncols: np.ndarray) -> None:
-    """Write the columns of each row group of H that hold a nonzero entry.
+def _group_runs(H: np.ndarray, off: np.ndarray, runs: np.ndarray, nruns: np.ndarray) -> None:
+    """Write the runs of consecutive columns of each row group of H that hold a nonzero entry.
 
     Args:
         H: Rows (m, n).
         off: Offsets of the groups' rows (int64, ngroups + 1).
-        cols: Output: group g's columns in cols[g, :ncols[g]], ascending (int64, (ngroups, n)).
-        ncols: Output: number of such columns per group (int64, ngroups).
+        runs: Output: run k of group g is columns runs[g, 2 k]:runs[g, 2 k + 1], ascending
+            (int64, (ngroups, n + 1)).
+        nruns: Output: number of runs per group (int64, ngroups).
 
     """
     n = H.shape[1]
     for g in range(off.size - 1):
-        c = 0
+        k = 0
+        inside = False
         for j in range(n):
+            nonzero = False
             for i in range(off[g], off[g + 1]):
                 if H[i, j] != 0.0:
-                    cols[g, c] = j
-                    c += 1
+                    nonzero = True
                     break
-        ncols[g] = c
+            if nonzero and not inside:
+                runs[g, 2 * k] = j
+                inside = True
+            elif inside and not nonzero:
+                runs[g, 2 * k + 1] = j
+                k += 1
+                inside = False
+        if inside:
+            runs[g, 2 * k + 1] = n
+            k += 1
+        nruns[g] = k
+
+
+_MAX_RUNS = 4   # a group with more column runs is multiplied on gathered columns instead
 
 
 @njit(cache=True)
-def _rows_times(H: np.ndarray, cols: np.ndarray, nc: int, B: np.ndarray, out: np.ndarray
-                ) -> None:
-    """Write out = H B, H (m, n) zero outside its columns cols[:nc] (dgemm on the gathers).
+def _run_gather(H: np.ndarray, runs: np.ndarray, nr: int, B: np.ndarray, by_rows: bool
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Return H's columns in the runs, and B's rows (``by_rows``) or columns in them."""
+    nc = 0
+    for k in range(nr):
+        nc += runs[2 * k + 1] - runs[2 * k]
+    m = H.shape[0]
+    p = B.shape[1] if by_rows else B.shape[0]
+    Hc = np.empty((m, nc))
+    Bc = np.empty((nc, p)) if by_rows else np.empty((p, nc))
+    c = 0
+    for k in range(nr):
+        for j in range(runs[2 * k], runs[2 * k + 1]):
+            for i in range(m):
+                Hc[i, c] = H[i, j]
+            if by_rows:
+                Bc[c] = B[j]
+            else:
+                for i in range(p):
+                    Bc[i, c] = B[i, j]
+            c += 1
+    return Hc, Bc
 
-    The foot and gyro rows touch only the base and one chain of joints: the product over
-    those columns is the full product without the exact zeros.
+
+@njit(cache=True)
+def _rows_times(H: np.ndarray, runs: np.ndarray, nr: int, B: np.ndarray, out: np.ndarray
+                ) -> None:
+    """Write out = H B, H (m, n) zero outside its column runs runs[:2 nr].
+
+    The foot and gyro rows touch only the base and one chain of joints, a few runs of
+    consecutive columns: the sum of the runs' products H[:, a:b] B[a:b] (a dgemm each, on
+    views) is the full product without the exact zeros. Above ``_MAX_RUNS`` runs, one dgemm
+    on the gathered columns of H and rows of B.
     """
-    m, n = H.shape
-    if nc == n:
-        gemm(1.0, H, False, B, False, 0.0, out)
-        return
-    if nc == 0:
+    if nr == 0:
         out[:] = 0.0
         return
-    Hc = np.empty((m, nc))
-    Bc = np.empty((nc, B.shape[1]))
-    for k in range(nc):
-        c = cols[k]
-        for i in range(m):
-            Hc[i, k] = H[i, c]
-        Bc[k] = B[c]
-    gemm(1.0, Hc, False, Bc, False, 0.0, out)
+    if nr > _MAX_RUNS:
+        Hc, Bc = _run_gather(H, runs, nr, B, True)
+        gemm(1.0, Hc, False, Bc, False, 0.0, out)
+        return
+    for k in range(nr):
+        a = runs[2 * k]
+        b = runs[2 * k + 1]
+        gemm(1.0, H[:, a:b], False, B[a:b], False, 0.0 if k == 0 else 1.0, out)
+
+
+@njit(cache=True)
+def _times_rows_t(B: np.ndarray, H: np.ndarray, runs: np.ndarray, nr: int, out: np.ndarray
+                  ) -> None:
+    """Write out = B H^T, H (m, n) zero outside its column runs runs[:2 nr] (as _rows_times)."""
+    if nr == 0:
+        out[:] = 0.0
+        return
+    if nr > _MAX_RUNS:
+        Hc, Bc = _run_gather(H, runs, nr, B, False)
+        gemm(1.0, Bc, False, Hc, True, 0.0, out)
+        return
+    for k in range(nr):
+        a = runs[2 * k]
+        b = runs[2 * k + 1]
+        gemm(1.0, B[:, a:b], False, H[:, a:b], True, 0.0 if k == 0 else 1.0, out)
 
 
 @njit(cache=True)
@@ -511,8 +567,10 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     (dsyrk) and the Joseph form P+ = A - (A H^T - K R) K^T (dgemm). The n x m factors are
     kept transposed (H P, W^T, K^T: m rows of n), where the triangular solves are from BLAS's
     right side, its faster variant at these sizes, and the encoder rows are row gathers.
-    The dense rows' H P, H P H^T and H A are taken per group over the columns where the
-    group's rows are nonzero (found here, so any exact zero of H is skipped, none assumed).
+    The dense rows' H P, H P H^T and H A are taken per group over the runs of consecutive
+    columns where the group's rows are nonzero, a dgemm per run on views of H and P (found
+    here, so any exact zero column of H is skipped, none assumed; a group scattered over
+    more than a few runs is multiplied on its gathered columns).
 
     Args:
         P: Error-state covariance (N, N); the posterior is written into it (symmetrised) on
@@ -587,33 +645,19 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
     Hm = Hd[:md, :n]
     HP = np.empty((md, n))
     Sd = np.empty((md, md))
-    cols = np.empty((ndense, n), np.int64)
-    ncols = np.empty(ndense, np.int64)
+    runs = np.empty((ndense, n + 1), np.int64)
+    nruns = np.empty(ndense, np.int64)
     if md > 0:
-        # S = H P H^T group by group over each group's nonzero columns.
-        _group_columns(Hm, dense_off, cols, ncols)
+        # S = H P H^T group by group over each group's runs of nonzero columns.
+        _group_runs(Hm, dense_off, runs, nruns)
         for g in range(ndense):
             o = dense_off[g]
             e = dense_off[g + 1]
-            _rows_times(Hm[o:e], cols[g], ncols[g], Pa, HP[o:e])
+            _rows_times(Hm[o:e], runs[g], nruns[g], Pa, HP[o:e])
         for g in range(ndense):
             o = dense_off[g]
             e = dense_off[g + 1]
-            nc = ncols[g]
-            if nc == n:
-                gemm(1.0, HP, False, Hm[o:e], True, 0.0, Sd[:, o:e])
-            elif nc == 0:
-                Sd[:, o:e] = 0.0
-            else:
-                HPc = np.empty((md, nc))
-                Hc = np.empty((e - o, nc))
-                for k in range(nc):
-                    c = cols[g, k]
-                    for i in range(md):
-                        HPc[i, k] = HP[i, c]
-                    for i in range(e - o):
-                        Hc[i, k] = Hm[o + i, c]
-                gemm(1.0, HPc, False, Hc, True, 0.0, Sd[:, o:e])
+            _times_rows_t(HP, Hm[o:e], runs[g], nruns[g], Sd[:, o:e])
         for i in range(md):
             Sd[i, i] += var[ms + i]
         if ra_row >= 0:
@@ -672,7 +716,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
             if ok[nsel + g]:
                 o = dense_off[g]
                 e = dense_off[g + 1]
-                _rows_times(Hm[o:e], cols[g], ncols[g], A, leftT[a0:a0 + e - o])
+                _rows_times(Hm[o:e], runs[g], nruns[g], A, leftT[a0:a0 + e - o])
                 a0 += e - o
         for a in range(mk):
             for i in range(n):

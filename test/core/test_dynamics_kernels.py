@@ -243,25 +243,37 @@ def test_fuse_is_the_batched_joseph_update(full, sparse):
         o += m * m
 
 
-def test_group_columns_row_products_and_lower_joseph():
+def test_group_runs_row_products_and_lower_joseph():
     rng = np.random.default_rng(21)
-    H = rng.normal(size=(9, 40))
+    H = rng.normal(size=(12, 40))
     H[0:3, 5:] = 0.0
-    H[3:9, ::3] = 0.0
-    off = np.array([0, 3, 9], dtype=np.int64)
-    cols, ncols = np.empty((2, 40), dtype=np.int64), np.empty(2, dtype=np.int64)
-    dk._group_columns(H, off, cols, ncols)
-    assert cols[0, :ncols[0]].tolist() == list(range(5))
-    assert cols[1, :ncols[1]].tolist() == [j for j in range(40) if j % 3]
+    H[3:9, ::3] = 0.0             # 13 runs: more than _MAX_RUNS, the gathered product
+    H[9:12, :4] = 0.0
+    H[9:12, 10:30] = 0.0
+    H[9:12, 33:35] = 0.0          # 3 runs, the last one to the end
+    off = np.array([0, 3, 9, 12], dtype=np.int64)
+    runs, nruns = np.empty((3, 41), dtype=np.int64), np.empty(3, dtype=np.int64)
+    dk._group_runs(H, off, runs, nruns)
+    assert nruns.tolist() == [1, 13, 3]
+    assert runs[0, :2].tolist() == [0, 5]
+    assert runs[1, :26].tolist() == [v for k in range(13) for v in (3 * k + 1, 3 * k + 3)]
+    assert runs[2, :6].tolist() == [4, 10, 30, 33, 35, 40]
     B = rng.normal(size=(40, 17))
-    for g in range(2):
+    C = rng.normal(size=(5, 40))
+    for g in range(3):
         rows = H[off[g]:off[g + 1]]
         out = np.empty((rows.shape[0], 17))
-        dk._rows_times(rows, cols[g], ncols[g], B, out)
+        dk._rows_times(rows, runs[g], nruns[g], B, out)
         np.testing.assert_allclose(out, rows @ B, atol=1e-12)
-        dk._rows_times(rows, np.arange(40), 40, B, out)     # every column: one dgemm
-        np.testing.assert_allclose(out, rows @ B, atol=1e-12)
-    dk._rows_times(np.zeros((2, 40)), cols[0], 0, B, out := np.full((2, 17), np.nan))
+        out_t = np.empty((5, rows.shape[0]))
+        dk._times_rows_t(C, rows, runs[g], nruns[g], out_t)
+        np.testing.assert_allclose(out_t, C @ rows.T, atol=1e-12)
+    zeros = np.zeros((2, 40))
+    dk._group_runs(zeros, np.array([0, 2], dtype=np.int64), runs, nruns)
+    assert nruns[0] == 0
+    dk._rows_times(zeros, runs[0], 0, B, out := np.full((2, 17), np.nan))
+    np.testing.assert_array_equal(out, 0.0)
+    dk._times_rows_t(C, zeros, runs[0], 0, out := np.full((5, 2), np.nan))
     np.testing.assert_array_equal(out, 0.0)
     n, m = 61, 7     # several 24-row blocks and a partial one
     A = spd(rng, n)
