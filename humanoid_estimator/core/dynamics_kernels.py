@@ -17,11 +17,12 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
 
 (:func:`velocity_step` writes the step's v+ and u; :func:`all_finite` and :func:`finite`
 check the samples.) The arithmetic is BLAS's and LAPACK's: core/linalg.py's dgemm on
-row-contiguous views, dsyrk, dtrsm and dpotrf, plus two transposed twins (``solve_columns``,
+row-contiguous views, dsyrk, dtrsm and dpotrf, plus transposed twins (``solve_columns``,
 ``syrk_t_lower``: dtrsm from the right and dsyrk on a matrix stored as its transpose, so that
-the n x m factors of the update are m rows of n) and a Cholesky factorisation by 32-blocks of
-dpotrf, dtrsm and dsyrk above 32 rows, where one dpotrf call is slower; the loops here only
-copy, scale, gather and add. Every kernel takes float64 arrays (C order, or Pinocchio's
+the n x m factors of the update are m rows of n; ``solve_columns_back``: the back
+substitution as dtrsm's faster forward one on reversed rows) and a Cholesky factorisation by
+32-blocks of dpotrf, dtrsm and dsyrk above 32 rows, where one dpotrf call is slower; the loops
+here only copy, scale, gather and add. Every kernel takes float64 arrays (C order, or Pinocchio's
 column-major 3x3 rotations) and int64 index arrays, so each compiles once, and is cached on
 disk (``cache=True``): the first run after an edit compiles for about 20 s (core.linalg's
 kernels included), later runs load in a fraction of a second.
