@@ -309,7 +309,9 @@ def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarra
         cholesky(Sm)
         solve_columns(Sm, Wm, True)
         syrk_t_lower(-1e-9, Wm, A)
-        solve_columns(Sm, Wm, False)
+        # The back substitution, as the filter does it (``solve_columns_back``): dtrsm's
+        # forward variant, OpenBLAS's faster one (here without the reversed copies).
+        solve_columns(Sm, Wm, True)
         syrk_t_lower(-1e-9, Wm, A)      # the Joseph product's lower triangle: same work
 
 
