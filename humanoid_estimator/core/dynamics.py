@@ -87,15 +87,16 @@ block triangle and mirrored, so the posterior is exactly symmetric without anoth
 Pinocchio's results are read in place (its derivative matrices) or copied once into the
 kernels' buffers (the sole rows), the measured torques and foot wrenches are written into
 Pinocchio's tau and fext as they arrive, and each group's diagnostics (UpdateInfo) are views
-of the kernels' outputs. An IMU or joint sample is checked by one compiled call, a wrench
-on its six values as Python floats; the step's v+ and u are one compiled pass, and the
-stance soles' creep is added to their velocity residuals in the measurement kernel. What is
-left per tick is mostly Pinocchio (computeABADerivatives, the frame-derivative calls, ABA at
-the corrected state), BLAS at sizes where it runs well below its peak (a triangular solve
-of 32 rows on 88 columns takes ~6 us; an update has two per stage), and Python around the
-calls. test/core/dynamics_reference.py keeps the
-straightforward filter, and test_dynamics_equivalence.py checks that every output agrees with
-it within 1e-9; test_dynamics_kernels.py checks each kernel against the numpy and Pinocchio
+of the kernels' outputs, built only when ``stats.last`` is read (``DeferredStats``). An IMU
+or joint sample is checked by one compiled call, a wrench on its six values as Python floats;
+the step's v+ and u are one compiled pass, and the stance soles' creep is added to their
+velocity residuals in the measurement kernel. What is left per tick is mostly Pinocchio
+(computeABADerivatives, the frame-derivative calls, ABA at the corrected state), BLAS at
+sizes where it runs well below its peak (a triangular solve of 32 rows on 88 columns takes
+~6 us; an update has two per stage), and Python around the calls.
+test/core/dynamics_reference.py keeps the straightforward filter, and
+test_dynamics_equivalence.py checks that every output agrees with it within 1e-9;
+test_dynamics_kernels.py checks each kernel against the numpy and Pinocchio
 formulas.
 """
 
@@ -131,7 +132,7 @@ from humanoid_estimator.core.dynamics_kernels import (
     velocity_step,
 )
 from humanoid_estimator.core.ekf import chi2_gate, kalman_update
-from humanoid_estimator.core.estimator import Estimator
+from humanoid_estimator.core.estimator import DeferredStats, Estimator
 from humanoid_estimator.core.linalg import contiguous_pair, plain_vector
 from humanoid_estimator.core.measurements import (
     BaseState,
@@ -585,6 +586,8 @@ class DynamicsEstimator(Estimator):
 
     def __init__(self, robot: RobotModel, config: Config):
         super().__init__(robot, config)
+        # stats.last is built when read: a tick's six UpdateInfo are skipped when nobody looks.
+        self.stats = DeferredStats()
         self.dyn = DynamicsModel(robot)
         self.contacts = ContactDetector(robot, config)
         self.compliance = SoleCompliance(config)
@@ -1227,14 +1230,18 @@ class DynamicsEstimator(Estimator):
                       lay.sel_start, lay.sel_off, self._Hd, lay.dense_off, self._Ra, lay.ra_row,
                       dx, nis, ok, rows, S_out)
         stats = self.stats
-        accepted, rejected, last = stats.accepted, stats.rejected, stats.last
-        # EstimatorStats.record, inlined: a Counter and the group's last update.
-        for (name, ro, re, so, se, shape, m), g_nis, g_ok, g_rows in zip(
-                lay.spans, nis.tolist(), ok.tolist(), rows.tolist(), strict=True):
-            (accepted if g_ok else rejected)[name] += 1
-            if g_ok and g_rows < m:
-                stats.isolated[name] += m - g_rows
-            last[name] = UpdateInfo(name, r[ro:re], S_out[so:se].reshape(shape), g_nis, g_ok)
+        # EstimatorStats.record, inlined: the Counters now, the groups' last updates (views of
+        # this tick's r and S_out) when stats.last is read (DeferredStats).
+        nis_l, ok_l, rows_l = nis.tolist(), ok.tolist(), rows.tolist()
+        if False not in ok_l and rows_l == lay.sizes:
+            stats.accepted.update(lay.names)      # every group applied whole
+        else:
+            accepted, rejected = stats.accepted, stats.rejected
+            for name, g_ok, g_rows, m in zip(lay.names, ok_l, rows_l, lay.sizes, strict=True):
+                (accepted if g_ok else rejected)[name] += 1
+                if g_ok and g_rows < m:
+                    stats.isolated[name] += m - g_rows
+        stats.defer_last(lay.names, _group_infos, (lay.spans, r, S_out, nis_l, ok_l))
         if status == STATUS_SINGULAR:
             self.stats.rejected['batch'] += 1
         t3 = self.clock()
@@ -1276,7 +1283,7 @@ class DynamicsEstimator(Estimator):
         spans = [(name, int(offsets[g]), int(offsets[g]) + m, int(s_off[g]), int(s_off[g]) + m * m,
                   (m, m), m) for g, (name, m) in enumerate(groups)]
         return _Layout(
-            spans=spans,
+            spans=spans, names=tuple(name for name, _ in groups), sizes=sizes,
             m=int(offsets[-1]), ms=ms, ng=len(groups), s_size=int(s_off[-1]),
             idx=idx, full=idx.size == self.n,
             thr=np.array([chi2_gate(self.gate, m) for m in sizes]),
@@ -1473,6 +1480,23 @@ class DynamicsEstimator(Estimator):
                          twist_cov, self.contacts.state)
 
 
+def _group_infos(spans: list[tuple[str, int, int, int, int, tuple[int, int], int]],
+                 r: np.ndarray, S_out: np.ndarray, nis: list[float], ok: list[bool]
+                 ) -> list[UpdateInfo]:
+    """Return the UpdateInfo of each group of one update: views of its r and S blocks.
+
+    Args:
+        spans: The layout's groups (``_Layout.spans``).
+        r: The update's residuals (m,).
+        S_out: The groups' innovation covariances, end to end (``_Layout.s_size``,).
+        nis: NIS per group.
+        ok: Whether each group was applied.
+
+    """
+    return [UpdateInfo(name, r[ro:re], S_out[so:se].reshape(shape), g_nis, g_ok)
+            for (name, ro, re, so, se, shape, _), g_nis, g_ok in zip(spans, nis, ok, strict=True)]
+
+
 @dataclass
 class _Layout:
     """Rows and groups of one kind of update (which measurements, stance and anchors).
@@ -1481,6 +1505,8 @@ class _Layout:
         spans: (name, first and end row in the residual, first and end entry in the S
             blocks, S's shape, rows) per group: the encoder selections first, then the dense
             groups.
+        names: Group names, in the order of ``spans``.
+        sizes: Rows per group, in the same order.
         m: Rows in all.
         ms: Rows of the selection groups.
         ng: Number of groups.
@@ -1504,6 +1530,8 @@ class _Layout:
     """
 
     spans: list[tuple[str, int, int, int, int, tuple[int, int], int]]
+    names: tuple[str, ...]
+    sizes: list[int]
     m: int
     ms: int
     ng: int

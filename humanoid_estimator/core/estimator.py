@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.measurements import (
@@ -43,6 +45,50 @@ class EstimatorStats:
         """Count one update and keep it as the group's last."""
         (self.accepted if info.accepted else self.rejected)[info.group] += 1
         self.last[info.group] = info
+
+
+class DeferredStats(EstimatorStats):
+    """EstimatorStats whose ``last`` entries of the latest batched update are built when read.
+
+    An estimator that updates several groups per tick hands ``defer_last`` what builds their
+    UpdateInfo instead of building them: a tick whose diagnostics nobody reads (most of them)
+    skips that work. Reading ``last`` (``record`` included) builds the pending entries first,
+    so it holds the same values, in the same key order, as when they are written at once.
+    """
+
+    _pending: tuple[tuple[str, ...], Callable[..., Iterable[UpdateInfo]], tuple] | None = None
+
+    @property  # type: ignore[override]
+    def last(self) -> dict[str, UpdateInfo]:
+        """Return the last update per group (innovation, S, NIS), pending ones built."""
+        if self._pending is not None:
+            self._flush()
+        return self._last
+
+    @last.setter
+    def last(self, value: dict[str, UpdateInfo]) -> None:
+        self._last = value
+        self._pending = None
+
+    def defer_last(self, groups: tuple[str, ...], build: Callable[..., Iterable[UpdateInfo]],
+                   args: tuple[Any, ...]) -> None:
+        """Make ``build(*args)`` (the UpdateInfo of ``groups``, in order) the pending entries.
+
+        The arguments must stay unchanged until the entries are built (e.g. fresh arrays per
+        tick). A pending batch of other groups is built first, which keeps the key order of
+        groups first seen there and the entries that this batch does not replace.
+        """
+        pending = self._pending
+        if pending is not None and pending[0] != groups:
+            self._flush()
+        self._pending = (groups, build, args)
+
+    def _flush(self) -> None:
+        _, build, args = self._pending
+        self._pending = None
+        last = self._last
+        for info in build(*args):
+            last[info.group] = info
 
 
 class Estimator(ABC):
