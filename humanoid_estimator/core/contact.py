@@ -215,6 +215,8 @@ def support_variance(config: Config) -> np.ndarray:
 # SoleCompliance's arrays, laid end to end in one float64 array (``storage``): per foot in
 # FEET order the patch rotation (2, 3, 3), the patch offset (2, 3) and the creep rates (2, 3).
 SOLE_STORAGE = len(FEET) * (9 + 3 + 3)
+# The entries of the creep twist (linear x, y; angular z) that the rates (v_x, v_y, w_z) fill.
+_CREEP_ROWS = np.array([0, 1, 5])
 
 
 class SoleCompliance:
@@ -353,5 +355,5 @@ class SoleCompliance:
         A view, valid until the next call for the same foot.
         """
         twist = self._creep[foot]
-        twist[0], twist[1], twist[5] = self._rate[foot]
+        twist[_CREEP_ROWS] = self._rate[foot]
         return twist

@@ -1152,10 +1152,10 @@ class DynamicsEstimator(Estimator):
         A known input in the anchor's own frame, anchor <- anchor exp6(creep dt): the anchor
         error (a right perturbation) is carried along, so P is left as it is.
         """
-        for foot in FEET:
-            anchor = self.anchors[foot]
+        anchors, creep = self.anchors, self.compliance.creep
+        for foot, anchor in anchors.items():
             if anchor is not None:
-                self.anchors[foot] = anchor * pin.exp6(self.compliance.creep(foot) * dt)
+                anchors[foot] = anchor * pin.exp6(creep(foot) * dt)
 
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
