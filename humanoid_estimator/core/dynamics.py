@@ -958,7 +958,8 @@ class DynamicsEstimator(Estimator):
             sole.set_wrench_values(foot, fx, fy, fz, tx, ty, tz)
         views = self._fext_views
         if views is not None:
-            np.dot(self._sole_to_joint[foot], w, out=views[foot])
+            # (ndarray.dot: np.dot's product without its dispatch, a third of a microsecond)
+            self._sole_to_joint[foot].dot(w, out=views[foot])
         else:
             for jid, f in enumerate(self.dyn.external_forces(self.wrenches)):
                 self._fext[jid] = f
