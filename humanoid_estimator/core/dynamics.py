@@ -147,7 +147,6 @@ GROUPS = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 
 TIMING_PHASES = ('dynamics_derivatives', 'measurement_jacobians', 'linear_algebra', 'total')
 _LOCAL = pin.ReferenceFrame.LOCAL
 _SHAPE3 = (3,)
-_ARG0, _ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -1079,11 +1078,10 @@ class DynamicsEstimator(Estimator):
         if self._structured:
             root = self._root_model
             mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
-            q_root, u_root = q[:7], u[:6]
-            finite = propagate_covariance(
-                self.P, self._a_dq, self._a_dv, q_in, pin.dIntegrate(root, q_root, u_root, _ARG0),
-                pin.dIntegrate(root, q_root, u_root, _ARG1), dt, self._model_var,
-                self._walk[mask])
+            # Both of the root's dIntegrate blocks (d/dq, d/du) from one call.
+            dq_root, du_root = pin.dIntegrate(root, q[:7], u[:6])
+            finite = propagate_covariance(self.P, self._a_dq, self._a_dv, q_in, dq_root, du_root,
+                                          dt, self._model_var, self._walk[mask])
         else:
             # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
             Qv = (dt * dt) * q_in
