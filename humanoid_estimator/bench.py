@@ -22,9 +22,10 @@ For each estimator, on one bag (default: the bundled walk), in one run:
   own phase timings when it keeps them (the dynamics EKF: dynamics derivatives, measurement
   Jacobians, linear algebra);
 - the Pinocchio kernels a tick cannot avoid, timed in the same process on the bag's own
-  configurations: forward kinematics with the joint Jacobians and frame placements (both
-  estimators) and ``computeABADerivatives`` with the foot wrenches (the dynamics EKF). The ratio
-  tick / floor does not depend much on the machine;
+  configurations right after each replay (each run's ticks over its own floor): forward
+  kinematics with the joint Jacobians and frame placements (both estimators) and
+  ``computeABADerivatives`` with the foot wrenches (the dynamics EKF). The ratio tick / floor
+  does not depend much on the machine;
 - for the dynamics EKF, the linear algebra its covariance cannot avoid at the sizes of the bag's
   own ticks (:func:`linear_algebra_floor`): the two dense products of the propagation and, per
   sequential update stage, the Cholesky factor, the two triangular solves and the two
@@ -234,6 +235,14 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
         wrenches as external forces, on the full model) -> percentiles per call.
 
     """
+    return {k: _percentiles(v) for k, v in _floor_samples(robot, inputs, repeat,
+                                                          kinematic_model).items()}
+
+
+def _floor_samples(robot: RobotModel, inputs: list[tuple[JointSample, dict[str, WrenchSample]]],
+                   repeat: int, kinematic_model: tuple[pin.Model, np.ndarray] | None
+                   ) -> dict[str, np.ndarray]:
+    """Return the times of each floor kernel per call [us] (``pinocchio_floor``)."""
     model = robot.model
     data = model.createData()
     kmodel, kcols = kinematic_model or (model, np.arange(robot.nj))
@@ -266,9 +275,9 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
 
     floor = {}
     if kin_args:
-        floor['kinematics'] = _percentiles(_time_call(kinematics, kin_args, repeat))
+        floor['kinematics'] = _time_call(kinematics, kin_args, repeat)
     if aba_args:
-        floor['aba_derivatives'] = _percentiles(_time_call(aba_derivatives, aba_args, repeat))
+        floor['aba_derivatives'] = _time_call(aba_derivatives, aba_args, repeat)
     return floor
 
 
@@ -402,17 +411,21 @@ class NullEstimator(Estimator):
         self.t = None
 
 
-def _replay_speed(bag: Path, config: Config, make: Any, repeat: int
-                  ) -> tuple[list[Any], dict[str, float]]:
+def _replay_speed(bag: Path, config: Config, make: Any, repeat: int,
+                  after_each: Any = None) -> tuple[list[Any], dict[str, float]]:
     """Replay ``repeat`` times with fresh estimators; return the results and the speeds.
 
-    Each replay writes its output bag (into a temporary directory), as ``replay --out`` does.
+    Each replay writes its output bag (into a temporary directory), as ``replay --out`` does;
+    ``after_each`` (when given) is called after each replay, before the next one starts.
     """
     from humanoid_estimator.replay.run import run_bag
 
+    results = []
     with tempfile.TemporaryDirectory(prefix='bench-') as tmp:
-        results = [run_bag(bag, config, make(), out_bag=Path(tmp) / f'out{k}')
-                   for k in range(repeat)]
+        for k in range(repeat):
+            results.append(run_bag(bag, config, make(), out_bag=Path(tmp) / f'out{k}'))
+            if after_each is not None:
+                after_each()
     timings = [r.timing.summary() for r in results]
     wall = [t['realtime_factor'] or 0.0 for t in timings]
     cpu = [t['realtime_factor_cpu'] or 0.0 for t in timings]
@@ -450,7 +463,10 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     'first_use' figures, the extra CPU time over the next replay). That one runs with every
     phase timed (the breakdown, the Pinocchio floor inputs, the accuracy); ``repeat`` more run
     plainly, as ``humanoid-estimator replay`` does, for the per-tick percentiles (pooled over
-    the runs) and the replay speed (median and best run).
+    the runs) and the replay speed (median and best run). The floors are timed right after
+    each plain replay, and tick / floor is the median over the runs of each run's median tick
+    over its own floor: on a shared machine whose speed drifts within minutes, a floor timed
+    once, minutes away from most ticks, can be off by a factor of two.
     """
     from humanoid_estimator.replay.run import run_bag
 
@@ -467,10 +483,23 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     with event.install_recorder('numba:compile') as compiles:
         cold, cold_result, cold_made = phase_replay()
     # Compiles in the timed replays (a code path the warm-up did not take) are counted too.
+    inner = timer = None
+    floors: list[tuple[dict[str, np.ndarray], dict[str, Any] | None]] = []
+
+    def time_floors() -> None:
+        # Timed right after each replay: the machine's speed drifts within minutes, so each
+        # run's ticks are set against the floor of its own moment.
+        kinematic = ((inner.model, inner.kinematic_joints)
+                     if hasattr(inner, 'kinematic_joints') else None)
+        floors.append((_floor_samples(robot, timer.floor_inputs, 5, kinematic),
+                       linear_algebra_floor(timer.covariance_sizes)
+                       if timer.covariance_sizes else None))
+
     with event.install_recorder('numba:compile') as late:
         timer, result, made = phase_replay()
+        inner = timer.inner
         runs, speed = _replay_speed(bag, config, lambda: make_estimator(name, robot, config),
-                                    max(repeat, 1))
+                                    max(repeat, 1), time_floors)
     cold_summary = cold_result.timing.summary()
     first_use = {
         'cpu_s': _first_use_s(cold, timer) + (cold_made - made if (
@@ -485,15 +514,26 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     best = max(runs, key=lambda r: r.timing.summary()['realtime_factor'] or 0.0)
     timing = best.timing.summary()
     ticks = _percentiles(np.concatenate([r.timing.tick_ns for r in runs]) * 1e-3)
-    inner = timer.inner
-    floor = pinocchio_floor(robot, timer.floor_inputs, kinematic_model=(
-        (inner.model, inner.kinematic_joints) if hasattr(inner, 'kinematic_joints') else None))
-    kin = floor.get('kinematics', {}).get('median', float('nan'))
-    aba = floor.get('aba_derivatives', {}).get('median', float('nan'))
-    floor_us = kin + (aba if name == 'dynamics' else 0.0)
-    la_floor = (linear_algebra_floor(timer.covariance_sizes) if timer.covariance_sizes
-                else None)
-    full_floor_us = floor_us + la_floor['us']['median'] if la_floor else None
+    # Per run: its median tick over the floors timed right after it.
+    run_ticks = [float(np.median(r.timing.tick_ns)) * 1e-3 for r in runs]
+    run_floor, run_full = [], []
+    for samples, la in floors:
+        f = sum(float(np.median(samples[k])) for k in samples
+                if k == 'kinematics' or name == 'dynamics')
+        run_floor.append(f)
+        run_full.append(f + la['us']['median'] if la else None)
+    floor = {k: _percentiles(np.concatenate([s[k] for s, _ in floors])) for k in floors[0][0]}
+    floor_us = float(np.median(run_floor))
+    over = [t / f for t, f in zip(run_ticks, run_floor, strict=True) if f > 0]
+    la_floor = full_floor_us = None
+    over_full: list[float] = []
+    if floors[0][1] is not None:
+        la_us = np.array([la['us']['median'] for _, la in floors])
+        la_floor = {'us': _percentiles(la_us), 'runs': len(floors),
+                    'multiply_adds': floors[0][1]['multiply_adds'],
+                    'gflops': float(np.median([la['gflops'] for _, la in floors]))}
+        full_floor_us = float(np.median(run_full))
+        over_full = [t / f for t, f in zip(run_ticks, run_full, strict=True)]
     inner_timings = getattr(timer.inner, 'timings', None)
     return {
         'estimator': name,
@@ -508,10 +548,12 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
         'estimator_phases': inner_timings.summary() if inner_timings is not None else None,
         'pinocchio_floor': floor,
         'floor_us': floor_us,
-        'tick_over_floor': ticks['median'] / floor_us if floor_us > 0 else None,
+        'tick_over_floor': float(np.median(over)) if over else None,
+        'tick_over_floor_runs': over,
         'linear_algebra_floor': la_floor,
         'full_floor_us': full_floor_us,
-        'tick_over_full_floor': ticks['median'] / full_floor_us if full_floor_us else None,
+        'tick_over_full_floor': float(np.median(over_full)) if over_full else None,
+        'tick_over_full_floor_runs': over_full,
         'accuracy': {k: (result.metrics or {}).get(k) for k in (
             'ate_rmse_m', 'final_horizontal_drift_percent', 'tilt_rmse_deg',
             'linear_velocity_rmse_mps')},
@@ -562,7 +604,8 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
         lines.append(f'  Pinocchio floor [us] {floor}')
         if r['tick_over_floor'] is not None:
             lines.append(f"  tick / floor         {r['tick_over_floor']:.2f}x "
-                         f"(floor {r['floor_us']:.1f} us)")
+                         f"({_runs_text(r['tick_over_floor_runs'])}floor {r['floor_us']:.1f} us, "
+                         'timed after each replay)')
         la = r.get('linear_algebra_floor')
         if la:
             lines.append(f"  linear-algebra floor {la['us']['median']:.1f} us median "
@@ -570,7 +613,8 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
                          f"{la['gflops']:.1f} GFLOP/s: propagation and Joseph-form stages, "
                          'BLAS alone)')
             lines.append(f"  tick / full floor    {r['tick_over_full_floor']:.2f}x "
-                         f"(Pinocchio + linear algebra {r['full_floor_us']:.1f} us)")
+                         f"({_runs_text(r['tick_over_full_floor_runs'])}Pinocchio + linear "
+                         f"algebra {r['full_floor_us']:.1f} us)")
         acc = r['accuracy']
         shown = [(label, acc[key] * scale, unit) for key, label, scale, unit in (
             ('ate_rmse_m', 'ATE', 1e3, '.1f} mm'),
@@ -593,6 +637,13 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
                      + _reader_text(h['reader_process_s_best'])
                      + f'\n  stages [s]           {stages} (main thread wall, best run)')
     return '\n'.join(lines)
+
+
+def _runs_text(ratios: list[float]) -> str:
+    """Return 'runs 4.9-5.3x; ' for several per-run ratios, '' for one."""
+    if len(ratios) < 2:
+        return ''
+    return f'runs {min(ratios):.2f}-{max(ratios):.2f}x; '
 
 
 def _reader_text(reader: dict[str, float] | None) -> str:

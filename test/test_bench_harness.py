@@ -19,8 +19,11 @@ def test_harness_alone_and_repeats(tmp_path, talos_config, talos):
     est = bench_estimator(bag, talos_config, 'ins', talos, repeat=2)
     assert est['replay']['runs'] == 2
     assert est['replay']['realtime_factor'] == est['replay']['realtime_factor_best']
+    # The floor is timed after each replay, and each run's ticks are set against its own.
+    runs = est['tick_over_floor_runs']
+    assert len(runs) == 2 and min(runs) <= est['tick_over_floor'] <= max(runs)
     text = format_report([est], harness)
-    assert 'harness alone' in text and 'best of 2' in text
+    assert 'harness alone' in text and 'best of 2' in text and 'timed after each replay' in text
 
 
 def test_harness_report_shows_wall_cpu_and_the_reader(tmp_path, talos_config, talos):
