@@ -10,9 +10,8 @@ filter's numerical work runs in four ``numba.njit`` kernels, one call each per t
   poses) written into one stacked H, their residuals and noise, and the input-noise covariance;
 - :func:`fuse`: per-group gating on the prior marginals and the sequential Joseph-form update
   (dense rows, then each encoder selection), with Cholesky factorisations, the dense rows'
-  products taken over each group's runs of nonzero columns (:func:`_rows_times`,
-  :func:`_times_rows_t`) and each Joseph correction on its lower block triangle
-  (:func:`_joseph_lower`);
+  products taken over each group's runs of nonzero columns (:func:`_rows_times`) and each
+  Joseph correction on its lower block triangle (:func:`_joseph_lower`);
 - :func:`output_covariances`: the base pose and twist covariances of the published estimate.
 
 (:func:`velocity_step` writes the step's v+ and u; :func:`all_finite` and :func:`finite`
@@ -485,43 +484,34 @@ def _run_gather(H: np.ndarray, runs: np.ndarray, nr: int, B: np.ndarray, by_rows
 
 
 @njit(cache=True)
-def _rows_times(H: np.ndarray, runs: np.ndarray, nr: int, B: np.ndarray, out: np.ndarray
-                ) -> None:
-    """Write out = H B, H (m, n) zero outside its column runs runs[:2 nr].
+def _rows_times(H: np.ndarray, runs: np.ndarray, nr: int, B: np.ndarray, out: np.ndarray,
+                transposed: bool = False) -> None:
+    """Write out = H B, or out = B H^T (``transposed``), H (m, n) zero outside its column runs.
 
     The foot and gyro rows touch only the base and one chain of joints, a few runs of
-    consecutive columns: the sum of the runs' products H[:, a:b] B[a:b] (a dgemm each, on
-    views) is the full product without the exact zeros. Above ``_MAX_RUNS`` runs, one dgemm
-    on the gathered columns of H and rows of B.
+    consecutive columns runs[:2 nr]: the sum of the runs' products H[:, a:b] B[a:b] (or
+    B[:, a:b] H[:, a:b]^T; a dgemm each, on views) is the full product without the exact
+    zeros. Above ``_MAX_RUNS`` runs, one dgemm on the gathered columns of H and rows (or
+    columns) of B.
     """
     if nr == 0:
         out[:] = 0.0
         return
     if nr > _MAX_RUNS:
-        Hc, Bc = _run_gather(H, runs, nr, B, True)
-        gemm(1.0, Hc, False, Bc, False, 0.0, out)
+        Hc, Bc = _run_gather(H, runs, nr, B, not transposed)
+        if transposed:
+            gemm(1.0, Bc, False, Hc, True, 0.0, out)
+        else:
+            gemm(1.0, Hc, False, Bc, False, 0.0, out)
         return
     for k in range(nr):
         a = runs[2 * k]
         b = runs[2 * k + 1]
-        gemm(1.0, H[:, a:b], False, B[a:b], False, 0.0 if k == 0 else 1.0, out)
-
-
-@njit(cache=True)
-def _times_rows_t(B: np.ndarray, H: np.ndarray, runs: np.ndarray, nr: int, out: np.ndarray
-                  ) -> None:
-    """Write out = B H^T, H (m, n) zero outside its column runs runs[:2 nr] (as _rows_times)."""
-    if nr == 0:
-        out[:] = 0.0
-        return
-    if nr > _MAX_RUNS:
-        Hc, Bc = _run_gather(H, runs, nr, B, False)
-        gemm(1.0, Bc, False, Hc, True, 0.0, out)
-        return
-    for k in range(nr):
-        a = runs[2 * k]
-        b = runs[2 * k + 1]
-        gemm(1.0, B[:, a:b], False, H[:, a:b], True, 0.0 if k == 0 else 1.0, out)
+        beta = 0.0 if k == 0 else 1.0
+        if transposed:
+            gemm(1.0, B[:, a:b], False, H[:, a:b], True, beta, out)
+        else:
+            gemm(1.0, H[:, a:b], False, B[a:b], False, beta, out)
 
 
 @njit(cache=True)
@@ -658,7 +648,7 @@ def fuse(P: np.ndarray, idx: np.ndarray, full: bool, r: np.ndarray, var: np.ndar
         for g in range(ndense):
             o = dense_off[g]
             e = dense_off[g + 1]
-            _times_rows_t(HP, Hm[o:e], runs[g], nruns[g], Sd[:, o:e])
+            _rows_times(Hm[o:e], runs[g], nruns[g], HP, Sd[:, o:e], True)
         for i in range(md):
             Sd[i, i] += var[ms + i]
         if ra_row >= 0:

@@ -266,14 +266,14 @@ def test_group_runs_row_products_and_lower_joseph():
         dk._rows_times(rows, runs[g], nruns[g], B, out)
         np.testing.assert_allclose(out, rows @ B, atol=1e-12)
         out_t = np.empty((5, rows.shape[0]))
-        dk._times_rows_t(C, rows, runs[g], nruns[g], out_t)
+        dk._rows_times(rows, runs[g], nruns[g], C, out_t, True)
         np.testing.assert_allclose(out_t, C @ rows.T, atol=1e-12)
     zeros = np.zeros((2, 40))
     dk._group_runs(zeros, np.array([0, 2], dtype=np.int64), runs, nruns)
     assert nruns[0] == 0
     dk._rows_times(zeros, runs[0], 0, B, out := np.full((2, 17), np.nan))
     np.testing.assert_array_equal(out, 0.0)
-    dk._times_rows_t(C, zeros, runs[0], 0, out := np.full((5, 2), np.nan))
+    dk._rows_times(zeros, runs[0], 0, C, out := np.full((5, 2), np.nan), True)
     np.testing.assert_array_equal(out, 0.0)
     n, m = 61, 7     # several 24-row blocks and a partial one
     A = spd(rng, n)
