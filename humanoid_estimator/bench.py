@@ -218,7 +218,7 @@ def _time_call(fn: Any, args_list: list[tuple[Any, ...]], repeat: int) -> np.nda
 
 def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str, WrenchSample]]],
                     repeat: int = 5, kinematic_model: tuple[pin.Model, np.ndarray] | None = None
-                    ) -> dict[str, dict[str, float]]:
+                    ) -> dict[str, np.ndarray]:
     """Time the Pinocchio kernels a tick cannot avoid, on the given joint states [us].
 
     Args:
@@ -232,17 +232,9 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
     Returns:
         'kinematics' (forwardKinematics with velocities, computeJointJacobians,
         updateFramePlacements) and 'aba_derivatives' (computeABADerivatives with the foot
-        wrenches as external forces, on the full model) -> percentiles per call.
+        wrenches as external forces, on the full model) -> the time of each call [us].
 
     """
-    return {k: _percentiles(v) for k, v in _floor_samples(robot, inputs, repeat,
-                                                          kinematic_model).items()}
-
-
-def _floor_samples(robot: RobotModel, inputs: list[tuple[JointSample, dict[str, WrenchSample]]],
-                   repeat: int, kinematic_model: tuple[pin.Model, np.ndarray] | None
-                   ) -> dict[str, np.ndarray]:
-    """Return the times of each floor kernel per call [us] (``pinocchio_floor``)."""
     model = robot.model
     data = model.createData()
     kmodel, kcols = kinematic_model or (model, np.arange(robot.nj))
@@ -279,6 +271,16 @@ def _floor_samples(robot: RobotModel, inputs: list[tuple[JointSample, dict[str, 
     if aba_args:
         floor['aba_derivatives'] = _time_call(aba_derivatives, aba_args, repeat)
     return floor
+
+
+def _floors(robot: RobotModel, timer: PhaseTimer
+            ) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
+    """Time the Pinocchio floor and, when the estimator gave its sizes, the linear algebra's."""
+    inner = timer.inner
+    kinematic = ((inner.model, inner.kinematic_joints)
+                 if hasattr(inner, 'kinematic_joints') else None)
+    return (pinocchio_floor(robot, timer.floor_inputs, kinematic_model=kinematic),
+            linear_algebra_floor(timer.covariance_sizes) if timer.covariance_sizes else None)
 
 
 def covariance_multiply_adds(sizes: tuple[int, int, int, tuple[int, ...]]) -> int:
@@ -483,23 +485,13 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     with event.install_recorder('numba:compile') as compiles:
         cold, cold_result, cold_made = phase_replay()
     # Compiles in the timed replays (a code path the warm-up did not take) are counted too.
-    inner = timer = None
+    # Timed right after each replay: the machine's speed drifts within minutes, so each run's
+    # ticks are set against the floors of its own moment.
     floors: list[tuple[dict[str, np.ndarray], dict[str, Any] | None]] = []
-
-    def time_floors() -> None:
-        # Timed right after each replay: the machine's speed drifts within minutes, so each
-        # run's ticks are set against the floor of its own moment.
-        kinematic = ((inner.model, inner.kinematic_joints)
-                     if hasattr(inner, 'kinematic_joints') else None)
-        floors.append((_floor_samples(robot, timer.floor_inputs, 5, kinematic),
-                       linear_algebra_floor(timer.covariance_sizes)
-                       if timer.covariance_sizes else None))
-
     with event.install_recorder('numba:compile') as late:
         timer, result, made = phase_replay()
-        inner = timer.inner
         runs, speed = _replay_speed(bag, config, lambda: make_estimator(name, robot, config),
-                                    max(repeat, 1), time_floors)
+                                    max(repeat, 1), lambda: floors.append(_floors(robot, timer)))
     cold_summary = cold_result.timing.summary()
     first_use = {
         'cpu_s': _first_use_s(cold, timer) + (cold_made - made if (
