@@ -99,7 +99,7 @@ class PhaseTimer(Estimator):
         self.wrenches: dict[str, WrenchSample] = {}
         self.floor_inputs: list[tuple[JointSample, dict[str, WrenchSample]]] = []
         # Sizes of the covariance work of every n-th tick, when the estimator tells them.
-        self.covariance_sizes: list[tuple[int, int, int, tuple[int, ...]]] = []
+        self.covariance_sizes: list[tuple[int, int, int, int, tuple[int, ...]]] = []
         self._sizes = getattr(inner, 'covariance_sizes', None)
         self._keep_every = keep_every
         self._count = 0
@@ -283,17 +283,19 @@ def _floors(robot: RobotModel, timer: PhaseTimer
             linear_algebra_floor(timer.covariance_sizes) if timer.covariance_sizes else None)
 
 
-def covariance_multiply_adds(sizes: tuple[int, int, int, tuple[int, ...]]) -> int:
+def covariance_multiply_adds(sizes: tuple[int, int, int, int, tuple[int, ...]]) -> int:
     """Return the multiply-adds of the linear-algebra floor of one tick of these sizes.
 
-    Propagation (n, nv): Fv P[:2nv] (nv x 2nv by 2nv x n) and Y Fv^T (2nv x 2nv by
-    2nv x nv). Each update stage of m rows over the a active indices: the Cholesky factor
-    of S (m^3 / 6), the two triangular solves of the n x m gain (m^2 a in all), and the two
-    rank-m products of the Joseph form on the lower triangle of P (a (a + 1) m / 2 each).
+    Propagation (n, nv, nb; nz = 2 nv + nb, the coordinates the dynamics rows of F read):
+    Fv P[:nz] (nv x nz by nz x n) and Y Fv^T (2nv x nz by nz x nv). Each update stage of m
+    rows over the a active indices: the Cholesky factor of S (m^3 / 6), the two triangular
+    solves of the n x m gain (m^2 a in all), and the two rank-m products of the Joseph form
+    on the lower triangle of P (a (a + 1) m / 2 each).
     """
-    n, nv, a, stages = sizes
+    n, nv, nb, a, stages = sizes
     nx = 2 * nv
-    total = nv * nx * n + nx * nx * nv
+    nz = nx + nb
+    total = nv * nz * n + nx * nz * nv
     for m in stages:
         total += m ** 3 // 6 + m * m * a + a * (a + 1) * m
     return total
@@ -309,8 +311,7 @@ def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarra
     passes neither factor a factor nor drift into denormals; the rank-m products subtract
     a tiny multiple from A, which stays positive definite for any number of passes.
     """
-    nx = Y.shape[0]
-    gemm(1.0, Fv, False, P[:nx], False, 0.0, G)
+    gemm(1.0, Fv, False, P[:Fv.shape[1]], False, 0.0, G)
     gemm(1.0, Y, False, Fv, True, 0.0, M)
     for m in stages:
         Sm = S[:m, :m]
@@ -326,7 +327,8 @@ def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarra
         syrk_t_lower(-1e-9, Wm, A)      # the Joseph product's lower triangle: same work
 
 
-def linear_algebra_floor(samples: list[tuple[int, int, int, tuple[int, ...]]], repeat: int = 200
+def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...]]],
+                         repeat: int = 200
                          ) -> dict[str, Any]:
     """Time the linear algebra a dynamics tick cannot avoid, at the sizes of ``samples``.
 
@@ -345,16 +347,17 @@ def linear_algebra_floor(samples: list[tuple[int, int, int, tuple[int, ...]]], r
     """
     rng = np.random.default_rng(0)
     clock = time.perf_counter_ns
-    per_size: dict[tuple[int, int, int, tuple[int, ...]], float] = {}
+    per_size: dict[tuple[int, int, int, int, tuple[int, ...]], float] = {}
     for sizes in sorted(set(samples)):
-        n, nv, a, stages = sizes
+        n, nv, nb, a, stages = sizes
         nx, m_max = 2 * nv, max(stages, default=1)
+        nz = nx + nb
         X = rng.standard_normal((n, n))
         P = X @ X.T + n * np.eye(n)
         A = P[:a, :a].copy()
         S0 = P[:m_max, :m_max].copy()
         WT0 = rng.standard_normal((m_max, a))
-        args = (P, rng.standard_normal((nv, nx)), rng.standard_normal((nx, nx)),
+        args = (P, rng.standard_normal((nv, nz)), rng.standard_normal((nx, nz)),
                 np.empty((nv, n)), np.empty((nx, nv)), A, WT0, np.empty_like(WT0), S0,
                 np.empty_like(S0), np.array(stages, dtype=np.int64))
         _covariance_floor(*args)

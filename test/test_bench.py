@@ -103,12 +103,13 @@ def test_dynamics_bench_times_its_linear_algebra_floor_at_the_ticks_sizes(tmp_pa
     result = bench_estimator(bag, talos_config, 'dynamics', talos, repeat=1)
     la = result['linear_algebra_floor']
     assert la is not None and 0 < la['us']['median'] <= la['us']['max']
-    # At rest on both feet: 88 error-state coordinates (x and two anchors), all active; the
-    # dense stage is the gyro, the accelerometer and each sole's velocity and pose (6 + 24
-    # rows), then the two encoder groups of Talos' 32 joints.
-    n, nv, a, stages = 88, 38, 88, (30, 32, 32)
+    # At rest on both feet: 94 error-state coordinates (x, the base wrench bias and two
+    # anchors), all active; the dynamics rows of F read x and the bias (82); the dense stage is
+    # the gyro, the accelerometer and each sole's velocity and pose (6 + 24 rows), then the two
+    # encoder groups of Talos' 32 joints.
+    n, nv, a, stages = 94, 38, 94, (30, 32, 32)
     nx = 2 * nv
-    expected = nv * nx * n + nx * nx * nv + sum(
+    expected = nv * (nx + 6) * n + nx * (nx + 6) * nv + sum(
         m ** 3 // 6 + m * m * a + a * (a + 1) * m for m in stages)
     assert la['multiply_adds'] == expected
     assert la['gflops'] > 0
@@ -123,6 +124,6 @@ def test_covariance_sizes_follow_the_stance(talos_config, talos):
     est = make_estimator('dynamics', talos, talos_config)
     assert est.covariance_sizes() is None           # before the first update
     est._last_layout = est._layout(True, True, ['left'], ['left'], ['left'])
-    assert est.covariance_sizes() == (88, 38, 82, (18, 32, 32))
+    assert est.covariance_sizes() == (94, 38, 6, 88, (18, 32, 32))
     est._last_layout = est._layout(True, False, [], [], [])
-    assert est.covariance_sizes() == (88, 38, 76, (32, 32))
+    assert est.covariance_sizes() == (94, 38, 6, 82, (32, 32))

@@ -5,8 +5,10 @@ scenarios the estimators were not tuned on: a curved walk (45 deg of yaw) and a 
 a robot whose link masses and inertias are 5 % larger than the URDF the estimators use.
 """
 
+import pinocchio as pin
 import pytest
 
+from humanoid_estimator.core.estimator import make_estimator
 from humanoid_estimator.replay.run import run_bag
 from humanoid_estimator.sim.cli import main as sim_main
 
@@ -20,8 +22,12 @@ SCENARIOS = {
 def scored(request, tmp_path_factory, talos_config, talos):
     bag = tmp_path_factory.mktemp(request.param) / request.param
     assert sim_main([*SCENARIOS[request.param], '--out', str(bag)]) == 0
-    return request.param, {name: run_bag(bag, talos_config, name, robot=talos).metrics
-                           for name in ('ins', 'dynamics')}
+    dyn = make_estimator('dynamics', talos, talos_config)
+    metrics = {'ins': run_bag(bag, talos_config, 'ins', robot=talos).metrics,
+               'dynamics': run_bag(bag, talos_config, dyn, robot=talos).metrics}
+    # The base wrench bias at the end, its force in the world frame [N].
+    metrics['dynamics']['bias_force'] = pin.Quaternion(dyn.q[3:7]).matrix() @ dyn.bias[:3]
+    return request.param, metrics
 
 
 def test_both_estimators_meet_the_targets(scored):
@@ -76,3 +82,36 @@ def test_pose_covariance_is_consistent(scored):
         assert (1 - TOLERANCE) * lo <= nees['mean'] <= (1 + TOLERANCE) * hi, where
         for block in ('position', 'orientation'):
             assert 0.03 <= m['nees'][block]['mean'] <= 6.0, (block, *where)
+
+
+def test_dynamics_base_wrench_bias_finds_the_missing_weight(scored, talos):
+    """The heavier robot's feet carry 5 % more than the URDF weighs: the bias pulls it down.
+
+    Measured: heavier -35.1 N vertical (-4.0 % of the URDF's 886 N; the accelerometer's
+    unmodelled bias, 0.1 m/s^2 per axis in the simulator, is some 9 N of a 90 kg robot),
+    4.4 N and -0.8 N horizontal; turn within 1 N.
+    """
+    name, metrics = scored
+    f = metrics['dynamics']['bias_force']
+    weight = talos.mass * talos.gravity
+    if name == 'heavier':
+        assert -0.06 * weight < f[2] < -0.025 * weight, f
+    else:
+        assert abs(f[2]) < 0.01 * weight, f
+    assert abs(f[0]) < 0.01 * weight and abs(f[1]) < 0.01 * weight, f
+
+
+def test_dynamics_velocity_covariance(scored):
+    """Velocity NEES of the dynamics EKF: in its band on the heavier robot, 0.5 or more.
+
+    Measured: heavier 3.21 [2.60, 3.42]; turn 0.67 [2.85, 3.15] (under-confident: the white
+    model noise, filter.dynamics_model_noise, that the velocity's sigma follows, covers more
+    than the nominal model errs). Without the base wrench bias: heavier 2.46 with a model
+    noise of 0.02, 92.6 with 0.005; turn 0.48.
+    """
+    name, metrics = scored
+    nees = metrics['dynamics']['nees']['velocity']
+    lo, hi = nees['band']
+    if name == 'heavier':
+        assert (1 - TOLERANCE) * lo <= nees['mean'] <= (1 + TOLERANCE) * hi, nees
+    assert 0.5 <= nees['mean'] <= (1 + TOLERANCE) * hi, (name, nees)

@@ -3,13 +3,27 @@
 State x = (q, v): q the free-flyer pose (root joint, xyz + quaternion xyzw) and the joint
 positions, v the root twist in the root-joint frame and the joint velocities (Pinocchio's
 convention). The error state is dx = (dq, dv) with q_true = pin.integrate(q, dq) and
-v_true = v + dv (2 nv), augmented by one 6-d anchor error per stance foot (see below).
+v_true = v + dv (2 nv), augmented by the base wrench bias b (6, ``dynamics.base_wrench_bias``)
+and one 6-d anchor error per stance foot (see below): dx = (dq, dv, db, anchors).
 
 Process model, per IMU interval dt (semi-implicit Euler)::
 
-    a  = ABA(q, v, tau, fext)          tau: measured joint torques (zero on the base)
+    a  = ABA(q, v, tau, fext)          tau: measured joint torques, b on the base coordinates
     v+ = v + a dt                      fext: measured foot wrenches in the foot joints' frames
     q+ = integrate(q, v+ dt)
+    b+ = b (random walk dynamics.base_{force,torque}_walk)
+
+The base wrench bias is a force and torque on the root joint (its frame) that the URDF's
+inertias and the measured torques and wrenches leave out: a robot 5 % heavier than its URDF
+is held up by feet that carry 5 % more than the model weighs, and the base accelerates upward
+in the model. It enters a like a torque, d a / d b = M^-1[:, :6] (the columns Pinocchio's
+ABA derivatives give), so F's dynamics rows get 6 more columns and the accelerometer rows
+J_imu M^-1[:, :6]. The accelerometer and the stance constraints tell it apart from the base's
+motion; it takes up some of the accelerometer's own bias, which this filter does not estimate
+(on a robot whose joint velocities are noisy, iCub's, that trade-off leaves a standing robot's
+velocity off, and ``config/icub.yaml`` turns it off). With it the white model noise
+(``filter.dynamics_model_noise``) need only cover what the model errs beyond it: 0.005
+instead of 0.02, which halves the velocity error on the nominal robot.
 
 The measured foot wrenches are applied whether or not the detector reports contact: they are
 the external force the sensors see, and dropping the loading and unloading phases below the
@@ -291,14 +305,16 @@ class DynamicsModel:
         tau[6:] = tau_joints
         return tau
 
-    def _inputs(self, tau_joints: np.ndarray, wrenches: dict[str, np.ndarray]
-                ) -> tuple[np.ndarray, pin.StdVec_Force]:
+    def _inputs(self, tau_joints: np.ndarray, wrenches: dict[str, np.ndarray],
+                base_wrench: np.ndarray | None = None) -> tuple[np.ndarray, pin.StdVec_Force]:
         """Return tau (nv,) and fext in reused work buffers (the kernels copy their inputs).
 
-        Same values as generalised_torque and external_forces, without allocating.
+        Same values as generalised_torque and external_forces, without allocating; the
+        base coordinates of tau are ``base_wrench`` (zero when None).
         """
         tau = self._tau
         tau[6:] = tau_joints
+        tau[:6] = 0.0 if base_wrench is None else base_wrench
         fext = self._fext
         feet = self._foot_joints
         if len(set(feet.values())) != len(feet):
@@ -326,13 +342,15 @@ class DynamicsModel:
         return fext
 
     def acceleration(self, q: np.ndarray, v: np.ndarray, tau_joints: np.ndarray,
-                     wrenches: dict[str, np.ndarray]) -> np.ndarray:
+                     wrenches: dict[str, np.ndarray], base_wrench: np.ndarray | None = None
+                     ) -> np.ndarray:
         """Return the forward-dynamics acceleration a = ABA(q, v, tau, fext) (nv,)."""
-        tau, fext = self._inputs(tau_joints, wrenches)
+        tau, fext = self._inputs(tau_joints, wrenches, base_wrench)
         return pin.aba(self.model, self.data, q, v, tau, fext).copy()
 
     def linearise(self, q: np.ndarray, v: np.ndarray, tau_joints: np.ndarray,
-                  wrenches: dict[str, np.ndarray]) -> Linearisation:
+                  wrenches: dict[str, np.ndarray], base_wrench: np.ndarray | None = None
+                  ) -> Linearisation:
         """Evaluate the dynamics and the IMU and sole kinematics at (q, v) with derivatives.
 
         Args:
@@ -340,13 +358,16 @@ class DynamicsModel:
             v: Generalised velocity (nv,).
             tau_joints: Joint torques [N m] (nj,).
             wrenches: Foot -> ground-on-foot wrench in the sole frame (6,).
+            base_wrench: Generalised torque on the base coordinates (6,) (the estimator's
+                base wrench bias); None: zero.
 
         Returns:
             The linearisation (copies; valid after later calls).
 
         """
         model, data = self.model, self.data
-        pin.computeABADerivatives(model, data, q, v, *self._inputs(tau_joints, wrenches))
+        pin.computeABADerivatives(model, data, q, v,
+                                  *self._inputs(tau_joints, wrenches, base_wrench))
         a = data.ddq.copy()
         a_dq = data.ddq_dq.copy()
         a_dv = data.ddq_dv.copy()
@@ -592,8 +613,11 @@ class DynamicsEstimator(Estimator):
         self.compliance = SoleCompliance(config)
         self.nv = robot.nv
         self.nx = 2 * robot.nv
-        self.n = self.nx + 6 * len(FEET)
         c = config
+        # Base wrench bias (dynamics.base_wrench_bias): 6 states after x, before the anchors.
+        self.nb = 6 if bool(c['dynamics.base_wrench_bias']) else 0
+        self.na = self.nx + self.nb          # first anchor coordinate
+        self.n = self.na + 6 * len(FEET)
         self.gate = float(c['filter.nis_gate'])
         self.max_dt = min(float(c['time.max_dt']), float(c['dynamics.max_step']))
         self.max_gap = float(c['dynamics.max_gap'])
@@ -615,6 +639,10 @@ class DynamicsEstimator(Estimator):
         # While the encoders are silent the soles come from bridged legs, not from encoders.
         self._outage_pose_var = np.maximum(self.foot_pose_var,
                                            float(c['dynamics.outage_pose_noise']) ** 2)
+        self._bias_walk_var = np.array([c['dynamics.base_force_walk'] ** 2] * 3
+                                       + [c['dynamics.base_torque_walk'] ** 2] * 3)[:self.nb]
+        self._bias_var = np.array([c['dynamics.base_force_sigma'] ** 2] * 3
+                                  + [c['dynamics.base_torque_sigma'] ** 2] * 3)[:self.nb]
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_height_walk'] ** 2]
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
@@ -668,6 +696,7 @@ class DynamicsEstimator(Estimator):
         self._a_dq = np.zeros((nv, nv))        # ABA derivatives kept for the next propagation
         self._a_dv = np.zeros((nv, nv))
         self._q_in_buf = np.zeros((nv, nv))
+        self._a_db = np.zeros((nv, self.nb))   # d a / d bias = M^-1 columns of the base
         self._Hd = np.zeros((6 + 12 * nf, self.n))
         self._Ra = np.zeros((3, 3))
         self._dx = np.zeros(self.n)
@@ -680,13 +709,14 @@ class DynamicsEstimator(Estimator):
         self._foot_v_var = self.foot_v_sd ** 2
         self._enc_var = np.concatenate([self._jq_var, self._jv_var])
         self._model_var = self.model_noise ** 2
-        # Anchor random walk per set of active anchors (zero for an inactive one).
+        # Random walk of the bias and of each set of active anchors (zero for an inactive one).
         self._walk = {}
         for mask in range(2 ** nf):
-            walk = np.zeros(6 * nf)
+            walk = np.zeros(self.nb + 6 * nf)
+            walk[:self.nb] = self._bias_walk_var
             for i in range(nf):
                 if mask >> i & 1:
-                    walk[6 * i:6 * i + 6] = self.anchor_walk_var
+                    walk[self.nb + 6 * i:self.nb + 6 * i + 6] = self.anchor_walk_var
             self._walk[mask] = walk
         # Dynamics inputs, updated as samples arrive: tau (nv,) and fext in the joint frames.
         self._tau_in = np.zeros(nv)
@@ -717,6 +747,8 @@ class DynamicsEstimator(Estimator):
         self._at_rest = dict.fromkeys(FEET, False)
         self._rest_since: dict[str, float | None] = dict.fromkeys(FEET)
         self._tau_in[:] = 0.0
+        # The base wrench bias (nb,): written into the base coordinates of _tau_in.
+        self.bias = np.zeros(self.nb)
         # The last valid joint torques (nj,): a view of the dynamics input tau (updated in
         # place by process_joints).
         self.tau = self._tau_in[6:]
@@ -826,11 +858,12 @@ class DynamicsEstimator(Estimator):
                 self._reseed_joints(joints, joints.t - last.t)
             self._pending_joints = joints
 
-    def covariance_sizes(self) -> tuple[int, int, int, tuple[int, ...]] | None:
+    def covariance_sizes(self) -> tuple[int, int, int, int, tuple[int, ...]] | None:
         """Return the sizes of the last tick's covariance work (None before an update).
 
-        (n, nv, active, stages): the error-state size that the propagation carries, nv, the
-        active error-state size of the update and the rows of each of its sequential stages
+        (n, nv, nb, active, stages): the error-state size that the propagation carries, nv,
+        the bias coordinates (which the dynamics rows of F read too), the active error-state
+        size of the update and the rows of each of its sequential stages
         (the dense rows, then each encoder group), as ``fuse`` applies them when every group
         passes its gate. The benchmark times its linear-algebra floor at these sizes.
         """
@@ -840,7 +873,8 @@ class DynamicsEstimator(Estimator):
         nsel = lay.sel_start.size
         sel = [int(lay.sel_off[g + 1] - lay.sel_off[g]) for g in range(nsel)]
         dense = lay.m - lay.ms
-        return self.n, self.nv, int(lay.idx.size), tuple(([dense] if dense else []) + sel)
+        return (self.n, self.nv, self.nb, int(lay.idx.size),
+                tuple(([dense] if dense else []) + sel))
 
     def _encoders_silent(self, t: float) -> bool:
         """Return whether the joint encoders have been silent at ``t`` for over encoder_gap."""
@@ -869,7 +903,7 @@ class DynamicsEstimator(Estimator):
         for i, foot in enumerate(FEET):
             if self.anchors[foot] is not None:
                 self.anchors[foot] = None
-                k = nx + 6 * i
+                k = self.na + 6 * i
                 P[k:k + 6, :] = 0.0
                 P[:, k:k + 6] = 0.0
             # The soles stood still under the silent legs: no impact to wait out, the loaded
@@ -908,12 +942,12 @@ class DynamicsEstimator(Estimator):
         horizontal part is measured as 0 with ``contact.ground_tilt_std``, gated like any
         group, so a sole landing on a slope is not forced level.
         """
-        nx, n = self.nx, self.n
+        na, n = self.na, self.n
         H = np.zeros((2 * len(feet), n))
         res = np.empty(2 * len(feet))
         for k, foot in enumerate(feet):
             R = self.anchors[foot].rotation
-            c = nx + 6 * FEET.index(foot) + 3
+            c = na + 6 * FEET.index(foot) + 3
             H[2 * k:2 * k + 2, c:c + 3] = -(R @ _SKEW_EZ)[:2]
             res[2 * k:2 * k + 2] = -R[:2, 2]
         dx, info = kalman_update(self.P, H, res, np.diag(np.full(res.size, self.ground_tilt_var)),
@@ -1038,6 +1072,9 @@ class DynamicsEstimator(Estimator):
         var[6:nv] = self.jq_sigma ** 2
         var[nv:nv + 6] = c['dynamics.init_velocity_sigma'] ** 2
         var[nv + 6:2 * nv] = max(self.jv_sigma, 1e-4) ** 2
+        var[self.nx:self.na] = self._bias_var
+        self.bias[:] = 0.0
+        self._tau_in[:6] = 0.0
         self.q = q
         self.v = np.zeros(nv)
         self.P = np.diag(var)
@@ -1063,6 +1100,7 @@ class DynamicsEstimator(Estimator):
             a = dyn.data.ddq.copy()
             np.copyto(self._a_dq, ev.a_dq)
             np.copyto(self._a_dv, ev.a_dv)
+            np.copyto(self._a_db, ev.minv[:, :self.nb])
             input_covariance(self._q_in_buf, ev.minv, ev.foot_jac, self.torque_sigma,
                              self._wrench_sd)
             q_in = self._q_in_buf
@@ -1080,18 +1118,15 @@ class DynamicsEstimator(Estimator):
             mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
             # Both of the root's dIntegrate blocks (d/dq, d/du) from one call.
             dq_root, du_root = pin.dIntegrate(root, q[:7], u[:6])
-            finite = propagate_covariance(self.P, self._a_dq, self._a_dv, q_in, dq_root, du_root,
-                                          dt, self._model_var, self._walk[mask])
+            finite = propagate_covariance(self.P, self._a_dq, self._a_dv, self._a_db, q_in,
+                                          dq_root, du_root, dt, self._model_var,
+                                          self._walk[mask])
         else:
             # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
             Qv = (dt * dt) * q_in
             Qv.reshape(-1)[::self.nv + 1] += self._model_var * dt
             self._propagate_dense(q, v, a, Qv, dt)
-            nx, P = self.nx, self.P
-            for i, foot in enumerate(FEET):
-                if self.anchors[foot] is not None:
-                    k = nx + 6 * i
-                    P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+            self._add_walk(dt)
             finite = None
         self.q = pin.integrate(dyn.model, q, u)
         self.v = v1
@@ -1106,11 +1141,13 @@ class DynamicsEstimator(Estimator):
                          dt: float) -> None:
         """Propagate P through the dense transition F (any joint types)."""
         F, L = self.dyn.transition_at(q, v, a, self._a_dq, self._a_dv, dt)
-        nv, nx, P = self.nv, self.nx, self.P
+        nv, nx, na, P = self.nv, self.nx, self.na, self.P
         B = L[:nv]
         BQ = B @ Qv
-        FP = F @ P[:nx]
-        Pxx = FP[:, :nx] @ F.T
+        # The bias reaches v+ through M^-1 dt, and q+ through B: columns L M^-1_b dt.
+        F = np.hstack((F, L @ (self._a_db * dt)))
+        FP = F @ P[:na]
+        Pxx = FP[:, :na] @ F.T
         Pxx[:nv, :nv] += BQ @ B.T
         Pxx[:nv, nv:] += BQ
         Pxx[nv:, :nv] += BQ.T
@@ -1138,12 +1175,15 @@ class DynamicsEstimator(Estimator):
         P[:nx, :nx] = 0.5 * (Pxx + Pxx.T)
         P[:nx, nx:] = FP[:, nx:]
         P[nx:, :nx] = FP[:, nx:].T
-        for i, foot in enumerate(FEET):
-            if self.anchors[foot] is not None:
-                k = nx + 6 * i
-                P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
+        self._add_walk(dt)
         if self.compliance.creep_enabled:
             self._creep_anchors(dt)
+
+    def _add_walk(self, dt: float) -> None:
+        """Add the random walk of the bias and of the active anchors over ``dt`` to P."""
+        mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
+        k = self.nx
+        self.P.reshape(-1)[k * (self.n + 1)::self.n + 1] += self._walk[mask] * dt
 
     def _creep_anchors(self, dt: float) -> None:
         """Move the stance anchors by their soles' creep over ``dt`` [s] (``SoleCompliance``).
@@ -1165,6 +1205,8 @@ class DynamicsEstimator(Estimator):
         ev = self._ev
         self.dyn.evaluate(self.q, self.v, self._tau_in, self._fext, ev)
         self._q_in = None
+        if self.nb:
+            np.copyto(self._a_db, ev.minv[:, :self.nb])
         t1 = self.clock()
         self._update_anchors(ev)
         anchors = self.anchors
@@ -1212,7 +1254,7 @@ class DynamicsEstimator(Estimator):
         measure(self._Hd, r[ms:], var[ms:], self._Ra, self._q_in_buf, imu is not None,
                 gyro, accel, gyro_var, accel_var, self.v, ev.imu_a, ev.R_oi, self.dyn.gravity,
                 ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac, ev.a_dq, ev.a_dv, ev.minv,
-                ev.foot_v_dq, ev.foot_jac, lay.stance, lay.pose_feet, lay.pose_col,
+                ev.foot_v_dq, ev.foot_jac, self.nb, lay.stance, lay.pose_feet, lay.pose_col,
                 self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
                 self._outage_pose_var if self._outage else self.foot_pose_var,
                 self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv,
@@ -1256,7 +1298,7 @@ class DynamicsEstimator(Estimator):
     def _layout(self, joints: bool, imu: bool, stance: list[str], active: list[str],
                 pose_feet: list[str]) -> _Layout:
         """Return the row and group layout of an update with these measurements (cached)."""
-        nv, nx, nj = self.nv, self.nx, self.robot.nj
+        nv, nj = self.nv, self.robot.nj
         groups: list[tuple[str, int]] = []
         sel_start = []
         if joints:
@@ -1292,18 +1334,18 @@ class DynamicsEstimator(Estimator):
             ra_row=3 if imu else -1,
             stance=np.array([FEET.index(f) for f in stance], dtype=np.int64),
             pose_feet=np.array([FEET.index(f) for f in pose_feet], dtype=np.int64),
-            pose_col=np.array([nx + 6 * k for k in range(len(pose_feet))], dtype=np.int64),
+            pose_col=np.array([self.na + 6 * k for k in range(len(pose_feet))], dtype=np.int64),
             var=var, nis=np.empty(len(groups)),
             ok=np.empty(len(groups), dtype=np.bool_),
             rows=np.empty(len(groups), dtype=np.int64))
 
     def _active_index(self, active: list[str]) -> np.ndarray:
-        """Return the error-state indices in use: x, then the anchors of ``active`` feet."""
+        """Return the error-state indices in use: x, the bias, the anchors of ``active`` feet."""
         key = tuple(active)
         idx = self._index_cache.get(key)
         if idx is None:
-            idx = np.concatenate([np.arange(self.nx)] + [
-                self.nx + 6 * FEET.index(f) + np.arange(6) for f in active]).astype(np.int64)
+            idx = np.concatenate([np.arange(self.na)] + [
+                self.na + 6 * FEET.index(f) + np.arange(6) for f in active]).astype(np.int64)
             self._index_cache[key] = idx
         return idx
 
@@ -1312,7 +1354,7 @@ class DynamicsEstimator(Estimator):
 
         A lift-off adds the slip of the single support that starts (``_support_slip``).
         """
-        nx, P = self.nx, self.P
+        na, P = self.na, self.P
         lifted = False
         contacts = self.contacts
         for i, foot in enumerate(FEET):
@@ -1326,7 +1368,7 @@ class DynamicsEstimator(Estimator):
                 stance = False      # unloading: the sole rolls onto its toe and lifts
             if stance == anchored:
                 continue
-            k = nx + 6 * i
+            k = na + 6 * i
             if stance:
                 self.anchors[foot] = (ev.oMf[foot] * self.compliance.patch_se3(foot)
                                       if self.compliance.enabled else ev.oMf[foot].copy())
@@ -1409,7 +1451,7 @@ class DynamicsEstimator(Estimator):
         n, var = self.n, self.outage_walk_var * self._dt_imu
         for i, foot in enumerate(FEET):
             if self.anchors[foot] is not None:
-                k = self.nx + 6 * i
+                k = self.na + 6 * i
                 self.P.reshape(-1)[k * (n + 1):(k + 3) * (n + 1):n + 1] += var
 
     def _support_slip(self) -> None:
@@ -1427,7 +1469,7 @@ class DynamicsEstimator(Estimator):
         pivot = np.mean([a.translation for _, a in stance], axis=0)
         G = np.zeros((self.n, 3))
         poses = [(0, pin.XYZQUATToSE3(self.q[:7]))]
-        poses += [(self.nx + 6 * i, a) for i, a in stance]
+        poses += [(self.na + 6 * i, a) for i, a in stance]
         for k, M in poses:
             Rt = M.rotation.T
             G[k:k + 3, 0:2] = Rt[:, 0:2]
@@ -1457,7 +1499,10 @@ class DynamicsEstimator(Estimator):
             self.reset()
             return
         self.q, self.v = q, v
-        o = self.nx
+        if self.nb:
+            self.bias += dx[self.nx:self.na]
+            self._tau_in[:self.nb] = self.bias
+        o = self.na
         for f in active:
             self.anchors[f] = self.anchors[f] * pin.exp6(dx[o:o + 6])
             o += 6

@@ -53,27 +53,31 @@ STATUS_NON_FINITE = 2  # P updated, correction in dx, but dx or P's diagonal not
 
 
 @njit(cache=True)
-def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in: np.ndarray,
-                         D0: np.ndarray, B0: np.ndarray, dt: float, model_var: float,
-                         walk: np.ndarray) -> bool:
+def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, a_db: np.ndarray,
+                         q_in: np.ndarray, D0: np.ndarray, B0: np.ndarray, dt: float,
+                         model_var: float, walk: np.ndarray) -> bool:
     """Propagate P through one semi-implicit step by blocks, in place.
 
     With a free-flyer root and one-coordinate joints, d q+ / d q = diag(D0, I) and
-    d q+ / d v+ = diag(B0, dt I), so F = [[D, 0], [0, 0]] + [B; I] Fv with Fv = [a_dq dt,
-    I + a_dv dt] the v rows: only Fv P and (F P) Fv^T are full products. The v+ noise is
-    Qv = dt^2 q_in + model_var dt I, mapped by L = [B; I].
+    d q+ / d v+ = diag(B0, dt I), so F = [[D, 0, 0], [0, 0, 0]] + [B; I] Fv with
+    Fv = [a_dq dt, I + a_dv dt, a_db dt] the v rows over (dq, dv, bias): only Fv P and
+    (F P) Fv^T are full products. The bias and the anchors are constants (rows of I). The v+
+    noise is Qv = dt^2 q_in + model_var dt I, mapped by L = [B; I].
 
     Args:
-        P: Error-state covariance (n, n), x = (dq, dv) first (2 nv), then the anchors.
+        P: Error-state covariance (n, n), x = (dq, dv) first (2 nv), then the nb bias
+            coordinates, then the anchors.
         a_dq: d a / d q (nv, nv).
         a_dv: d a / d v (nv, nv).
+        a_db: d a / d bias (nv, nb): the base columns of M^-1 (nb = 0: no bias).
         q_in: Acceleration covariance of the input noise [(m/s^2)^2] (nv, nv).
         D0: d q+ / d q of the root (6, 6) (pin.dIntegrate, ARG0).
         B0: d q+ / d u of the root (6, 6) (pin.dIntegrate, ARG1; u = v+ dt), scaled by dt
             here (overwritten).
         dt: Step [s].
         model_var: Model noise density of the acceleration [(m/s^2)^2 s].
-        walk: Random-walk density of the anchor errors (n - 2 nv,), zero for inactive ones.
+        walk: Random-walk density of the bias and anchor errors (n - 2 nv,), zero for
+            inactive anchors.
 
     Returns:
         Whether the diagonal of the propagated P is finite.
@@ -81,14 +85,18 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in
     """
     nv = a_dq.shape[0]
     nx = 2 * nv
+    nb = a_db.shape[1]
+    nz = nx + nb
     n = P.shape[0]
     B0 *= dt
-    Fv = np.empty((nv, nx))
+    Fv = np.empty((nv, nz))
     for i in range(nv):
         for j in range(nv):
             Fv[i, j] = a_dq[i, j] * dt
             Fv[i, nv + j] = a_dv[i, j] * dt
         Fv[i, nv + i] += 1.0
+        for j in range(nb):
+            Fv[i, nx + j] = a_db[i, j] * dt
     Qv = np.empty((nv, nv))
     dt2 = dt * dt
     for i in range(nv):
@@ -98,7 +106,7 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in
     # F P[:nx]: v rows Fv P, q rows D P_q + B (Fv P).
     FP = np.empty((nx, n))
     G = FP[nv:]
-    gemm(1.0, Fv, False, P[:nx], False, 0.0, G)
+    gemm(1.0, Fv, False, P[:nz], False, 0.0, G)
     gemm(1.0, D0, False, P[:6], False, 0.0, FP[:6])
     gemm(1.0, B0, False, G[:6], False, 1.0, FP[:6])
     for i in range(6, nv):
@@ -106,7 +114,7 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, q_in
             FP[i, j] = dt * G[i, j] + P[i, j]
     # F Pxx F^T + L Qv L^T = Y E^T + M L^T with Y = (F P)_x, E = diag(D, 0),
     # M = Y Fv^T + L Qv: v columns M, q columns Y_q D^T + M B^T.
-    Y = FP[:, :nx]
+    Y = FP[:, :nz]
     Pxx = np.empty((nx, nx))
     M = Pxx[:, nv:]
     gemm(1.0, Y, False, Fv, True, 0.0, M)
@@ -215,7 +223,7 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
             R_oi: np.ndarray, gravity: np.ndarray, imu_v_dq: np.ndarray,
             imu_a_dq: np.ndarray, imu_a_dv: np.ndarray, imu_jac: np.ndarray,
             a_dq: np.ndarray, a_dv: np.ndarray, minv: np.ndarray, foot_v_dq: np.ndarray,
-            foot_jac: np.ndarray, stance: np.ndarray, pose_feet: np.ndarray,
+            foot_jac: np.ndarray, nb: int, stance: np.ndarray, pose_feet: np.ndarray,
             pose_col: np.ndarray, pose_h: np.ndarray, pose_Jl: np.ndarray,
             pose_Ad: np.ndarray, foot_v_var: np.ndarray, foot_pose_var: np.ndarray,
             torque_sigma: float, wrench_sd: np.ndarray, a_dq_keep: np.ndarray,
@@ -225,7 +233,8 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
     Row order: gyro (3) and accelerometer (3) when ``has_imu``, then the velocity of each
     stance sole (6 each), then the pose of each anchored sole (6 each). Frame quantities are
     Pinocchio's LOCAL ones; the accelerometer's specific force is f = a_lin + w x v_lin - R^T g
-    with a = ABA(q, v, tau, fext) chained in through d a / d (q, v) (DynamicsModel.accel).
+    with a = ABA(q, v, tau, fext) chained in through d a / d (q, v) (DynamicsModel.accel), and
+    through d a / d bias = the base columns of M^-1 when the base wrench bias is estimated.
 
     Args:
         Hd: Jacobian rows (>= md, >= n_active), zeroed here on the rows written.
@@ -251,6 +260,7 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
         minv: M(q)^-1 (nv, nv).
         foot_v_dq: d foot_v / d q of every foot, stacked (6 nfeet, nv).
         foot_jac: Sole frame Jacobians of every foot, stacked (6 nfeet, nv).
+        nb: Coordinates of the base wrench bias (its columns follow x = (dq, dv)), 0 or 6.
         stance: Indices of the stance feet (int64).
         pose_feet: Indices of the feet with a pose row (int64).
         pose_col: Column of each pose foot's anchor error in the active state (int64).
@@ -316,6 +326,9 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
         gemm(1.0, Ji, False, a_dv, False, 1.0, Hv)
         H[3:6, :nv] = Hq
         H[3:6, nv:nx] = Hv
+        if nb > 0:
+            # The bias is a generalised torque on the base: d a / d bias = M^-1[:, :nb].
+            gemm(1.0, Ji, False, minv[:, :nb], False, 0.0, H[3:6, nx:nx + nb])
         # Input noise reaches the predicted specific force through M^-1 (full 3x3).
         JQ = np.empty((3, nv))
         gemm(1.0, Ji, False, q_in, False, 0.0, JQ)

@@ -65,26 +65,28 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         lin = self._lin
         dyn = self.dyn
         if self.relinearise or lin is None or self._q_in is None:
-            lin = dyn.linearise(q, v, self.tau, self.wrenches)
+            lin = dyn.linearise(q, v, self.tau, self.wrenches, self.bias)
             q_in = _input_covariance(dyn, lin, self.torque_sigma, self.force_sigma,
                                         self.foot_torque_sigma)
         else:
             # ABA derivatives of the predicted state (from this tick's update), the mean and
             # dIntegrate at the corrected one: the difference is of the order of one correction.
-            a = dyn.acceleration(q, v, self.tau, self.wrenches)
+            a = dyn.acceleration(q, v, self.tau, self.wrenches, self.bias)
             lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
             q_in = self._q_in
         t1 = self.clock()
         F, L = dyn.transition(lin, dt)
-        nv, nx, P = self.nv, self.nx, self.P
+        nv, nx, na, P = self.nv, self.nx, self.na, self.P
+        # The base wrench bias is a generalised torque on the base: d v+ / d bias = M^-1 dt.
+        F = np.hstack((F, L @ lin.minv[:, :self.nb] * dt))
         # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
         Qv = (dt * dt) * q_in
         Qv[np.diag_indices(nv)] += self.model_noise ** 2 * dt
         B = L[:nv]
         BQ = B @ Qv
         self.q, self.v = dyn.step(q, v, lin.a, dt)
-        FP = F @ P[:nx]
-        Pxx = FP[:, :nx] @ F.T
+        FP = F @ P[:na]
+        Pxx = FP[:, :na] @ F.T
         Pxx[:nv, :nv] += BQ @ B.T
         Pxx[:nv, nv:] += BQ
         Pxx[nv:, :nv] += BQ.T
@@ -92,9 +94,10 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         P[:nx, :nx] = 0.5 * (Pxx + Pxx.T)
         P[:nx, nx:] = FP[:, nx:]
         P[nx:, :nx] = FP[:, nx:].T
+        P[nx:na, nx:na][np.diag_indices(self.nb)] += self._bias_walk_var * dt
         for i, foot in enumerate(FEET):
             if self.anchors[foot] is not None:
-                k = nx + 6 * i
+                k = na + 6 * i
                 P[k:k + 6, k:k + 6][np.diag_indices(6)] += self.anchor_walk_var * dt
         if self.compliance.creep_enabled:
             self._creep_anchors(dt)
@@ -108,14 +111,14 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             return
         self._pending_imu = self._pending_joints = None
         t0 = self.clock()
-        lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches)
+        lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches, self.bias)
         self._q_in = None
         t1 = self.clock()
         self._update_anchors(lin)
         active = [f for f in FEET if self.anchors[f] is not None]
         idx = self._active_index(active)
         n_act = idx.size
-        nv, nx = self.nv, self.nx
+        nv, nx, na = self.nv, self.nx, self.na
         dyn = self.dyn
         groups: list[_Group] = []
         if joints is not None:
@@ -131,6 +134,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), H=H[:3]))
             f, H[3:, :nv], H[3:, nv:nx] = dyn.accel(lin)
             Ji = lin.imu_jac[:3]
+            H[3:, nx:na] = Ji @ lin.minv[:, :self.nb]     # the bias, through a
             var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2
                           + (self.gap_noise ** 2 * rate if self._outage else 0.0))
             # Input noise reaches the predicted specific force through M^-1 (full 3x3).
@@ -155,7 +159,7 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 res = np.empty(6 * len(active))
                 for k, foot in enumerate(active):
                     rows = slice(6 * k, 6 * k + 6)
-                    h, H[rows, :nv], H[rows, nx + 6 * k:nx + 6 * k + 6] = dyn.foot_pose(
+                    h, H[rows, :nv], H[rows, na + 6 * k:na + 6 * k + 6] = dyn.foot_pose(
                         lin, foot, self.anchors[foot],
                         self.compliance.patch_se3(foot) if self.compliance.enabled else None)
                     res[rows] = -h
@@ -176,10 +180,10 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
 
     def _update_anchors(self, lin: Linearisation) -> None:
         """Start anchors at touch-down (from the current estimate) and drop them at lift-off."""
-        nx, P = self.nx, self.P
+        na, P = self.na, self.P
         lifted = False
         for i, foot in enumerate(FEET):
-            k = nx + 6 * i
+            k = na + 6 * i
             stance = self.contacts.in_contact(foot) and (self.anchors[foot] is not None
                                                          or self.contacts.loaded(foot))
             if stance and self.anchors[foot] is None and self.anchor_at_rest:

@@ -169,10 +169,15 @@ def test_sensor_gap_is_bridged(talos, config):
         after = sim.feed(est, k)
     assert any('bridged' in text for _, text in est.stats.events)
     # Bridged blind for 0.2 s, the position is uncertain by ~50 mm (dynamics.gap_accel_noise)
-    # and the soles are re-anchored where it is: the estimate then wanders by a millimetre or
-    # two (1.5 mm here; 0.7 mm with the vertical kinematic noise at 5e-5, 2e-5 since).
-    assert np.all(np.sqrt(np.diag(after.pose_covariance)[:3]) > 0.01)
-    np.testing.assert_allclose(after.position, before.position, atol=2.5e-3)
+    # and the soles are re-anchored where it is: the estimate then wanders in world x, y, the
+    # directions no measurement sees, by the corrections the linearisation leaks into them
+    # (while its velocity stays under 0.2 mm/s): 5.7 mm here over the next 0.2 s with the
+    # model noise at 0.005 and the base wrench bias, 1.5 mm with 0.02 and no bias (0.7 mm
+    # with the vertical kinematic noise at 5e-5, 2e-5 since): 0.11-0.15 of its sigma.
+    sigma = np.sqrt(np.diag(after.pose_covariance)[:3])
+    assert np.all(sigma > 0.01)
+    np.testing.assert_allclose(after.position, before.position, atol=7.5e-3)
+    assert np.all(np.abs(after.position - before.position) < 0.2 * sigma)
     assert np.linalg.norm(after.linear_velocity) < 0.01
     # The first update after the gap may gate one group; the filter must recover at once.
     assert sum(est.stats.rejected.values()) <= 2

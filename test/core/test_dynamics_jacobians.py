@@ -113,6 +113,37 @@ def test_measurement_jacobians(talos, dyn, state, group):
     assert rel_err(H, fd_jacobian(talos, h, q, v)) <= TOL
 
 
+def test_base_wrench_bias_jacobians(talos, dyn, state):
+    """The bias columns (a generalised torque on the base): d a, d x+ and d f / d bias."""
+    q, v, tau, w = state
+    nv = talos.nv
+    dt = 0.01
+    bias = np.random.default_rng(11).normal(0.0, 1.0, 6) * [20, 20, 20, 3, 3, 3]
+    q_ref, v_ref = dyn.step(q, v, dyn.acceleration(q, v, tau, w, bias), dt)
+
+    def outputs(b):
+        a = dyn.acceleration(q, v, tau, w, b)
+        q1, v1 = dyn.step(q, v, a, dt)
+        x1 = np.concatenate([pin.difference(talos.model, q_ref, q1), v1 - v_ref])
+        return a, x1, dyn.accel(dyn.linearise(q, v, tau, w, b))[0]
+
+    num = [[], [], []]
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = 1e-3            # [N, N m]: a is affine in the bias, so any step is exact
+        for k, (p, m) in enumerate(zip(outputs(bias + e), outputs(bias - e), strict=True)):
+            num[k].append((p - m) / 2e-3)
+    lin = dyn.linearise(q, v, tau, w, bias)
+    a_db = lin.minv[:, :6]
+    _, L = dyn.transition(lin, dt)
+    assert rel_err(a_db, np.column_stack(num[0])) <= TOL
+    assert rel_err(L @ a_db * dt, np.column_stack(num[1])) <= TOL
+    assert rel_err(lin.imu_jac[:3] @ a_db, np.column_stack(num[2])) <= TOL
+    np.testing.assert_allclose(lin.a, dyn.acceleration(q, v, tau, w, bias), atol=1e-9)
+    assert not np.allclose(lin.a, dyn.acceleration(q, v, tau, w), atol=1e-6)
+    assert nv == a_db.shape[0]
+
+
 def test_accel_is_specific_force(talos, dyn):
     """At rest, the accelerometer model reads gravity's reaction in the IMU frame."""
     model = talos.model

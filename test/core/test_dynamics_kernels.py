@@ -72,10 +72,11 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     """Rows, residuals and noise of every dense group, as DynamicsModel computes them."""
     q, v, tau_j, w = state
     nv, nx = talos.nv, 2 * talos.nv
+    na = nx + 6                                 # the base wrench bias, then the anchors
     lin = dyn.linearise(q, v, tau_j, w)
     rng = np.random.default_rng(3)
     anchors = {f: lin.oMf[f] * pin.exp6(rng.normal(0.0, 0.02, 6)) for f in FEET}
-    n = nx + 12
+    n = na + 12
     Hd = np.full((30, n), np.nan)
     r = np.empty(30)
     var = np.empty(30)
@@ -95,8 +96,8 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     keep_q, keep_v = np.empty((nv, nv)), np.empty((nv, nv))
     dk.measure(Hd, r, var, Ra, q_in, True, gyro, accel, 1e-4, 2e-3, v, lin.imu_a,
                lin.oMi.rotation, dyn.gravity, lin.imu_v_dq, lin.imu_a_dq, lin.imu_a_dv,
-               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac,
-               np.array([0, 1]), np.array([0, 1]), np.array([nx, nx + 6]), pose_h, pose_Jl,
+               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac, 6,
+               np.array([0, 1]), np.array([0, 1]), np.array([na, na + 6]), pose_h, pose_Jl,
                pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v, False,
                np.zeros((2, 3)))
     np.testing.assert_array_equal(keep_q, lin.a_dq)
@@ -112,6 +113,10 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     np.testing.assert_allclose(Hd[3:6, :nv], hq, atol=1e-9)
     np.testing.assert_allclose(Hd[3:6, nv:nx], hv, atol=1e-9)
     Ji = lin.imu_jac[:3]
+    # The bias is a generalised torque on the base: it reaches f through a = ... M^-1 tau.
+    np.testing.assert_allclose(Hd[3:6, nx:na], Ji @ lin.minv[:, :6], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(Hd[:3, nx:], 0.0)
+    np.testing.assert_array_equal(Hd[3:6, na:], 0.0)
     np.testing.assert_allclose(Ra, Ji @ cov @ Ji.T + 2e-3 * np.eye(3), atol=1e-9)
     np.testing.assert_array_equal(var[:6], [1e-4] * 3 + list(np.diag(Ra)))
     for k, foot in enumerate(FEET):
@@ -127,8 +132,9 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
         np.testing.assert_allclose(r[rows], -h, atol=TOL)
         np.testing.assert_allclose(Hd[rows, :nv], hq, atol=TOL)
         np.testing.assert_array_equal(Hd[rows, nv:nx], 0.0)
-        np.testing.assert_allclose(Hd[rows, nx + 6 * k:nx + 6 * k + 6], ha, atol=TOL)
-        np.testing.assert_array_equal(Hd[rows, nx + 6 * (1 - k):nx + 6 * (2 - k)], 0.0)
+        np.testing.assert_array_equal(Hd[rows, nx:na], 0.0)
+        np.testing.assert_allclose(Hd[rows, na + 6 * k:na + 6 * k + 6], ha, atol=TOL)
+        np.testing.assert_array_equal(Hd[rows, na + 6 * (1 - k):na + 6 * (2 - k)], 0.0)
         np.testing.assert_array_equal(var[rows], fp_var)
     # With the sole model's creep, a stance sole's velocity residual is the creep twist
     # (v_x, v_y, 0, 0, 0, w_z) minus the predicted velocity; nothing else changes.
@@ -136,8 +142,8 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     r2, Hd2 = np.empty(30), Hd.copy()
     dk.measure(Hd2, r2, var, Ra, q_in, True, gyro, accel, 1e-4, 2e-3, v, lin.imu_a,
                lin.oMi.rotation, dyn.gravity, lin.imu_v_dq, lin.imu_a_dq, lin.imu_a_dv,
-               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac,
-               np.array([0, 1]), np.array([0, 1]), np.array([nx, nx + 6]), pose_h, pose_Jl,
+               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac, 6,
+               np.array([0, 1]), np.array([0, 1]), np.array([na, na + 6]), pose_h, pose_Jl,
                pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v, True, creep)
     np.testing.assert_array_equal(Hd2, Hd)
     np.testing.assert_array_equal(r2[:6], r[:6])
@@ -153,16 +159,18 @@ def test_propagate_covariance_matches_the_dense_transition(talos, dyn, state):
     nv, nx = talos.nv, 2 * talos.nv
     lin = dyn.linearise(q, v, tau_j, w)
     rng = np.random.default_rng(5)
-    n = nx + 12
+    na = nx + 6                                 # the base wrench bias, then the anchors
+    n = na + 12
     P = spd(rng, n, 1e-3)
-    P[nx + 6:, :] = P[:, nx + 6:] = 0.0        # right anchor inactive
+    P[na + 6:, :] = P[:, na + 6:] = 0.0        # right anchor inactive
     dt, model_var = 2e-3, 0.04
     q_in = dyn.input_covariance(lin, 0.5, 2.0, 0.3)
-    walk = np.array([1e-6] * 3 + [1e-5] * 3 + [0.0] * 6)
+    walk = np.array([4.0] * 3 + [0.25] * 3 + [1e-6] * 3 + [1e-5] * 3 + [0.0] * 6)
     F, L = dyn.transition(lin, dt)
     Qv = dt * dt * q_in + model_var * dt * np.eye(nv)
     G = np.eye(n)
     G[:nx, :nx] = F
+    G[:nx, nx:na] = L @ lin.minv[:, :6] * dt   # the bias: a generalised torque on the base
     expect = G @ P @ G.T
     expect[:nx, :nx] += L @ Qv @ L.T
     expect[nx:, nx:] += np.diag(walk * dt)
@@ -171,10 +179,11 @@ def test_propagate_covariance_matches_the_dense_transition(talos, dyn, state):
     root.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), 'root')
     D0 = pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG0)
     B0 = pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG1)
-    dk.propagate_covariance(P, lin.a_dq, lin.a_dv, q_in, D0, B0, dt, model_var, walk)
+    dk.propagate_covariance(P, lin.a_dq, lin.a_dv, np.ascontiguousarray(lin.minv[:, :6]),
+                            q_in, D0, B0, dt, model_var, walk)
     np.testing.assert_allclose(P, expect, rtol=0.0, atol=1e-12 * np.abs(expect).max())
     np.testing.assert_array_equal(P, P.T)
-    np.testing.assert_array_equal(P[nx + 6:], 0.0)
+    np.testing.assert_array_equal(P[na + 6:], 0.0)
 
 
 def _reference_fuse(P, r, var, sel, H, Ra_rows, Ra):

@@ -89,7 +89,7 @@ def test_dynamics_lift_off_moves_the_robot_not_its_shape(talos, config):
     before = est.P.copy()
     est._support_slip()
     dP = est.P - before
-    k = est.nx   # the left anchor's error
+    k = est.na   # the left anchor's error (after x and the base wrench bias)
     # Relative pose of the root in the anchor frame, to first order in the local errors.
     J = np.zeros((6, est.n))
     Ra, Rb = anchor.rotation, M.rotation
