@@ -36,7 +36,8 @@ def test_both_estimators_hold_an_icub_standing_still(icub, estimator, tmp_path_f
     bag = write_standing_bag(tmp_path_factory.mktemp('icub') / 'stand', robot, duration=3.0,
                              rate=1000.0, seed=3)
     m = run_bag(bag, config, estimator, robot=robot).metrics
-    # Measured: ATE 0.01 / 0.02 mm, tilt 0.004 / 0.072 deg, velocity 1.9 / 1.5 mm/s.
+    # Measured: ATE 0.01 / 0.02 mm, tilt 0.004 / 0.008 deg, velocity 1.9 / 1.2 mm/s
+    # (dynamics: 0.072 deg and 1.5 mm/s on zero joint efforts, before its biases).
     assert m['ate_rmse_m'] < 1e-3, estimator
     assert m['tilt_rmse_deg'] < 0.3, estimator
     assert m['linear_velocity_rmse_mps'] < 0.01, estimator

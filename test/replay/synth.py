@@ -2,7 +2,11 @@
 
 The standing pose is the model's neutral configuration with the base placed so that both soles
 lie on the floor (z = 0). The IMU measures gravity only (specific force R_wi^T (0, 0, g)), the
-feet carry half the weight each, and the ground truth is the resting base. Hooks let a test
+feet carry half the weight each, the joint torques hold the joints still under those wrenches
+(gravity minus the wrenches' share, with 0.5 N m of noise), and the ground truth is the resting
+base. The base's own balance is left as it comes: half the weight on each sole holds it only
+as far as the centre of mass lies midway between them (the dynamics EKF's base wrench bias
+takes the rest). Hooks let a test
 drop topics, rename joints, inject NaN, delay or duplicate stamps, or silence a stream.
 """
 
@@ -101,6 +105,18 @@ def write_standing_bag(path: Path, robot: RobotModel, *, duration: float = 1.5,
     g = robot.gravity
     f_imu = oMi.rotation.T @ np.array([0.0, 0.0, g])
     weight = robot.mass * g
+    # Joint torques of static equilibrium under half the weight on each sole (sole frames are
+    # level): tau = g(q)_joints - sum J_sole^T w; noise from its own generator, so that the
+    # other streams' noise does not change with it.
+    model, data = robot.model, robot.create_data()
+    tau = pin.computeGeneralizedGravity(model, data, q).copy()
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    for foot in ('left', 'right'):
+        J = pin.getFrameJacobian(model, data, robot.feet[foot].frame_id, pin.LOCAL)
+        tau -= J.T @ np.array([0.0, 0.0, weight / 2, 0.0, 0.0, 0.0])
+    tau_joint = {n: tau[6 + i] for i, n in enumerate(robot.joint_names)}
+    rng_tau = np.random.default_rng(seed + 1000)
     names = list(joint_names) if joint_names is not None else list(robot.joint_names)
     joint_q = {n: q[7 + i] for i, n in enumerate(robot.joint_names)}
     qb = pin.Quaternion(oMb.rotation).coeffs()
@@ -139,7 +155,8 @@ def write_standing_bag(path: Path, robot: RobotModel, *, duration: float = 1.5,
                     position=np.array([joint_q.get(nm, 0.0) for nm in names])
                     + rng.normal(0.0, 5e-5, len(names)),
                     velocity=rng.normal(0.0, 5e-3, len(names)),
-                    effort=np.zeros(len(names)))),
+                    effort=np.array([tau_joint.get(nm, 0.0) for nm in names])
+                    + rng_tau.normal(0.0, 0.5, len(names)))),
             ]
             for foot in ('left', 'right'):
                 f = np.array([0.0, 0.0, weight / 2]) + rng.normal(0.0, 2.0, 3)
