@@ -130,8 +130,8 @@ humanoid_estimator:
     filter:
       # Chi-square probability of the innovation gate; an update whose NIS exceeds the quantile is rejected and counted (range [0.5, 1.0]; default 0.9999)
       nis_gate: 0.9999
-      # Dynamics EKF: generalised-acceleration model noise [m/s^2 or rad/s^2 per sqrt(Hz)]: what the model errs beyond the base wrench bias (dynamics.base_wrench_bias); without the bias a model a few percent off needs about 0.02 (range [0.0, 1000.0]; default 0.005)
-      dynamics_model_noise: 0.02
+      # Dynamics EKF: model noise of the base's acceleration (its six free-flyer coordinates) [m/s^2 or rad/s^2 per sqrt(Hz)]: what the model errs beyond the base wrench bias (dynamics.base_wrench_bias); without the bias a model a few percent off needs about 0.02 (range [0.0, 1000.0]; default 0.005)
+      dynamics_model_noise: 0.005
     init:
       # Initial base position in the odom frame [m]; z < 0 means "from leg kinematics, feet on the ground at z = 0" (default [0.0, 0.0, 0.0])
       position: [0.0, 0.0, 0.0]
@@ -190,8 +190,12 @@ humanoid_estimator:
       init_yaw_sigma: 1.0e-06
       # Dynamics EKF: initial base twist standard deviation at rest [m/s, rad/s] (range [0.0, 100.0]; default 0.05)
       init_velocity_sigma: 0.05
+      # Dynamics EKF: model noise of the joint accelerations [rad/s^2 per sqrt(Hz)]: the encoders hold the joints, so it buys the base's accuracy nothing to be small, and it keeps the legs loose enough to ride out an encoder outage and re-converge after it (range [0.0, 1000.0]; default 0.02)
+      joint_model_noise: 0.02
       # Dynamics EKF: estimate a slowly varying wrench on the base (6 more states: force and torque in the root-joint frame, added to the generalised torque of the free-flyer) standing for the model error of the URDF (link masses and inertias off by a few percent, cables, a payload); without it that error is left to the white acceleration noise filter.dynamics_model_noise, which must then be large enough for it and costs a correct model its accuracy (default true)
-      base_wrench_bias: false
+      base_wrench_bias: true
+      # Dynamics EKF: estimate the accelerometer bias (3 more states, imu.accel_bias_prior and imu.accel_bias_walk); without it the base wrench bias takes the accelerometer's for a force, and the dynamics then push a standing robot's velocity off by millimetres per second against its stance constraints (default true)
+      accel_bias: true
       # Dynamics EKF: random walk of the base force bias (dynamics.base_wrench_bias) [N/sqrt(s)] (range [0.0, 10000.0]; default 2.0)
       base_force_walk: 2.0
       # Dynamics EKF: random walk of the base torque bias [N m/sqrt(s)] (range [0.0, 10000.0]; default 0.5)

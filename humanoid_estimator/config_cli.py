@@ -57,13 +57,6 @@ ICUB_VALUES = {
     'contact.sole_normal_compliance': 0.0,
     'contact.sole_creep': 0.0,
     'contact.sole_twist_creep': 0.0,
-    # Its joint velocities are ten times noisier than Talos's, so its legs hold the base
-    # velocity loosely and the dynamics carry it: a base wrench bias then trades off against
-    # the accelerometer's own bias (not in this filter's state) and leaves a standing robot's
-    # velocity off by 8 mm/s (test/test_icub_config.py). The white model noise covers the
-    # model error instead, with the margin of a robot whose masses were never identified.
-    'dynamics.base_wrench_bias': False,
-    'filter.dynamics_model_noise': 0.02,
 }
 
 

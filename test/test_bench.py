@@ -103,13 +103,13 @@ def test_dynamics_bench_times_its_linear_algebra_floor_at_the_ticks_sizes(tmp_pa
     result = bench_estimator(bag, talos_config, 'dynamics', talos, repeat=1)
     la = result['linear_algebra_floor']
     assert la is not None and 0 < la['us']['median'] <= la['us']['max']
-    # At rest on both feet: 94 error-state coordinates (x, the base wrench bias and two
-    # anchors), all active; the dynamics rows of F read x and the bias (82); the dense stage is
-    # the gyro, the accelerometer and each sole's velocity and pose (6 + 24 rows), then the two
-    # encoder groups of Talos' 32 joints.
-    n, nv, a, stages = 94, 38, 94, (30, 32, 32)
+    # At rest on both feet: 97 error-state coordinates (x, the base wrench and accelerometer
+    # biases and two anchors), all active; the dynamics rows of F read x and the biases (85);
+    # the dense stage is the gyro, the accelerometer and each sole's velocity and pose (6 + 24
+    # rows), then the two encoder groups of Talos' 32 joints.
+    n, nv, a, stages = 97, 38, 97, (30, 32, 32)
     nx = 2 * nv
-    expected = nv * (nx + 6) * n + nx * (nx + 6) * nv + sum(
+    expected = nv * (nx + 9) * n + nx * (nx + 9) * nv + sum(
         m ** 3 // 6 + m * m * a + a * (a + 1) * m for m in stages)
     assert la['multiply_adds'] == expected
     assert la['gflops'] > 0
@@ -124,6 +124,6 @@ def test_covariance_sizes_follow_the_stance(talos_config, talos):
     est = make_estimator('dynamics', talos, talos_config)
     assert est.covariance_sizes() is None           # before the first update
     est._last_layout = est._layout(True, True, ['left'], ['left'], ['left'])
-    assert est.covariance_sizes() == (94, 38, 6, 88, (18, 32, 32))
+    assert est.covariance_sizes() == (97, 38, 9, 91, (18, 32, 32))
     est._last_layout = est._layout(True, False, [], [], [])
-    assert est.covariance_sizes() == (94, 38, 6, 82, (32, 32))
+    assert est.covariance_sizes() == (97, 38, 9, 85, (32, 32))

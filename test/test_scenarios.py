@@ -87,9 +87,8 @@ def test_pose_covariance_is_consistent(scored):
 def test_dynamics_base_wrench_bias_finds_the_missing_weight(scored, talos):
     """The heavier robot's feet carry 5 % more than the URDF weighs: the bias pulls it down.
 
-    Measured: heavier -35.1 N vertical (-4.0 % of the URDF's 886 N; the accelerometer's
-    unmodelled bias, 0.1 m/s^2 per axis in the simulator, is some 9 N of a 90 kg robot),
-    4.4 N and -0.8 N horizontal; turn within 1 N.
+    Measured: heavier -36.7 N vertical (-4.1 % of the URDF's 886 N), 5.0 N and -1.0 N
+    horizontal; turn within 1 N.
     """
     name, metrics = scored
     f = metrics['dynamics']['bias_force']
@@ -104,10 +103,10 @@ def test_dynamics_base_wrench_bias_finds_the_missing_weight(scored, talos):
 def test_dynamics_velocity_covariance(scored):
     """Velocity NEES of the dynamics EKF: in its band on the heavier robot, 0.5 or more.
 
-    Measured: heavier 3.21 [2.60, 3.42]; turn 0.67 [2.85, 3.15] (under-confident: the white
+    Measured: heavier 2.56 [2.66, 3.36]; turn 0.63 [2.84, 3.16] (under-confident: the white
     model noise, filter.dynamics_model_noise, that the velocity's sigma follows, covers more
-    than the nominal model errs). Without the base wrench bias: heavier 2.46 with a model
-    noise of 0.02, 92.6 with 0.005; turn 0.48.
+    than the nominal model errs). Without the biases: heavier 2.46 with a model noise of
+    0.02, 92.6 with 0.005; turn 0.48.
     """
     name, metrics = scored
     nees = metrics['dynamics']['nees']['velocity']

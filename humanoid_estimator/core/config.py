@@ -168,10 +168,10 @@ SCHEMA: tuple[Param, ...] = (
     # --- filter ---
     Param('filter.nis_gate', 0.9999, 'Chi-square probability of the innovation gate; an update '
           'whose NIS exceeds the quantile is rejected and counted', 0.5, 1.0),
-    Param('filter.dynamics_model_noise', 0.005, 'Dynamics EKF: generalised-acceleration model '
-          'noise [m/s^2 or rad/s^2 per sqrt(Hz)]: what the model errs beyond the base wrench '
-          'bias (dynamics.base_wrench_bias); without the bias a model a few percent off needs '
-          'about 0.02', 0.0, 1.0e3),
+    Param('filter.dynamics_model_noise', 0.005, 'Dynamics EKF: model noise of the base\'s '
+          'acceleration (its six free-flyer coordinates) [m/s^2 or rad/s^2 per sqrt(Hz)]: what '
+          'the model errs beyond the base wrench bias (dynamics.base_wrench_bias); without the '
+          'bias a model a few percent off needs about 0.02', 0.0, 1.0e3),
     Param('init.position', [0.0, 0.0, 0.0], 'Initial base position in the odom frame [m]; '
           'z < 0 means "from leg kinematics, feet on the ground at z = 0"', length=3),
     Param('init.yaw', 0.0, 'Initial base yaw in the odom frame [rad]', -math.pi, math.pi),
@@ -319,12 +319,20 @@ SCHEMA: tuple[Param, ...] = (
           'deviation [rad] (init.yaw defines the odom frame: zero by definition)', 0.0, 3.2),
     Param('dynamics.init_velocity_sigma', 0.05, 'Dynamics EKF: initial base twist standard '
           'deviation at rest [m/s, rad/s]', 0.0, 100.0),
+    Param('dynamics.joint_model_noise', 0.02, 'Dynamics EKF: model noise of the joint '
+          'accelerations [rad/s^2 per sqrt(Hz)]: the encoders hold the joints, so it buys the '
+          'base\'s accuracy nothing to be small, and it keeps the legs loose enough to ride out '
+          'an encoder outage and re-converge after it', 0.0, 1.0e3),
     Param('dynamics.base_wrench_bias', True, 'Dynamics EKF: estimate a slowly varying wrench '
           'on the base (6 more states: force and torque in the root-joint frame, added to the '
           'generalised torque of the free-flyer) standing for the model error of the URDF '
           '(link masses and inertias off by a few percent, cables, a payload); without it '
           'that error is left to the white acceleration noise filter.dynamics_model_noise, '
           'which must then be large enough for it and costs a correct model its accuracy'),
+    Param('dynamics.accel_bias', True, 'Dynamics EKF: estimate the accelerometer bias (3 more '
+          'states, imu.accel_bias_prior and imu.accel_bias_walk); without it the base wrench '
+          'bias takes the accelerometer\'s for a force, and the dynamics then push a standing '
+          'robot\'s velocity off by millimetres per second against its stance constraints'),
     Param('dynamics.base_force_walk', 2.0, 'Dynamics EKF: random walk of the base force '
           'bias (dynamics.base_wrench_bias) [N/sqrt(s)]', 0.0, 1.0e4),
     Param('dynamics.base_torque_walk', 0.5, 'Dynamics EKF: random walk of the base torque '

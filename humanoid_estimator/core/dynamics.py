@@ -3,27 +3,29 @@
 State x = (q, v): q the free-flyer pose (root joint, xyz + quaternion xyzw) and the joint
 positions, v the root twist in the root-joint frame and the joint velocities (Pinocchio's
 convention). The error state is dx = (dq, dv) with q_true = pin.integrate(q, dq) and
-v_true = v + dv (2 nv), augmented by the base wrench bias b (6, ``dynamics.base_wrench_bias``)
-and one 6-d anchor error per stance foot (see below): dx = (dq, dv, db, anchors).
+v_true = v + dv (2 nv), augmented by the base wrench bias b (6, ``dynamics.base_wrench_bias``),
+the accelerometer bias b_a (3, ``dynamics.accel_bias``) and one 6-d anchor error per stance
+foot (see below): dx = (dq, dv, db, db_a, anchors).
 
 Process model, per IMU interval dt (semi-implicit Euler)::
 
     a  = ABA(q, v, tau, fext)          tau: measured joint torques, b on the base coordinates
     v+ = v + a dt                      fext: measured foot wrenches in the foot joints' frames
     q+ = integrate(q, v+ dt)
-    b+ = b (random walk dynamics.base_{force,torque}_walk)
+    b+ = b (random walk dynamics.base_{force,torque}_walk), b_a+ = b_a (imu.accel_bias_walk)
 
 The base wrench bias is a force and torque on the root joint (its frame) that the URDF's
 inertias and the measured torques and wrenches leave out: a robot 5 % heavier than its URDF
 is held up by feet that carry 5 % more than the model weighs, and the base accelerates upward
 in the model. It enters a like a torque, d a / d b = M^-1[:, :6] (the columns Pinocchio's
 ABA derivatives give), so F's dynamics rows get 6 more columns and the accelerometer rows
-J_imu M^-1[:, :6]. The accelerometer and the stance constraints tell it apart from the base's
-motion; it takes up some of the accelerometer's own bias, which this filter does not estimate
-(on a robot whose joint velocities are noisy, iCub's, that trade-off leaves a standing robot's
-velocity off, and ``config/icub.yaml`` turns it off). With it the white model noise
-(``filter.dynamics_model_noise``) need only cover what the model errs beyond it: 0.005
-instead of 0.02, which halves the velocity error on the nominal robot.
+J_imu M^-1[:, :6]. The joint encoders and the stance constraints tell it apart from the
+base's motion (core/observability.py). The accelerometer's own bias adds to the predicted
+specific force (rows of I): without it the wrench bias takes that offset for a force, which
+the stance constraints contradict, and a standing robot's velocity settles millimetres per
+second off. With both, the white model noise of the base (``filter.dynamics_model_noise``)
+need only cover what the model errs beyond them: 0.005 instead of 0.02, which nearly halves
+the velocity error on the nominal robot; the joints keep ``dynamics.joint_model_noise``.
 
 The measured foot wrenches are applied whether or not the detector reports contact: they are
 the external force the sensors see, and dropping the loading and unloading phases below the
@@ -615,7 +617,10 @@ class DynamicsEstimator(Estimator):
         self.nx = 2 * robot.nv
         c = config
         # Base wrench bias (dynamics.base_wrench_bias): 6 states after x, before the anchors.
-        self.nb = 6 if bool(c['dynamics.base_wrench_bias']) else 0
+        # The biases (after x, before the anchors): the base wrench (nw = 6,
+        # dynamics.base_wrench_bias), then the accelerometer's (3, dynamics.accel_bias).
+        self.nw = 6 if bool(c['dynamics.base_wrench_bias']) else 0
+        self.nb = self.nw + (3 if bool(c['dynamics.accel_bias']) else 0)
         self.na = self.nx + self.nb          # first anchor coordinate
         self.n = self.na + 6 * len(FEET)
         self.gate = float(c['filter.nis_gate'])
@@ -639,10 +644,13 @@ class DynamicsEstimator(Estimator):
         # While the encoders are silent the soles come from bridged legs, not from encoders.
         self._outage_pose_var = np.maximum(self.foot_pose_var,
                                            float(c['dynamics.outage_pose_noise']) ** 2)
-        self._bias_walk_var = np.array([c['dynamics.base_force_walk'] ** 2] * 3
-                                       + [c['dynamics.base_torque_walk'] ** 2] * 3)[:self.nb]
-        self._bias_var = np.array([c['dynamics.base_force_sigma'] ** 2] * 3
-                                  + [c['dynamics.base_torque_sigma'] ** 2] * 3)[:self.nb]
+        nab = self.nb - self.nw
+        self._bias_walk_var = np.array(([c['dynamics.base_force_walk'] ** 2] * 3
+                                        + [c['dynamics.base_torque_walk'] ** 2] * 3)[:self.nw]
+                                       + [c['imu.accel_bias_walk'] ** 2] * nab)
+        self._bias_var = np.array(([c['dynamics.base_force_sigma'] ** 2] * 3
+                                   + [c['dynamics.base_torque_sigma'] ** 2] * 3)[:self.nw]
+                                  + [c['imu.accel_bias_prior'] ** 2] * nab)
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_height_walk'] ** 2]
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
@@ -696,7 +704,8 @@ class DynamicsEstimator(Estimator):
         self._a_dq = np.zeros((nv, nv))        # ABA derivatives kept for the next propagation
         self._a_dv = np.zeros((nv, nv))
         self._q_in_buf = np.zeros((nv, nv))
-        self._a_db = np.zeros((nv, self.nb))   # d a / d bias = M^-1 columns of the base
+        # d a / d bias: the base columns of M^-1 for the wrench, zero for the accelerometer's.
+        self._a_db = np.zeros((nv, self.nb))
         self._Hd = np.zeros((6 + 12 * nf, self.n))
         self._Ra = np.zeros((3, 3))
         self._dx = np.zeros(self.n)
@@ -708,7 +717,9 @@ class DynamicsEstimator(Estimator):
         self._wrench_sd = np.array([self.force_sigma] * 3 + [self.foot_torque_sigma] * 3)
         self._foot_v_var = self.foot_v_sd ** 2
         self._enc_var = np.concatenate([self._jq_var, self._jv_var])
-        self._model_var = self.model_noise ** 2
+        # Per coordinate: the base's (filter.dynamics_model_noise), the joints'.
+        self._model_var = np.array([self.model_noise ** 2] * 6
+                                   + [float(c['dynamics.joint_model_noise']) ** 2] * (nv - 6))
         # Random walk of the bias and of each set of active anchors (zero for an inactive one).
         self._walk = {}
         for mask in range(2 ** nf):
@@ -1100,7 +1111,7 @@ class DynamicsEstimator(Estimator):
             a = dyn.data.ddq.copy()
             np.copyto(self._a_dq, ev.a_dq)
             np.copyto(self._a_dv, ev.a_dv)
-            np.copyto(self._a_db, ev.minv[:, :self.nb])
+            np.copyto(self._a_db[:, :self.nw], ev.minv[:, :self.nw])
             input_covariance(self._q_in_buf, ev.minv, ev.foot_jac, self.torque_sigma,
                              self._wrench_sd)
             q_in = self._q_in_buf
@@ -1205,8 +1216,8 @@ class DynamicsEstimator(Estimator):
         ev = self._ev
         self.dyn.evaluate(self.q, self.v, self._tau_in, self._fext, ev)
         self._q_in = None
-        if self.nb:
-            np.copyto(self._a_db, ev.minv[:, :self.nb])
+        if self.nw:
+            np.copyto(self._a_db[:, :self.nw], ev.minv[:, :self.nw])
         t1 = self.clock()
         self._update_anchors(ev)
         anchors = self.anchors
@@ -1254,7 +1265,8 @@ class DynamicsEstimator(Estimator):
         measure(self._Hd, r[ms:], var[ms:], self._Ra, self._q_in_buf, imu is not None,
                 gyro, accel, gyro_var, accel_var, self.v, ev.imu_a, ev.R_oi, self.dyn.gravity,
                 ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac, ev.a_dq, ev.a_dv, ev.minv,
-                ev.foot_v_dq, ev.foot_jac, self.nb, lay.stance, lay.pose_feet, lay.pose_col,
+                ev.foot_v_dq, ev.foot_jac, self.nw, self.bias[self.nw:], lay.stance,
+                lay.pose_feet, lay.pose_col,
                 self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
                 self._outage_pose_var if self._outage else self.foot_pose_var,
                 self.torque_sigma, self._wrench_sd, self._a_dq, self._a_dv,
@@ -1501,7 +1513,7 @@ class DynamicsEstimator(Estimator):
         self.q, self.v = q, v
         if self.nb:
             self.bias += dx[self.nx:self.na]
-            self._tau_in[:self.nb] = self.bias
+            self._tau_in[:self.nw] = self.bias[:self.nw]
         o = self.na
         for f in active:
             self.anchors[f] = self.anchors[f] * pin.exp6(dx[o:o + 6])

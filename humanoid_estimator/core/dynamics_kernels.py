@@ -55,14 +55,14 @@ STATUS_NON_FINITE = 2  # P updated, correction in dx, but dx or P's diagonal not
 @njit(cache=True)
 def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, a_db: np.ndarray,
                          q_in: np.ndarray, D0: np.ndarray, B0: np.ndarray, dt: float,
-                         model_var: float, walk: np.ndarray) -> bool:
+                         model_var: np.ndarray, walk: np.ndarray) -> bool:
     """Propagate P through one semi-implicit step by blocks, in place.
 
     With a free-flyer root and one-coordinate joints, d q+ / d q = diag(D0, I) and
     d q+ / d v+ = diag(B0, dt I), so F = [[D, 0, 0], [0, 0, 0]] + [B; I] Fv with
     Fv = [a_dq dt, I + a_dv dt, a_db dt] the v rows over (dq, dv, bias): only Fv P and
     (F P) Fv^T are full products. The bias and the anchors are constants (rows of I). The v+
-    noise is Qv = dt^2 q_in + model_var dt I, mapped by L = [B; I].
+    noise is Qv = dt^2 q_in + diag(model_var) dt, mapped by L = [B; I].
 
     Args:
         P: Error-state covariance (n, n), x = (dq, dv) first (2 nv), then the nb bias
@@ -75,7 +75,7 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, a_db
         B0: d q+ / d u of the root (6, 6) (pin.dIntegrate, ARG1; u = v+ dt), scaled by dt
             here (overwritten).
         dt: Step [s].
-        model_var: Model noise density of the acceleration [(m/s^2)^2 s].
+        model_var: Model noise density of each acceleration coordinate [(m/s^2)^2 s] (nv,).
         walk: Random-walk density of the bias and anchor errors (n - 2 nv,), zero for
             inactive anchors.
 
@@ -102,7 +102,7 @@ def propagate_covariance(P: np.ndarray, a_dq: np.ndarray, a_dv: np.ndarray, a_db
     for i in range(nv):
         for j in range(nv):
             Qv[i, j] = dt2 * q_in[i, j]
-        Qv[i, i] += model_var * dt
+        Qv[i, i] += model_var[i] * dt
     # F P[:nx]: v rows Fv P, q rows D P_q + B (Fv P).
     FP = np.empty((nx, n))
     G = FP[nv:]
@@ -223,7 +223,8 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
             R_oi: np.ndarray, gravity: np.ndarray, imu_v_dq: np.ndarray,
             imu_a_dq: np.ndarray, imu_a_dv: np.ndarray, imu_jac: np.ndarray,
             a_dq: np.ndarray, a_dv: np.ndarray, minv: np.ndarray, foot_v_dq: np.ndarray,
-            foot_jac: np.ndarray, nb: int, stance: np.ndarray, pose_feet: np.ndarray,
+            foot_jac: np.ndarray, nw: int, accel_bias: np.ndarray, stance: np.ndarray,
+            pose_feet: np.ndarray,
             pose_col: np.ndarray, pose_h: np.ndarray, pose_Jl: np.ndarray,
             pose_Ad: np.ndarray, foot_v_var: np.ndarray, foot_pose_var: np.ndarray,
             torque_sigma: float, wrench_sd: np.ndarray, a_dq_keep: np.ndarray,
@@ -260,7 +261,9 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
         minv: M(q)^-1 (nv, nv).
         foot_v_dq: d foot_v / d q of every foot, stacked (6 nfeet, nv).
         foot_jac: Sole frame Jacobians of every foot, stacked (6 nfeet, nv).
-        nb: Coordinates of the base wrench bias (its columns follow x = (dq, dv)), 0 or 6.
+        nw: Coordinates of the base wrench bias (its columns follow x = (dq, dv)), 0 or 6.
+        accel_bias: The accelerometer bias estimate [m/s^2, IMU frame] (3,), its columns
+            after the wrench bias's; empty when it is not estimated.
         stance: Indices of the stance feet (int64).
         pose_feet: Indices of the feet with a pose row (int64).
         pose_col: Column of each pose foot's anchor error in the active state (int64).
@@ -326,9 +329,14 @@ def measure(Hd: np.ndarray, r: np.ndarray, var: np.ndarray, Ra: np.ndarray,
         gemm(1.0, Ji, False, a_dv, False, 1.0, Hv)
         H[3:6, :nv] = Hq
         H[3:6, nv:nx] = Hv
-        if nb > 0:
-            # The bias is a generalised torque on the base: d a / d bias = M^-1[:, :nb].
-            gemm(1.0, Ji, False, minv[:, :nb], False, 0.0, H[3:6, nx:nx + nb])
+        if nw > 0:
+            # The bias is a generalised torque on the base: d a / d bias = M^-1[:, :nw].
+            gemm(1.0, Ji, False, minv[:, :nw], False, 0.0, H[3:6, nx:nx + nw])
+        if accel_bias.size > 0:
+            # f + b_a: the bias adds to the predicted specific force.
+            for i in range(3):
+                H[3 + i, nx + nw + i] = 1.0
+                r[3 + i] -= accel_bias[i]
         # Input noise reaches the predicted specific force through M^-1 (full 3x3).
         JQ = np.empty((3, nv))
         gemm(1.0, Ji, False, q_in, False, 0.0, JQ)

@@ -65,23 +65,24 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         lin = self._lin
         dyn = self.dyn
         if self.relinearise or lin is None or self._q_in is None:
-            lin = dyn.linearise(q, v, self.tau, self.wrenches, self.bias)
+            lin = dyn.linearise(q, v, self.tau, self.wrenches, self._wrench_bias())
             q_in = _input_covariance(dyn, lin, self.torque_sigma, self.force_sigma,
                                         self.foot_torque_sigma)
         else:
             # ABA derivatives of the predicted state (from this tick's update), the mean and
             # dIntegrate at the corrected one: the difference is of the order of one correction.
-            a = dyn.acceleration(q, v, self.tau, self.wrenches, self.bias)
+            a = dyn.acceleration(q, v, self.tau, self.wrenches, self._wrench_bias())
             lin = Linearisation(**{**lin.__dict__, 'q': q, 'v': v, 'a': a})
             q_in = self._q_in
         t1 = self.clock()
         F, L = dyn.transition(lin, dt)
         nv, nx, na, P = self.nv, self.nx, self.na, self.P
-        # The base wrench bias is a generalised torque on the base: d v+ / d bias = M^-1 dt.
-        F = np.hstack((F, L @ lin.minv[:, :self.nb] * dt))
+        # The base wrench bias is a generalised torque on the base: d v+ / d bias = M^-1 dt;
+        # the accelerometer's bias does not move the robot.
+        F = np.hstack((F, L @ lin.minv[:, :self.nw] * dt, np.zeros((nx, self.nb - self.nw))))
         # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
         Qv = (dt * dt) * q_in
-        Qv[np.diag_indices(nv)] += self.model_noise ** 2 * dt
+        Qv[np.diag_indices(nv)] += self._model_var * dt
         B = L[:nv]
         BQ = B @ Qv
         self.q, self.v = dyn.step(q, v, lin.a, dt)
@@ -105,13 +106,16 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         phases['dynamics_derivatives'] += t1 - t0
         phases['linear_algebra'] += self.clock() - t1
 
+    def _wrench_bias(self) -> np.ndarray | None:
+        return self.bias[:self.nw] if self.nw else None
+
     def _update(self, phases: dict[str, float]) -> None:
         imu, joints = self._pending_imu, self._pending_joints
         if imu is None and joints is None:
             return
         self._pending_imu = self._pending_joints = None
         t0 = self.clock()
-        lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches, self.bias)
+        lin = self.dyn.linearise(self.q, self.v, self.tau, self.wrenches, self._wrench_bias())
         self._q_in = None
         t1 = self.clock()
         self._update_anchors(lin)
@@ -134,7 +138,10 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
                 3, self.gyro_density ** 2 * rate + self.gyro_floor ** 2), H=H[:3]))
             f, H[3:, :nv], H[3:, nv:nx] = dyn.accel(lin)
             Ji = lin.imu_jac[:3]
-            H[3:, nx:na] = Ji @ lin.minv[:, :self.nb]     # the bias, through a
+            nw = self.nw
+            H[3:, nx:nx + nw] = Ji @ lin.minv[:, :nw]     # the wrench bias, through a
+            H[3:, nx + nw:na] = np.eye(3)[:, :na - nx - nw]   # f + b_a
+            f = f + self.bias[nw:] if na - nx > nw else f
             var = np.full(3, self.accel_density ** 2 * rate + self.accel_model ** 2
                           + (self.gap_noise ** 2 * rate if self._outage else 0.0))
             # Input noise reaches the predicted specific force through M^-1 (full 3x3).

@@ -72,9 +72,10 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     """Rows, residuals and noise of every dense group, as DynamicsModel computes them."""
     q, v, tau_j, w = state
     nv, nx = talos.nv, 2 * talos.nv
-    na = nx + 6                                 # the base wrench bias, then the anchors
+    nw, na = 6, nx + 9                  # the base wrench and accelerometer biases, the anchors
     lin = dyn.linearise(q, v, tau_j, w)
     rng = np.random.default_rng(3)
+    b_a = rng.normal(0.0, 0.1, 3)
     anchors = {f: lin.oMf[f] * pin.exp6(rng.normal(0.0, 0.02, 6)) for f in FEET}
     n = na + 12
     Hd = np.full((30, n), np.nan)
@@ -96,7 +97,7 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     keep_q, keep_v = np.empty((nv, nv)), np.empty((nv, nv))
     dk.measure(Hd, r, var, Ra, q_in, True, gyro, accel, 1e-4, 2e-3, v, lin.imu_a,
                lin.oMi.rotation, dyn.gravity, lin.imu_v_dq, lin.imu_a_dq, lin.imu_a_dv,
-               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac, 6,
+               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac, nw, b_a,
                np.array([0, 1]), np.array([0, 1]), np.array([na, na + 6]), pose_h, pose_Jl,
                pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v, False,
                np.zeros((2, 3)))
@@ -109,12 +110,14 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     np.testing.assert_allclose(Hd[:3, :nv], hq, atol=TOL)
     np.testing.assert_allclose(Hd[:3, nv:nx], hv, atol=TOL)
     f, hq, hv = dyn.accel(lin)
-    np.testing.assert_allclose(r[3:6], accel - f, atol=1e-9)
+    np.testing.assert_allclose(r[3:6], accel - f - b_a, atol=1e-9)
     np.testing.assert_allclose(Hd[3:6, :nv], hq, atol=1e-9)
     np.testing.assert_allclose(Hd[3:6, nv:nx], hv, atol=1e-9)
     Ji = lin.imu_jac[:3]
     # The bias is a generalised torque on the base: it reaches f through a = ... M^-1 tau.
-    np.testing.assert_allclose(Hd[3:6, nx:na], Ji @ lin.minv[:, :6], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Hd[3:6, nx:nx + nw], Ji @ lin.minv[:, :6], rtol=1e-12,
+                               atol=1e-12)
+    np.testing.assert_array_equal(Hd[3:6, nx + nw:na], np.eye(3))     # f + b_a
     np.testing.assert_array_equal(Hd[:3, nx:], 0.0)
     np.testing.assert_array_equal(Hd[3:6, na:], 0.0)
     np.testing.assert_allclose(Ra, Ji @ cov @ Ji.T + 2e-3 * np.eye(3), atol=1e-9)
@@ -142,7 +145,7 @@ def test_measure_matches_the_measurement_models(talos, dyn, state):
     r2, Hd2 = np.empty(30), Hd.copy()
     dk.measure(Hd2, r2, var, Ra, q_in, True, gyro, accel, 1e-4, 2e-3, v, lin.imu_a,
                lin.oMi.rotation, dyn.gravity, lin.imu_v_dq, lin.imu_a_dq, lin.imu_a_dv,
-               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac, 6,
+               lin.imu_jac, lin.a_dq, lin.a_dv, lin.minv, foot_v_dq, foot_jac, nw, b_a,
                np.array([0, 1]), np.array([0, 1]), np.array([na, na + 6]), pose_h, pose_Jl,
                pose_Ad, fv_var, fp_var, sig[0], wrench_sd, keep_q, keep_v, True, creep)
     np.testing.assert_array_equal(Hd2, Hd)
@@ -159,18 +162,21 @@ def test_propagate_covariance_matches_the_dense_transition(talos, dyn, state):
     nv, nx = talos.nv, 2 * talos.nv
     lin = dyn.linearise(q, v, tau_j, w)
     rng = np.random.default_rng(5)
-    na = nx + 6                                 # the base wrench bias, then the anchors
+    na = nx + 9                  # the base wrench and accelerometer biases, then the anchors
     n = na + 12
     P = spd(rng, n, 1e-3)
     P[na + 6:, :] = P[:, na + 6:] = 0.0        # right anchor inactive
-    dt, model_var = 2e-3, 0.04
+    dt = 2e-3
+    model_var = np.r_[np.full(6, 0.04), np.full(nv - 6, 0.09)]   # base, joints
     q_in = dyn.input_covariance(lin, 0.5, 2.0, 0.3)
-    walk = np.array([4.0] * 3 + [0.25] * 3 + [1e-6] * 3 + [1e-5] * 3 + [0.0] * 6)
+    walk = np.array([4.0] * 3 + [0.25] * 3 + [1e-8] * 3 + [1e-6] * 3 + [1e-5] * 3 + [0.0] * 6)
     F, L = dyn.transition(lin, dt)
-    Qv = dt * dt * q_in + model_var * dt * np.eye(nv)
+    Qv = dt * dt * q_in + np.diag(model_var * dt)
     G = np.eye(n)
     G[:nx, :nx] = F
-    G[:nx, nx:na] = L @ lin.minv[:, :6] * dt   # the bias: a generalised torque on the base
+    a_db = np.zeros((nv, 9))
+    a_db[:, :6] = lin.minv[:, :6]                # the wrench: a generalised torque on the base
+    G[:nx, nx:na] = L @ a_db * dt
     expect = G @ P @ G.T
     expect[:nx, :nx] += L @ Qv @ L.T
     expect[nx:, nx:] += np.diag(walk * dt)
@@ -179,8 +185,7 @@ def test_propagate_covariance_matches_the_dense_transition(talos, dyn, state):
     root.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), 'root')
     D0 = pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG0)
     B0 = pin.dIntegrate(root, q[:7], u[:6], pin.ArgumentPosition.ARG1)
-    dk.propagate_covariance(P, lin.a_dq, lin.a_dv, np.ascontiguousarray(lin.minv[:, :6]),
-                            q_in, D0, B0, dt, model_var, walk)
+    dk.propagate_covariance(P, lin.a_dq, lin.a_dv, a_db, q_in, D0, B0, dt, model_var, walk)
     np.testing.assert_allclose(P, expect, rtol=0.0, atol=1e-12 * np.abs(expect).max())
     np.testing.assert_array_equal(P, P.T)
     np.testing.assert_array_equal(P[na + 6:], 0.0)
