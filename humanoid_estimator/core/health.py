@@ -8,7 +8,10 @@ The pipeline checks every estimate it is about to emit. The filter is divergent 
   ``health.max_tilt_std``, ``health.max_velocity_std``),
 - at least ``health.max_gated_fraction`` of the measurement updates of the last
   ``health.nis_window`` seconds had an NIS above the chi-square gate (the filter no longer
-  agrees with its sensors), or
+  agrees with its sensors),
+- at least ``health.max_isolated_fraction`` of the encoder channels offered in that window
+  were dropped by the channel isolation of a failing encoder group (``EstimatorStats.isolated``,
+  the ``dynamics`` EKF), or
 - the estimator reset itself (an estimate disappears without a pipeline reset).
 
 A divergent estimate is not emitted. The estimator is reset and withheld the IMU and joint
@@ -17,6 +20,17 @@ samples until the robot is at rest (IMU rate, specific force and joint velocitie
 again whenever the rest ends before it has initialised). Every divergence and
 re-initialisation is a logged event and a counter. The odom frame restarts at ``init.position``
 and ``init.yaw`` after a re-initialisation, as after a clock jump.
+
+Why isolated channels: an encoder group that fails its gate keeps the channels whose own NIS
+passes and drops the others (a glitching encoder costs one joint). A joint whose state has left
+its encoder, rather than an encoder that glitched, is dropped tick after tick: its residual grows
+while its variance grows only by the process noise, so no gate ever lets it back, and the group
+counts as accepted all along. With ``joints.torque_noise`` at a fifth of the simulated one the
+arm, gripper and head joints of ``bags/walk`` are locked out within 0.1 s of the start (38 % of
+the 64 rows dropped over the first 0.5 s; 0 on the bundled bags with the right noise, at most
+2.8 % with half of it), then the legs, and 1 s into the walk the base estimate went to hundreds
+of m/s before the covariance blow-up fired. The fraction is judged over windows that start
+after the first isolation of each group, whose size (rows) is read from its last update.
 
 Speed: the checks run on every emitted estimate, so their common outcome (healthy) is decided
 by two compiled kernels that only ever confirm it: :func:`_bounded` (every entry of the state
@@ -265,13 +279,19 @@ class HealthMonitor:
     def __init__(self, config: Config, gravity: float):
         self.window = float(config['health.nis_window'])
         self.max_gated = float(config['health.max_gated_fraction'])
+        self.max_isolated = float(config['health.max_isolated_fraction'])
         self.max_pos2 = float(config['health.max_position_std']) ** 2
         self.max_tilt2 = float(config['health.max_tilt_std']) ** 2
         self.max_vel2 = float(config['health.max_velocity_std']) ** 2
         self.rest = RestDetector(config, gravity)
         self.stats = HealthStats()
         self._tick = 0
-        self._history: deque[tuple[float, int, int]] = deque()
+        # (t, accepted, gated, rows isolated, rows offered by the isolating groups, version)
+        self._history: deque[tuple[float, int, int, int, int, int]] = deque()
+        # Rows per update of each group that has isolated channels; the version counts its
+        # additions (a window is judged on the groups its first entry knew of).
+        self._rows: dict[str, int] = {}
+        self._rows_version = 0
         self.restart()
 
     def restart(self) -> None:
@@ -323,18 +343,39 @@ class HealthMonitor:
     def _nis(self, stats: EstimatorStats, t: float) -> str | None:
         accepted = sum(n for g, n in stats.accepted.items() if not g.endswith('_input'))
         gated = sum(n for g, n in stats.rejected.items() if not g.endswith('_input'))
+        isolated = stats.isolated
+        rows = self._rows
+        if isolated and len(isolated) != len(rows):
+            self._track(stats)
+        offered = sum((stats.accepted[g] + stats.rejected[g]) * m for g, m in rows.items())
         history = self._history
-        history.append((t, accepted, gated))
+        history.append((t, accepted, gated, sum(isolated.values()), offered,
+                        self._rows_version))
         while len(history) > 1 and history[1][0] <= t - self.window:
             history.popleft()
-        t0, a0, g0 = history[0]
+        t0, a0, g0, i0, o0, version = history[0]
         if t - t0 < self.window:
             return None
         da, dg = accepted - a0, gated - g0
         if da + dg >= _MIN_UPDATES and dg >= self.max_gated * (da + dg):
             return (f'NIS above its gate in {dg} of {da + dg} updates over the last '
                     f'{t - t0:.2f} s')
+        di, do = sum(isolated.values()) - i0, offered - o0
+        if (version == self._rows_version and do >= _MIN_UPDATES * max(rows.values(), default=1)
+                and di >= self.max_isolated * do):
+            return (f'{100.0 * di / do:.0f} % of the encoder channels ({di} of {do} rows of '
+                    f'{", ".join(sorted(rows))}) failed their gate over the last '
+                    f'{t - t0:.2f} s: the joint states have left their encoders (a process '
+                    f'noise set too small, e.g. joints.torque_noise?)')
         return None
+
+    def _track(self, stats: EstimatorStats) -> None:
+        """Learn the rows per update of the groups that isolated channels for the first time."""
+        last = stats.last
+        for g in stats.isolated:
+            if g not in self._rows and g in last:
+                self._rows[g] = int(np.asarray(last[g].innovation).size)
+                self._rows_version += 1
 
     def diverged(self, t: float, reason: str) -> str:
         """Record a divergence; return the warning to log."""
