@@ -12,11 +12,11 @@ import pytest
 
 from humanoid_estimator.core.config import Config
 from humanoid_estimator.core.health import HealthMonitor, RestDetector, covariance_problem
-from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample
+from humanoid_estimator.core.measurements import BaseState, ImuSample, JointSample, UpdateInfo
 
 from ..conftest import BAG_DIR
 from ..core import pipeline_reference
-from .conftest import Run, Stream, assert_finite, tilt_error_deg
+from .conftest import Run, Stream, assert_finite, position_error, tilt_error_deg
 
 
 @pytest.fixture(scope='module')
@@ -140,6 +140,80 @@ def test_divergence_and_recovery_are_those_of_the_reference_pipeline(name, walk_
                                                               b.pose_covariance),
                      (a.twist_covariance, b.twist_covariance)):
             assert np.array_equal(x, y)
+
+
+def _first_divergence(run):
+    health = run.pipe.stats.health
+    assert health.divergences >= 1, run.events
+    return health.events[0]
+
+
+def test_dynamics_with_torque_noise_far_too_low_is_stopped_before_it_emits_garbage(
+        walk_head, talos, talos_config):
+    """A fifth of the simulated torque noise: joint states leave their encoders for good.
+
+    The encoder groups fail their gate and are isolated channel by channel; the dropped
+    channels (arms, grippers, head first, within 0.1 s; legs 1.5 s later) never pass their
+    gate again, and without the isolated-channel criterion the base velocity went to metres
+    per second ~1 s into the walk (the covariance blow-up fired only at 402 m/s RMSE on the
+    whole bag). The divergence is reported during the initial rest, naming the likely cause,
+    and every estimate emitted before it is as good as with the right noise.
+    """
+    t0 = walk_head.samples[0].t
+    config = talos_config.replace(**{'joints.torque_noise': 0.1})
+    r = Run('dynamics', talos, config).feed(walk_head.samples)
+    t_div, why = _first_divergence(r)
+    assert 'of the encoder channels' in why and 'joints.torque_noise' in why, why
+    assert t_div < t0 + 1.0                          # at the first full window, still at rest
+    assert any('filter diverged' in w and 'encoder channels' in w for w in r.warnings())
+    assert r.pipe.stats.health.withheld > 1000       # walking from 1 s: no re-initialisation
+    assert_finite(r.states)
+    assert len(r.states) > 400 and all(s.t < t_div for s in r.states)
+    assert max(float(np.linalg.norm(s.linear_velocity)) for s in r.states) < 0.02
+    assert position_error(walk_head, r.states) < 1e-3
+    assert max(tilt_error_deg(walk_head, s) for s in r.states) < 0.05
+
+
+@pytest.mark.parametrize('torque_noise', [0.5, 0.25])
+def test_isolated_channels_criterion_leaves_a_healthy_walk_alone(walk_head, talos, talos_config,
+                                                                 torque_noise):
+    """The right torque noise (no row isolated) and half of it (2.8 % of the rows at most)."""
+    config = talos_config.replace(**{'joints.torque_noise': torque_noise})
+    r = Run('dynamics', talos, config).feed(walk_head.samples)
+    assert r.pipe.stats.health.divergences == 0, r.events
+    assert len(r.states) > 2700            # 3 s at 1 kHz, less the initial averaging
+    if torque_noise < 0.5:
+        assert sum(r.estimator.stats.isolated.values()) > 0      # isolation at work
+
+
+def test_isolated_window_judges_the_fraction_of_encoder_channels():
+    from humanoid_estimator.core.estimator import EstimatorStats
+
+    def feed(fraction_from_1s, seconds=2.0):
+        mon = HealthMonitor(Config(), 9.81)
+        stats = EstimatorStats()
+        out = []
+        dropped = 0.0
+        for k in range(1, int(seconds * 1000) + 1):
+            t = k * 1e-3
+            for g in ('joint_position', 'joint_velocity', 'gyro'):
+                stats.accepted[g] += 1
+                stats.last[g] = UpdateInfo(g, np.zeros(32 if g != 'gyro' else 3),
+                                           np.eye(32 if g != 'gyro' else 3), 1.0, True)
+            if t >= 1.0:
+                dropped += 32 * fraction_from_1s
+                stats.isolated['joint_position'] += int(dropped)
+                dropped -= int(dropped)
+            out.append(mon.check(_state(), stats, t))
+        return out
+
+    # The fraction is of the rows of the groups that isolated channels (joint_position).
+    out = feed(0.125)
+    first = next(k for k, why in enumerate(out) if why)
+    assert '12 % of the encoder channels' in out[first] and 'joint_position' in out[first]
+    # The window starts at the first isolation (1 s): judged once it is 0.5 s long.
+    assert 1000 + 490 <= first < 1000 + 520
+    assert not any(feed(0.08))          # below the 0.1 default
 
 
 def _state(P=None, T=None, v=(0.0, 0.0, 0.0)):
