@@ -356,7 +356,7 @@ SCHEMA: tuple[Param, ...] = (
     Param('health.max_gated_fraction', 0.9, 'The filter is divergent when at least this '
           'fraction of its updates in health.nis_window exceeded the chi-square gate [-]',
           0.05, 1.0),
-    Param('health.max_isolated_fraction', 0.1, 'The filter is divergent when at least this '
+    Param('health.max_isolated_fraction', 0.2, 'The filter is divergent when at least this '
           'fraction of the encoder channels offered in health.nis_window were dropped by the '
           'channel isolation of a failing encoder group (dynamics): its joint states have left '
           'their encoders, which a gate never lets back [-]', 0.01, 1.0),

@@ -174,10 +174,15 @@ def test_dynamics_with_torque_noise_far_too_low_is_stopped_before_it_emits_garba
     assert max(tilt_error_deg(walk_head, s) for s in r.states) < 0.05
 
 
-@pytest.mark.parametrize('torque_noise', [0.5, 0.25])
+@pytest.mark.parametrize('torque_noise', [0.5, 0.2])
 def test_isolated_channels_criterion_leaves_a_healthy_walk_alone(walk_head, talos, talos_config,
                                                                  torque_noise):
-    """The right torque noise (no row isolated) and half of it (2.8 % of the rows at most)."""
+    """The right torque noise, and 0.4 of it: the isolated-channel criterion stays quiet.
+
+    No row is isolated with the right noise. At 0.4 of it, 5-7 % of the rows over the first
+    3 s, 15 % at most over the whole walk, which is estimated as with the right noise
+    (velocity RMSE 1.23 against 1.12 mm/s); the threshold is 20 %.
+    """
     config = talos_config.replace(**{'joints.torque_noise': torque_noise})
     r = Run('dynamics', talos, config).feed(walk_head.samples)
     assert r.pipe.stats.health.divergences == 0, r.events
@@ -208,12 +213,12 @@ def test_isolated_window_judges_the_fraction_of_encoder_channels():
         return out
 
     # The fraction is of the rows of the groups that isolated channels (joint_position).
-    out = feed(0.125)
+    out = feed(0.25)
     first = next(k for k, why in enumerate(out) if why)
-    assert '12 % of the encoder channels' in out[first] and 'joint_position' in out[first]
+    assert '25 % of the encoder channels' in out[first] and 'joint_position' in out[first]
     # The window starts at the first isolation (1 s): judged once it is 0.5 s long.
     assert 1000 + 490 <= first < 1000 + 520
-    assert not any(feed(0.08))          # below the 0.1 default
+    assert not any(feed(0.15))          # below the 0.2 default
 
 
 def _state(P=None, T=None, v=(0.0, 0.0, 0.0)):
