@@ -84,12 +84,13 @@ class LinearSystem:
         F: Error-state transition (n, n).
         C: Group -> whitened measurement Jacobian (m_g, n).
         dt: Step of F [s].
-        n_x: Size of the robot state part (2 nv); anchors follow.
-        anchors: Feet whose anchors are states (in order after x).
+        n_x: Size of the robot state part (2 nv); the bias, then the anchors follow.
+        anchors: Feet whose anchors are states (in order after x and the bias).
         directions: Name -> error-state direction (n,) of a physical motion.
         anchor_poses: Anchor (sole pose at contact onset) per stance foot.
         sequence: For a time-varying analysis, (F_k, C_k) along a trajectory starting at
             this state (k = 0 is this state); None for the time-invariant test.
+        n_b: Size of the base wrench bias part (6 or 0), right after x.
 
     """
 
@@ -101,6 +102,7 @@ class LinearSystem:
     directions: dict[str, np.ndarray] = field(default_factory=dict)
     anchor_poses: dict[str, pin.SE3] = field(default_factory=dict)
     sequence: list[tuple[np.ndarray, dict[str, np.ndarray]]] | None = None
+    n_b: int = 0
 
     @property
     def n(self) -> int:
@@ -121,6 +123,10 @@ class Result:
         other_description: Dominant coordinates of those extra directions.
         gap: (smallest singular value kept, largest discarded), relative to the matrix norm,
             over every rank decision of the recursion (discarded 0.0 when none was).
+        bias_unobservable: Number of independent base-wrench-bias functionals c^T b that are
+            not observable (the rank of the bias rows of the unobservable basis; 0 when every
+            bias direction is observable or the system has no bias).
+        bias_directions: Those bias directions c (unit, root frame), in words.
 
     """
 
@@ -131,13 +137,22 @@ class Result:
     other: int
     other_description: list[str]
     gap: tuple[float, float]
+    bias_unobservable: int = 0
+    bias_directions: list[str] = field(default_factory=list)
 
 
 def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                   wrenches: dict[str, np.ndarray], stance: tuple[str, ...], config: Config,
                   dt: float = 1e-3, anchors: str = 'estimated',
-                  anchor_poses: dict[str, pin.SE3] | None = None) -> LinearSystem:
+                  anchor_poses: dict[str, pin.SE3] | None = None, bias: bool = False,
+                  base_wrench: np.ndarray | None = None) -> LinearSystem:
     """Linearise the dynamics EKF at a state.
+
+    The error state is (dq, dv) (2 nv), then with ``bias`` the base wrench bias db (6: force
+    [N], torque [N m] on the root joint, its frame), then 6 per estimated anchor, as in
+    core.dynamics.DynamicsEstimator. The bias reaches v+ through M^-1[:, :6] dt and q+ through
+    L (F's columns L M^-1[:, :6] dt), is a random walk (identity rows), and enters the
+    accelerometer rows as J_imu[:3] M^-1[:, :6]; the other groups do not read it.
 
     Args:
         dyn: The dynamics model.
@@ -150,6 +165,9 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
         dt: Time step of the discrete system [s].
         anchors: 'estimated' (anchors are states) or 'known' (exact constants).
         anchor_poses: Anchor per stance foot; None puts them at the current sole poses.
+        bias: Carry the base wrench bias as a state (``dynamics.base_wrench_bias``).
+        base_wrench: Value of the bias at the linearisation point (6,) (the filter's
+            estimate); None: zero. Used whether or not ``bias`` is set.
 
     Returns:
         The linear system with named directions.
@@ -163,12 +181,16 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     robot = dyn.robot
     nv, nj = robot.nv, robot.nj
     nx = 2 * nv
-    lin = dyn.linearise(q, v, tau, wrenches)
-    Fx, _ = dyn.transition(lin, dt)
+    nb = 6 if bias else 0
+    na = nx + nb                      # first anchor coordinate
+    lin = dyn.linearise(q, v, tau, wrenches, base_wrench)
+    Fx, L = dyn.transition(lin, dt)
     anchor_feet = tuple(stance) if anchors == 'estimated' else ()
-    n = nx + 6 * len(anchor_feet)
-    F = np.eye(n)
+    n = na + 6 * len(anchor_feet)
+    F = np.eye(n)                     # anchors and bias: constants (random walks)
     F[:nx, :nx] = Fx
+    a_db = lin.minv[:, :nb]           # d a / d b: the base columns of M^-1
+    F[:nx, nx:na] = L @ a_db * dt
     c = config
     rate = 1.0 / dt
     C: dict[str, np.ndarray] = {}
@@ -183,7 +205,9 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     C['gyro'] = _rows(hq, hv, n, nv) / sd
     sd = np.sqrt(c['imu.accel_noise'] ** 2 * rate + c['dynamics.accel_model_noise'] ** 2)
     _, hq, hv = dyn.accel(lin)
-    C['accel'] = _rows(hq, hv, n, nv) / sd
+    H = _rows(hq, hv, n, nv)
+    H[:, nx:na] = lin.imu_jac[:3] @ a_db
+    C['accel'] = H / sd
     vsd = np.array([c['dynamics.foot_velocity_noise']] * 3
                    + [c['dynamics.foot_angular_velocity_noise']] * 3)
     psd = kinematics_sd(c)
@@ -196,21 +220,22 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
         _, hq, ha = dyn.foot_pose(lin, foot, poses[foot])
         rows = _rows(hq, None, n, nv)
         if foot in anchor_feet:
-            k = nx + 6 * anchor_feet.index(foot)
+            k = na + 6 * anchor_feet.index(foot)
             rows[:, k:k + 6] = ha
         pose.append(rows / psd[:, None])
     if stance:
         C['foot_velocity'] = np.vstack(vel)
         C['foot_pose'] = np.vstack(pose)
-    system = LinearSystem(F, C, dt, nx, anchor_feet, anchor_poses=poses)
-    system.directions = _directions(robot, lin, anchor_feet, n, poses)
+    system = LinearSystem(F, C, dt, nx, anchor_feet, anchor_poses=poses, n_b=nb)
+    system.directions = _directions(robot, lin, anchor_feet, n, poses, nb)
     return system
 
 
 def trajectory_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                       wrenches: dict[str, np.ndarray], stance: tuple[str, ...],
                       config: Config, dt: float = 1e-3, steps: int = 100,
-                      anchors: str = 'estimated') -> LinearSystem:
+                      anchors: str = 'estimated', bias: bool = False,
+                      base_wrench: np.ndarray | None = None) -> LinearSystem:
     """Linearise along the model's own trajectory from a state (time-varying analysis).
 
     At a moving state the error coordinates move with the base (F maps errors at step k to
@@ -230,18 +255,21 @@ def trajectory_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.
         dt: Time step [s].
         steps: Number of steps of the window (steps * dt seconds).
         anchors: 'estimated' or 'known', as for ``linear_system``.
+        bias: Carry the base wrench bias as a state, as for ``linear_system``.
+        base_wrench: Value of the bias (6,), held over the window; None: zero.
 
     Returns:
         The system at the first state, with ``sequence`` filled.
 
     """
-    first = linear_system(dyn, q, v, tau, wrenches, stance, config, dt, anchors)
+    first = linear_system(dyn, q, v, tau, wrenches, stance, config, dt, anchors, bias=bias,
+                          base_wrench=base_wrench)
     sequence = [(first.F, first.C)]
     qk, vk = q, v
     for _ in range(1, steps):
-        qk, vk = dyn.step(qk, vk, dyn.acceleration(qk, vk, tau, wrenches), dt)
+        qk, vk = dyn.step(qk, vk, dyn.acceleration(qk, vk, tau, wrenches, base_wrench), dt)
         sk = linear_system(dyn, qk, vk, tau, wrenches, stance, config, dt, anchors,
-                           anchor_poses=first.anchor_poses)
+                           anchor_poses=first.anchor_poses, bias=bias, base_wrench=base_wrench)
         sequence.append((sk.F, sk.C))
     first.sequence = sequence
     return first
@@ -255,10 +283,18 @@ def _rows(hq: np.ndarray, hv: np.ndarray | None, n: int, nv: int) -> np.ndarray:
     return out
 
 
+BIAS_NAMES = tuple(f'base {kind} bias {axis} (root frame)'
+                   for kind in ('force', 'torque') for axis in 'xyz')
+
+
 def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
-                poses: dict[str, pin.SE3]) -> dict[str, np.ndarray]:
-    """Return named physical motions as error-state directions."""
+                poses: dict[str, pin.SE3], nb: int = 0) -> dict[str, np.ndarray]:
+    """Return named physical motions as error-state directions.
+
+    The bias is a wrench in the root frame, so moving the whole robot leaves it unchanged.
+    """
     nv = robot.nv
+    na = 2 * nv + nb
     oMr = pin.XYZQUATToSE3(lin.q[:7])  # world-from-root joint
     centre = oMr.translation
     out: dict[str, np.ndarray] = {}
@@ -269,7 +305,7 @@ def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
         d[:6] = oMr.inverse().toActionMatrix() @ xi_world
         for k, foot in enumerate(anchor_feet):
             a = poses[foot]
-            d[2 * nv + 6 * k:2 * nv + 6 * k + 6] = a.inverse().toActionMatrix() @ xi_world
+            d[na + 6 * k:na + 6 * k + 6] = a.inverse().toActionMatrix() @ xi_world
         return d
 
     axes = np.eye(3)
@@ -295,20 +331,33 @@ def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
         d = np.zeros(n)
         d[nv + 6 + j] = 1.0
         out[f'joint velocity {joint}'] = d
+    for i, name in enumerate(BIAS_NAMES[:nb]):
+        d = np.zeros(n)
+        d[2 * nv + i] = 1.0
+        out[name] = d
     for k, foot in enumerate(anchor_feet):
         for i, name in enumerate(('x', 'y', 'z', 'roll', 'pitch', 'yaw')):
             d = np.zeros(n)
-            d[2 * nv + 6 * k + i] = 1.0
+            d[na + 6 * k + i] = 1.0
             out[f'{foot} anchor {name} (sole frame)'] = d
     return out
 
 
-def coordinate_names(robot: RobotModel, anchor_feet: tuple[str, ...]) -> list[str]:
-    """Return a name for each error-state coordinate (local base frame for the base)."""
+def coordinate_names(robot: RobotModel, anchor_feet: tuple[str, ...], n_b: int = 0
+                     ) -> list[str]:
+    """Return a name for each error-state coordinate (local base frame for the base).
+
+    Args:
+        robot: The robot model.
+        anchor_feet: Feet whose anchors are states.
+        n_b: Size of the base wrench bias part (6 or 0; ``LinearSystem.n_b``).
+
+    """
     base = ['base x', 'base y', 'base z', 'base rot x', 'base rot y', 'base rot z']
     names = base + [f'q {j}' for j in robot.joint_names]
     names += ['base vel ' + b.split(' ', 1)[1] for b in base]
     names += [f'v {j}' for j in robot.joint_names]
+    names += ['bias ' + c for c in ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')][:n_b]
     for foot in anchor_feet:
         names += [f'{foot} anchor {c}' for c in ('x', 'y', 'z', 'rx', 'ry', 'rz')]
     return names
@@ -395,9 +444,25 @@ def _stacked(system: LinearSystem, group: str) -> np.ndarray:
 
 def analyse(system: LinearSystem, groups: tuple[str, ...], coords: list[str],
             tol: float = 1e-9) -> Result:
-    """Return rank, named unobservable motions and the gap for one set of groups."""
+    """Return rank, named unobservable motions and the gap for one set of groups.
+
+    A bias functional c^T b is observable when (0, c, 0) lies in the row space of the
+    observability matrix, i.e. c is orthogonal to the bias rows N_b of the unobservable basis
+    N; the unobservable ones are the left singular vectors of N_b whose singular value is not
+    negligible (> 1e-6: N is orthonormal, so 1 is a pure bias direction, and the observable
+    ones come out at rounding level, 1e-11 or below, in this model).
+    """
     N, gap = unobservable_subspace(system, groups, tol)
     k = N.shape[1]
+    bias_dirs: list[str] = []
+    if system.n_b and k:
+        U, s, _ = np.linalg.svd(N[system.n_x:system.n_x + system.n_b], full_matrices=False)
+        labels = ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')
+        for i in np.flatnonzero(s > 1e-6):
+            u = U[:, i] * np.sign(U[np.argmax(np.abs(U[:, i])), i])
+            top = [j for j in np.argsort(-np.abs(u)) if abs(u[j]) >= 0.1]
+            bias_dirs.append(' '.join(f'{u[j]:+.2f} {labels[j]}' for j in top)
+                             + f' (sv {s[i]:.2f})')
     named = []
     explained = np.zeros((system.n, 0))
     for name, d in system.directions.items():
@@ -424,7 +489,8 @@ def analyse(system: LinearSystem, groups: tuple[str, ...], coords: list[str],
                 u = U[:, i]
                 top = np.argsort(-np.abs(u))[:3]
                 other_desc.append(' + '.join(f'{u[j]:+.2f} {coords[j]}' for j in top))
-    return Result(tuple(groups), system.n, system.n - k, named, other, other_desc, gap)
+    return Result(tuple(groups), system.n, system.n - k, named, other, other_desc, gap,
+                  len(bias_dirs), bias_dirs)
 
 
 def standing_state(robot: RobotModel, dyn: DynamicsModel
@@ -453,12 +519,16 @@ def compress(names: list[str]) -> str:
     jp = [n for n in names if n.startswith('joint position ')]
     jv = [n for n in names if n.startswith('joint velocity ')]
     anchors = [n for n in names if ' anchor ' in n]
-    rest = [n for n in names if n not in jp and n not in jv and n not in anchors]
+    bias = [n for n in names if n in BIAS_NAMES]
+    rest = [n for n in names
+            if n not in jp and n not in jv and n not in anchors and n not in bias]
     parts = list(rest)
     if jp:
         parts.append(f'{len(jp)} joint positions')
     if jv:
         parts.append(f'{len(jv)} joint velocities')
+    if bias:
+        parts.append('bias ' + ' '.join(n.split()[1][0] + n.split()[3] for n in bias))
     if anchors:
         parts.append(f'{len(anchors)} anchor coordinates')
     return ', '.join(parts) if parts else '-'
