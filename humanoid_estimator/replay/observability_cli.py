@@ -2,12 +2,15 @@
 
     humanoid-estimator observability --config config/toro_like.yaml
     humanoid-estimator observability --config config/talos.yaml --state from-bag bags/walk --at 3
+    humanoid-estimator observability --config config/toro_like.yaml --no-bias
 
 Linearises the dynamics EKF at a state (standing still on both feet, or the filter's estimate at
-time T of a bag), then prints for every subset of measurement groups the rank of the
-observability matrix against the state dimension, the named unobservable directions and the
+time T of a bag, its base wrench bias included), then prints for every subset of measurement
+groups the rank of the observability matrix against the state dimension, the named
+unobservable directions, how many base-wrench-bias directions are unobservable and the
 singular-value gap of the rank decisions, for both treatments of the stance-foot anchors
-(see core/observability.py).
+(see core/observability.py). The state carries the bias when the config's
+``dynamics.base_wrench_bias`` is set, unless ``--bias`` / ``--no-bias`` says otherwise.
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='length of the ltv window [s]')
     parser.add_argument('--tol', type=float, default=1e-9,
                         help='relative singular-value threshold of the rank decisions')
+    parser.add_argument('--bias', action=argparse.BooleanOptionalAction, default=None,
+                        help='carry the base wrench bias (6 states after x) as the filter does; '
+                             'default: the config\'s dynamics.base_wrench_bias')
     parser.add_argument('--json', type=Path, default=None, help='also write the table as JSON')
 
 
@@ -66,15 +72,18 @@ class _Snapshot(DynamicsEstimator):
         if (state is not None and self.snapshot is None and self.t_first is not None
                 and self.t - self.t_first >= self.at):
             stance = tuple(f for f in FEET if self.contacts.in_contact(f))
+            bias = np.zeros(6)
+            bias[:self.nb] = self.bias
             self.snapshot = (self.q.copy(), self.v.copy(), self.tau.copy(),
-                             {f: w.copy() for f, w in self.wrenches.items()}, stance, self.t)
+                             {f: w.copy() for f, w in self.wrenches.items()}, stance, bias,
+                             self.t)
         return state
 
 
 def _state(args: argparse.Namespace, robot: RobotModel, config: Config, dyn: DynamicsModel):
     kind = args.state[0]
     if kind == 'standing' and len(args.state) == 1:
-        return (*obs.standing_state(robot, dyn), 'standing still on both feet')
+        return (*obs.standing_state(robot, dyn), np.zeros(6), 'standing still on both feet')
     if kind == 'from-bag' and len(args.state) == 2:
         if args.at is None:
             raise ConfigError('--state from-bag needs --at T')
@@ -84,8 +93,8 @@ def _state(args: argparse.Namespace, robot: RobotModel, config: Config, dyn: Dyn
         if est.snapshot is None:
             raise ConfigError(f'the bag ends before --at {args.at} s (or the filter never '
                               'initialised)')
-        q, v, tau, w, stance, t = est.snapshot
-        return q, v, tau, w, stance, f'{args.state[1]} at t = {t:.3f} s'
+        q, v, tau, w, stance, bias, t = est.snapshot
+        return q, v, tau, w, stance, bias, f'{args.state[1]} at t = {t:.3f} s'
     raise ConfigError(f'--state: expected "standing" or "from-bag BAG", got {args.state}')
 
 
@@ -94,42 +103,58 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     robot = RobotModel(config)
     dyn = DynamicsModel(robot)
-    q, v, tau, wrenches, stance, where = _state(args, robot, config, dyn)
+    q, v, tau, wrenches, stance, bias_value, where = _state(args, robot, config, dyn)
+    bias = bool(config['dynamics.base_wrench_bias']) if args.bias is None else args.bias
     modes = ('estimated', 'known') if args.anchors == 'both' else (args.anchors,)
     report = {'config': str(args.config), 'state': where, 'method': args.method,
-              'nq': robot.nq, 'nv': robot.nv,
-              'x_dim': 2 * robot.nv, 'stance': list(stance), 'tables': {}}
-    print(f'{args.config}: nq = {robot.nq}, nv = {robot.nv}, x in R^{2 * robot.nv}; '
-          f'linearised at: {where}; stance: {", ".join(stance) or "none"}; dt = {args.dt} s; '
+              'nq': robot.nq, 'nv': robot.nv, 'x_dim': 2 * robot.nv, 'bias': bias,
+              'bias_value': bias_value.tolist(), 'stance': list(stance), 'tables': {}}
+    print(f'{args.config}: nq = {robot.nq}, nv = {robot.nv}, x in R^{2 * robot.nv}'
+          + (' + base wrench bias b in R^6' if bias else '')
+          + f'; linearised at: {where}; stance: {", ".join(stance) or "none"}; '
+          f'dt = {args.dt} s; '
           + (f'time-varying test over {args.window} s' if args.method == 'ltv'
              else 'time-invariant test'))
+    if np.any(bias_value):
+        print('bias at the linearisation point [N, N m, root frame]: '
+              + ' '.join(f'{b:+.2f}' for b in bias_value))
     print('groups: qj joint positions, vj joint velocities, gyro, acc accelerometer, '
-          'fvel foot velocity, fpose foot pose')
+          'fvel foot velocity, fpose foot pose'
+          + ('; bias: observable base-wrench-bias directions of 6' if bias else ''))
     for mode in modes:
         if args.method == 'ltv':
             steps = max(2, round(args.window / args.dt))
             system = obs.trajectory_system(dyn, q, v, tau, wrenches, stance, config, args.dt,
-                                           steps, mode)
+                                           steps, mode, bias=bias, base_wrench=bias_value)
         else:
-            system = obs.linear_system(dyn, q, v, tau, wrenches, stance, config, args.dt, mode)
-        coords = obs.coordinate_names(robot, system.anchors)
+            system = obs.linear_system(dyn, q, v, tau, wrenches, stance, config, args.dt, mode,
+                                       bias=bias, base_wrench=bias_value)
+        coords = obs.coordinate_names(robot, system.anchors, system.n_b)
         results = obs.table(system, coords, tol=args.tol)
-        n_anchor = system.n - system.n_x
+        n_anchor = system.n - system.n_x - system.n_b
         print()
         print(f'anchors {mode}: state dimension {system.n} (x: {system.n_x}'
+              + (f', bias: {system.n_b}' if system.n_b else '')
               + (f', anchors: {n_anchor})' if n_anchor else ')'))
-        print(f'{"groups":<34} {"rank":>9}  {"gap (kept/dropped)":>19}  unobservable')
+        print(f'{"groups":<34} {"rank":>9}  {"gap (kept/dropped)":>19}'
+              + ('  bias' if system.n_b else '') + '  unobservable')
         rows = []
         for res in results:
             label = '+'.join(obs.SHORT[g] for g in res.groups)
             text = obs.compress(res.unobservable)
+            if res.bias_directions:
+                text += '; bias unobservable: ' + ' | '.join(res.bias_directions)
             if res.other:
                 text += f'; {res.other} other: ' + ' | '.join(res.other_description)
+            seen = (f'  {system.n_b - res.bias_unobservable}/{system.n_b}' if system.n_b
+                    else '')
             print(f'{label:<34} {res.rank:>4}/{res.n:<4}  {res.gap[0]:9.1e}/{res.gap[1]:<9.1e}'
-                  f'  {text}')
+                  f'{seen}  {text}')
             rows.append({'groups': list(res.groups), 'rank': res.rank, 'n': res.n,
                          'unobservable': res.unobservable, 'other': res.other,
                          'other_description': res.other_description,
+                         'bias_unobservable': res.bias_unobservable,
+                         'bias_unobservable_directions': res.bias_directions,
                          'gap_kept': res.gap[0], 'gap_dropped': res.gap[1]})
         full = results[-1]
         print(f'all groups: rank {full.rank} of {full.n}'

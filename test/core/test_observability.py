@@ -1,5 +1,7 @@
 """Observability analysis: a toy system with a known answer, and the TORO-like Talos model."""
 
+import json
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -78,11 +80,20 @@ def test_foot_velocity_makes_tilt_observable(toro):
 def test_cli_prints_the_table(toro, capsys, tmp_path):
     from humanoid_estimator.cli import main
     out = tmp_path / 'obs.json'
+    # toro_like.yaml sets dynamics.base_wrench_bias: the default analyses x and the bias.
     assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
                  '--anchors', 'known', '--json', str(out)]) == 0
     text = capsys.readouterr().out
-    assert 'x in R^62' in text and 'all groups: rank 62 of 62 (full rank)' in text
-    assert out.stat().st_size > 0
+    assert 'x in R^62 + base wrench bias' in text
+    assert 'all groups: rank 68 of 68 (full rank)' in text
+    report = json.loads(out.read_text())
+    assert report['bias'] is True
+    assert all(row['bias_unobservable'] == 0 for row in report['tables']['known']
+               if 'joint_position' in row['groups'])
+    assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
+                 '--anchors', 'known', '--no-bias']) == 0
+    text = capsys.readouterr().out
+    assert 'x in R^62;' in text and 'all groups: rank 62 of 62 (full rank)' in text
     assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
                  '--state', 'from-bag']) == 2
 
