@@ -14,21 +14,23 @@ the gap, so that a reader sees how clear-cut each rank decision was. The rank is
 
 Stance-foot anchors (the foot-pose constraint) are analysed in two ways:
 ``estimated`` -- the anchors are constant states of the model (what core/dynamics.py does; the
-state is x plus 6 per stance foot), ``known`` -- the anchors are treated as exact, known
-constants, which is what an EKF that stores the anchor without its uncertainty implicitly
-assumes.
+state is x, the base wrench bias when ``bias`` is set, then 6 per stance foot), ``known`` --
+the anchors are treated as exact, known constants, which is what an EKF that stores the anchor
+without its uncertainty implicitly assumes.
 
 Directions are named in words by projecting physical motions onto the unobservable subspace:
 moving the whole robot (and its anchors) along world x, y, z, turning it about the vertical
 through the base ("yaw about gravity") or about horizontal axes ("tilt"), changing the base's
-velocity along world axes, or moving single joints.
+velocity along world axes, moving single joints, or offsetting one bias coordinate (a wrench
+in the root frame, unchanged by moving the whole robot).
 
 At a moving state one frozen F breaks those symmetries by O(v dt) (the error coordinates
 follow the base), so ``trajectory_system`` also offers the time-varying test: the SVD of the
 stacked C_k Phi_k along the model's trajectory over a short window (the default of the CLI).
 
-Results (``humanoid-estimator observability --config config/toro_like.yaml``, standing on both
-feet, x in R^62; the walk bag in single support gives the same answer for Talos' R^76):
+Results without the bias (``humanoid-estimator observability --config config/toro_like.yaml
+--no-bias``, standing on both feet, x in R^62; the walk bag in single support gives the same
+answer for Talos' R^76):
 
 - Every group at once, anchors known: rank 62 of 62. The anchor fixes the stance sole's full
   pose in the world, and the leg kinematics carry it to the base.
@@ -46,6 +48,42 @@ feet, x in R^62; the walk bag in single support gives the same answer for Talos'
 - Without joint encoders the arm joints are only weakly observable through the dynamics
   within the window: those rows show no clear singular-value gap (kept and dropped values within
   a factor of ten of each other), and their rank is not a sharp statement.
+
+With the base wrench bias (``dynamics.base_wrench_bias``, on in toro_like.yaml and talos.yaml,
+so the CLI's default; x in R^62 + b in R^6; time-varying test over 0.1 s; "bias k/6": how many
+of the six bias directions are observable; gap: worst kept / worst dropped singular value over
+the subsets of the row):
+
+    groups                  standing, both feet           walk bag at 2 s, left foot only
+    all six                 76/80 est., 68/68 known;      70/74 est., 68/68 known;
+                            bias 6/6; 2.8e-6 / 2.7e-16    bias 6/6; 7.7e-7 / 1.5e-16
+    any with qj (32 sets)   rank without bias + 6;        rank without bias + 6;
+                            bias 6/6; 2.4e-6 / 2.8e-16    bias 6/6; 6.3e-7 / 1.7e-16
+    vj, no qj (16 sets)     + 4; bias 4/6: torque about   + 6; bias 6/6; 1.2e-7 / 4.4e-16
+                            root x, y unobservable (vj
+                            alone 3/6); 1.8e-8 / 4.4e-16
+    no encoders (15 sets)   no sharp decision: the smallest kept singular value sits at the
+                            threshold (1.0e-9 to 1.2e-8 for tol 1e-9), as without the bias
+
+- With the joint positions measured every bias direction is observable, in every subset: with
+  qj alone, and without contacts (qj+vj+gyro+acc: tilt, yaw, position and base velocity stay
+  unobservable exactly as without the bias; the bias does not). A root wrench is not a uniform
+  field: it accelerates the root and the limbs lag (M^-1[6:, :6] has rank 6, singular values
+  8.8 to 0.05 in SI units at standing), which the encoders see, while a tilt changes gravity on
+  every body alike. The accelerometer reads the bias too (J_imu M^-1[:, :6]) but is not needed.
+- At rest without joint-position encoders the torque bias about the root's x and y is
+  unobservable: the posture is then seen only through the torques that hold it still, and the
+  moment m g x dc of a centre-of-mass shift dc (a joint-position error) is what a torque bias
+  about a horizontal axis exerts. The force bias and the vertical torque have no such double
+  (gravity's resultant is fixed and has no moment about the vertical). This is exact only at
+  v = 0: the bag's double support at 0.5 s (filter estimate, |v| <= 7 mm/s) already gives 6/6
+  (7.3e-7 / 9.0e-17), but weakly: with the window's measurements alone (no prior, no process
+  noise) the torque bias about x, y has a standard deviation of 0.11-0.13 N m, against
+  0.012 N m with the joint positions.
+- The bias lowers the smallest kept singular value (1.2e-4 to 2.4e-6 at standing with qj; newtons
+  are a large unit next to metres and radians: 1 N moves the 90 kg robot by 56 um in the 0.1 s
+  window), still 10 decades above the dropped ones.
+  Talos (talos.yaml, R^76 + 6) at 2 s: 84/88 estimated, 82/82 known, bias 6/6.
 """
 
 from __future__ import annotations
