@@ -129,6 +129,8 @@ class LinearSystem:
         sequence: For a time-varying analysis, (F_k, C_k) along a trajectory starting at
             this state (k = 0 is this state); None for the time-invariant test.
         n_b: Size of the base wrench bias part (6 or 0), right after x.
+        n_ab: Size of the accelerometer bias part (3 or 0), right after the wrench bias;
+            the anchors start at n_x + n_b + n_ab.
 
     """
 
@@ -141,6 +143,7 @@ class LinearSystem:
     anchor_poses: dict[str, pin.SE3] = field(default_factory=dict)
     sequence: list[tuple[np.ndarray, dict[str, np.ndarray]]] | None = None
     n_b: int = 0
+    n_ab: int = 0
 
     @property
     def n(self) -> int:
@@ -164,7 +167,10 @@ class Result:
         bias_unobservable: Number of independent base-wrench-bias functionals c^T b that are
             not observable (the rank of the bias rows of the unobservable basis; 0 when every
             bias direction is observable or the system has no bias).
-        bias_directions: Those bias directions c (unit, root frame), in words.
+        bias_directions: Those bias directions c (unit, root frame), in words, each with the
+            state motion that compensates it (``_block_directions``).
+        accel_bias_unobservable: The same count for the accelerometer bias (of 3).
+        accel_bias_directions: Those accelerometer-bias directions (unit, IMU frame).
 
     """
 
@@ -177,20 +183,27 @@ class Result:
     gap: tuple[float, float]
     bias_unobservable: int = 0
     bias_directions: list[str] = field(default_factory=list)
+    accel_bias_unobservable: int = 0
+    accel_bias_directions: list[str] = field(default_factory=list)
 
 
 def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                   wrenches: dict[str, np.ndarray], stance: tuple[str, ...], config: Config,
                   dt: float = 1e-3, anchors: str = 'estimated',
                   anchor_poses: dict[str, pin.SE3] | None = None, bias: bool = False,
-                  base_wrench: np.ndarray | None = None) -> LinearSystem:
+                  base_wrench: np.ndarray | None = None, accel_bias: bool = False
+                  ) -> LinearSystem:
     """Linearise the dynamics EKF at a state.
 
     The error state is (dq, dv) (2 nv), then with ``bias`` the base wrench bias db (6: force
-    [N], torque [N m] on the root joint, its frame), then 6 per estimated anchor, as in
-    core.dynamics.DynamicsEstimator. The bias reaches v+ through M^-1[:, :6] dt and q+ through
-    L (F's columns L M^-1[:, :6] dt), is a random walk (identity rows), and enters the
-    accelerometer rows as J_imu[:3] M^-1[:, :6]; the other groups do not read it.
+    [N], torque [N m] on the root joint, its frame), then with ``accel_bias`` the
+    accelerometer bias db_a (3 [m/s^2], IMU frame), then 6 per estimated anchor, as in
+    core.dynamics.DynamicsEstimator (nw, nb, na). The wrench bias reaches v+ through
+    M^-1[:, :6] dt and q+ through L (F's columns L M^-1[:, :6] dt), is a random walk (identity
+    rows), and enters the accelerometer rows as J_imu[:3] M^-1[:, :6]; the other groups do not
+    read it. The accelerometer bias adds to the predicted specific force (I_3 in the
+    accelerometer rows, no other group reads it) and does not move the robot (zero columns in
+    the dynamics rows, identity rows: a random walk).
 
     Args:
         dyn: The dynamics model.
@@ -206,6 +219,8 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
         bias: Carry the base wrench bias as a state (``dynamics.base_wrench_bias``).
         base_wrench: Value of the bias at the linearisation point (6,) (the filter's
             estimate); None: zero. Used whether or not ``bias`` is set.
+        accel_bias: Carry the accelerometer bias as a state (``dynamics.accel_bias``). Its
+            value does not enter any Jacobian (the measurement is affine in it).
 
     Returns:
         The linear system with named directions.
@@ -220,7 +235,8 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     nv, nj = robot.nv, robot.nj
     nx = 2 * nv
     nb = 6 if bias else 0
-    na = nx + nb                      # first anchor coordinate
+    nab = 3 if accel_bias else 0
+    na = nx + nb + nab                # first anchor coordinate
     lin = dyn.linearise(q, v, tau, wrenches, base_wrench)
     Fx, L = dyn.transition(lin, dt)
     anchor_feet = tuple(stance) if anchors == 'estimated' else ()
@@ -228,7 +244,7 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     F = np.eye(n)                     # anchors and bias: constants (random walks)
     F[:nx, :nx] = Fx
     a_db = lin.minv[:, :nb]           # d a / d b: the base columns of M^-1
-    F[:nx, nx:na] = L @ a_db * dt
+    F[:nx, nx:nx + nb] = L @ a_db * dt   # the accelerometer bias's columns stay zero
     c = config
     rate = 1.0 / dt
     C: dict[str, np.ndarray] = {}
@@ -244,7 +260,8 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     sd = np.sqrt(c['imu.accel_noise'] ** 2 * rate + c['dynamics.accel_model_noise'] ** 2)
     _, hq, hv = dyn.accel(lin)
     H = _rows(hq, hv, n, nv)
-    H[:, nx:na] = lin.imu_jac[:3] @ a_db
+    H[:, nx:nx + nb] = lin.imu_jac[:3] @ a_db
+    H[:, nx + nb:na] = np.eye(3)[:, :nab]    # f + b_a
     C['accel'] = H / sd
     vsd = np.array([c['dynamics.foot_velocity_noise']] * 3
                    + [c['dynamics.foot_angular_velocity_noise']] * 3)
@@ -264,8 +281,8 @@ def linear_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.ndar
     if stance:
         C['foot_velocity'] = np.vstack(vel)
         C['foot_pose'] = np.vstack(pose)
-    system = LinearSystem(F, C, dt, nx, anchor_feet, anchor_poses=poses, n_b=nb)
-    system.directions = _directions(robot, lin, anchor_feet, n, poses, nb)
+    system = LinearSystem(F, C, dt, nx, anchor_feet, anchor_poses=poses, n_b=nb, n_ab=nab)
+    system.directions = _directions(robot, lin, anchor_feet, n, poses, nb, nab)
     return system
 
 
@@ -273,7 +290,8 @@ def trajectory_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.
                       wrenches: dict[str, np.ndarray], stance: tuple[str, ...],
                       config: Config, dt: float = 1e-3, steps: int = 100,
                       anchors: str = 'estimated', bias: bool = False,
-                      base_wrench: np.ndarray | None = None) -> LinearSystem:
+                      base_wrench: np.ndarray | None = None, accel_bias: bool = False
+                      ) -> LinearSystem:
     """Linearise along the model's own trajectory from a state (time-varying analysis).
 
     At a moving state the error coordinates move with the base (F maps errors at step k to
@@ -295,19 +313,21 @@ def trajectory_system(dyn: DynamicsModel, q: np.ndarray, v: np.ndarray, tau: np.
         anchors: 'estimated' or 'known', as for ``linear_system``.
         bias: Carry the base wrench bias as a state, as for ``linear_system``.
         base_wrench: Value of the bias (6,), held over the window; None: zero.
+        accel_bias: Carry the accelerometer bias as a state, as for ``linear_system``.
 
     Returns:
         The system at the first state, with ``sequence`` filled.
 
     """
     first = linear_system(dyn, q, v, tau, wrenches, stance, config, dt, anchors, bias=bias,
-                          base_wrench=base_wrench)
+                          base_wrench=base_wrench, accel_bias=accel_bias)
     sequence = [(first.F, first.C)]
     qk, vk = q, v
     for _ in range(1, steps):
         qk, vk = dyn.step(qk, vk, dyn.acceleration(qk, vk, tau, wrenches, base_wrench), dt)
         sk = linear_system(dyn, qk, vk, tau, wrenches, stance, config, dt, anchors,
-                           anchor_poses=first.anchor_poses, bias=bias, base_wrench=base_wrench)
+                           anchor_poses=first.anchor_poses, bias=bias, base_wrench=base_wrench,
+                           accel_bias=accel_bias)
         sequence.append((sk.F, sk.C))
     first.sequence = sequence
     return first
@@ -323,16 +343,18 @@ def _rows(hq: np.ndarray, hv: np.ndarray | None, n: int, nv: int) -> np.ndarray:
 
 BIAS_NAMES = tuple(f'base {kind} bias {axis} (root frame)'
                    for kind in ('force', 'torque') for axis in 'xyz')
+ACCEL_BIAS_NAMES = tuple(f'accelerometer bias {axis} (IMU frame)' for axis in 'xyz')
 
 
 def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
-                poses: dict[str, pin.SE3], nb: int = 0) -> dict[str, np.ndarray]:
+                poses: dict[str, pin.SE3], nb: int = 0, nab: int = 0) -> dict[str, np.ndarray]:
     """Return named physical motions as error-state directions.
 
-    The bias is a wrench in the root frame, so moving the whole robot leaves it unchanged.
+    The wrench bias is a wrench in the root frame and the accelerometer bias a vector in the
+    IMU frame, so moving the whole robot leaves both unchanged.
     """
     nv = robot.nv
-    na = 2 * nv + nb
+    na = 2 * nv + nb + nab
     oMr = pin.XYZQUATToSE3(lin.q[:7])  # world-from-root joint
     centre = oMr.translation
     out: dict[str, np.ndarray] = {}
@@ -373,6 +395,10 @@ def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
         d = np.zeros(n)
         d[2 * nv + i] = 1.0
         out[name] = d
+    for i, name in enumerate(ACCEL_BIAS_NAMES[:nab]):
+        d = np.zeros(n)
+        d[2 * nv + nb + i] = 1.0
+        out[name] = d
     for k, foot in enumerate(anchor_feet):
         for i, name in enumerate(('x', 'y', 'z', 'roll', 'pitch', 'yaw')):
             d = np.zeros(n)
@@ -381,14 +407,15 @@ def _directions(robot: RobotModel, lin, anchor_feet: tuple[str, ...], n: int,
     return out
 
 
-def coordinate_names(robot: RobotModel, anchor_feet: tuple[str, ...], n_b: int = 0
-                     ) -> list[str]:
+def coordinate_names(robot: RobotModel, anchor_feet: tuple[str, ...], n_b: int = 0,
+                     n_ab: int = 0) -> list[str]:
     """Return a name for each error-state coordinate (local base frame for the base).
 
     Args:
         robot: The robot model.
         anchor_feet: Feet whose anchors are states.
         n_b: Size of the base wrench bias part (6 or 0; ``LinearSystem.n_b``).
+        n_ab: Size of the accelerometer bias part (3 or 0; ``LinearSystem.n_ab``).
 
     """
     base = ['base x', 'base y', 'base z', 'base rot x', 'base rot y', 'base rot z']
@@ -396,6 +423,7 @@ def coordinate_names(robot: RobotModel, anchor_feet: tuple[str, ...], n_b: int =
     names += ['base vel ' + b.split(' ', 1)[1] for b in base]
     names += [f'v {j}' for j in robot.joint_names]
     names += ['bias ' + c for c in ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')][:n_b]
+    names += ['accel bias ' + c for c in 'xyz'][:n_ab]
     for foot in anchor_feet:
         names += [f'{foot} anchor {c}' for c in ('x', 'y', 'z', 'rx', 'ry', 'rz')]
     return names
@@ -480,27 +508,55 @@ def _stacked(system: LinearSystem, group: str) -> np.ndarray:
     return cache[group]
 
 
+def _block_directions(N: np.ndarray, start: int, labels: tuple[str, ...],
+                      coords: list[str]) -> list[str]:
+    """Describe the unobservable functionals of one block of the state (a bias), in words.
+
+    A functional c^T z of the block z = x[start:start + k] is observable when (0, c, 0) lies
+    in the row space of the observability matrix, i.e. c is orthogonal to the block's rows
+    N_z of the unobservable basis N. The unobservable ones are the left singular vectors u of
+    N_z whose singular value s is not negligible (> 1e-6: N is orthonormal, so s = 1 is a pure
+    block direction, and observable ones come out at rounding level, 1e-11 or below, in this
+    model). Each comes with the rest of its unobservable state direction N w (w the right
+    singular vector), which is what compensates it: its three largest coordinates (in the
+    units of the state: per N m, per m/s^2 of the block direction), "alone" when none reaches
+    1e-3 (no measurement reads that block direction).
+    """
+    k = len(labels)
+    U, s, Wt = np.linalg.svd(N[start:start + k], full_matrices=False)
+    out = []
+    for i in np.flatnonzero(s > 1e-6):
+        sign = np.sign(U[np.argmax(np.abs(U[:, i])), i])
+        u = U[:, i] * sign
+        top = [j for j in np.argsort(-np.abs(u)) if abs(u[j]) >= 0.1]
+        text = ' '.join(f'{u[j]:+.2f} {labels[j]}' for j in top) + f' (sv {s[i]:.2f}'
+        rest = (N @ Wt[i]) * sign / s[i]        # scaled so that its block part is u
+        rest[start:start + k] = 0.0
+        top = [j for j in np.argsort(-np.abs(rest))[:3] if abs(rest[j]) >= 1e-3]
+        if top:
+            text += ', with ' + ' '.join(f'{rest[j]:+.2g} {coords[j]}' for j in top) + ')'
+        else:
+            text += ', alone)'
+        out.append(text)
+    return out
+
+
 def analyse(system: LinearSystem, groups: tuple[str, ...], coords: list[str],
             tol: float = 1e-9) -> Result:
     """Return rank, named unobservable motions and the gap for one set of groups.
 
-    A bias functional c^T b is observable when (0, c, 0) lies in the row space of the
-    observability matrix, i.e. c is orthogonal to the bias rows N_b of the unobservable basis
-    N; the unobservable ones are the left singular vectors of N_b whose singular value is not
-    negligible (> 1e-6: N is orthonormal, so 1 is a pure bias direction, and the observable
-    ones come out at rounding level, 1e-11 or below, in this model).
+    The unobservable functionals of the base wrench bias and of the accelerometer bias are
+    counted and described by ``_block_directions``.
     """
     N, gap = unobservable_subspace(system, groups, tol)
     k = N.shape[1]
     bias_dirs: list[str] = []
-    if system.n_b and k:
-        U, s, _ = np.linalg.svd(N[system.n_x:system.n_x + system.n_b], full_matrices=False)
-        labels = ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')
-        for i in np.flatnonzero(s > 1e-6):
-            u = U[:, i] * np.sign(U[np.argmax(np.abs(U[:, i])), i])
-            top = [j for j in np.argsort(-np.abs(u)) if abs(u[j]) >= 0.1]
-            bias_dirs.append(' '.join(f'{u[j]:+.2f} {labels[j]}' for j in top)
-                             + f' (sv {s[i]:.2f})')
+    accel_dirs: list[str] = []
+    if k and system.n_b:
+        bias_dirs = _block_directions(N, system.n_x, ('fx', 'fy', 'fz', 'tx', 'ty', 'tz'),
+                                      coords)
+    if k and system.n_ab:
+        accel_dirs = _block_directions(N, system.n_x + system.n_b, ('ax', 'ay', 'az'), coords)
     named = []
     explained = np.zeros((system.n, 0))
     for name, d in system.directions.items():
@@ -528,7 +584,7 @@ def analyse(system: LinearSystem, groups: tuple[str, ...], coords: list[str],
                 top = np.argsort(-np.abs(u))[:3]
                 other_desc.append(' + '.join(f'{u[j]:+.2f} {coords[j]}' for j in top))
     return Result(tuple(groups), system.n, system.n - k, named, other, other_desc, gap,
-                  len(bias_dirs), bias_dirs)
+                  len(bias_dirs), bias_dirs, len(accel_dirs), accel_dirs)
 
 
 def standing_state(robot: RobotModel, dyn: DynamicsModel
@@ -558,8 +614,9 @@ def compress(names: list[str]) -> str:
     jv = [n for n in names if n.startswith('joint velocity ')]
     anchors = [n for n in names if ' anchor ' in n]
     bias = [n for n in names if n in BIAS_NAMES]
-    rest = [n for n in names
-            if n not in jp and n not in jv and n not in anchors and n not in bias]
+    accel = [n for n in names if n in ACCEL_BIAS_NAMES]
+    rest = [n for n in names if n not in jp and n not in jv and n not in anchors
+            and n not in bias and n not in accel]
     parts = list(rest)
     if jp:
         parts.append(f'{len(jp)} joint positions')
@@ -567,6 +624,8 @@ def compress(names: list[str]) -> str:
         parts.append(f'{len(jv)} joint velocities')
     if bias:
         parts.append('bias ' + ' '.join(n.split()[1][0] + n.split()[3] for n in bias))
+    if accel:
+        parts.append('accel bias ' + ' '.join(n.split()[2] for n in accel))
     if anchors:
         parts.append(f'{len(anchors)} anchor coordinates')
     return ', '.join(parts) if parts else '-'

@@ -246,3 +246,129 @@ def test_bias_at_rest_without_joint_positions(toro):
     system, res = analyse_bias(toro, NO_JOINT_POSITIONS, 'estimated', 'ltv', v)
     assert res.rank == system.n - 4 and res.bias_unobservable == 0
     assert res.gap[0] > 1e6 * res.gap[1]
+
+
+# --- the accelerometer bias (dynamics.accel_bias): 3 states after the wrench bias ---
+
+ACCEL_BIAS = ('accelerometer bias x (IMU frame)', 'accelerometer bias y (IMU frame)',
+              'accelerometer bias z (IMU frame)')
+TILT = ('tilt about world x (roll)', 'tilt about world y (pitch)')
+
+
+def analyse_accel(toro, groups, anchors='estimated', method='lti', bias=True):
+    config, robot, dyn, (q, v, tau, w, stance) = toro
+    if method == 'lti':
+        system = obs.linear_system(dyn, q, v, tau, w, stance, config, anchors=anchors,
+                                   bias=bias, accel_bias=True)
+    else:
+        system = obs.trajectory_system(dyn, q, v, tau, w, stance, config, steps=60,
+                                       anchors=anchors, bias=bias, accel_bias=True)
+    coords = obs.coordinate_names(robot, system.anchors, system.n_b, system.n_ab)
+    return system, obs.analyse(system, groups, coords)
+
+
+def test_accel_bias_layout(toro):
+    """x, wrench bias, accelerometer bias, anchors: the filter's nw, nb, na; I_3 in acc only."""
+    from humanoid_estimator.core.dynamics import DynamicsEstimator
+    config, robot, dyn, state = toro
+    nx = 2 * robot.nv
+    est = DynamicsEstimator(robot, config)     # toro_like.yaml: both biases on
+    system = obs.linear_system(dyn, *state, config, bias=True, accel_bias=True)
+    assert (system.n_b, system.n_b + system.n_ab) == (est.nw, est.nb) == (6, 9)
+    assert system.n_x + system.n_b + system.n_ab == est.na and system.n == est.na + 12
+    coords = obs.coordinate_names(robot, system.anchors, system.n_b, system.n_ab)
+    assert len(coords) == system.n
+    assert coords[nx + 5:nx + 10] == ['bias tz', 'accel bias x', 'accel bias y', 'accel bias z',
+                                      'left anchor x']
+    ab = slice(nx + 6, nx + 9)
+    sd = np.sqrt(config['imu.accel_noise'] ** 2 / system.dt
+                 + config['dynamics.accel_model_noise'] ** 2)
+    np.testing.assert_allclose(system.C['accel'][:, ab] * sd, np.eye(3), rtol=1e-12)
+    for group in ('joint_position', 'joint_velocity', 'gyro', 'foot_velocity', 'foot_pose'):
+        np.testing.assert_array_equal(system.C[group][:, ab], 0.0)
+    # A random walk that does not move the robot.
+    np.testing.assert_array_equal(system.F[:, ab], np.eye(system.n)[:, ab])
+    np.testing.assert_array_equal(system.F[ab], np.eye(system.n)[ab])
+    for i, name in enumerate(ACCEL_BIAS):
+        np.testing.assert_array_equal(system.directions[name], np.eye(system.n)[nx + 6 + i])
+    # Everything else is the system without it, the anchors shifted by 3.
+    off = obs.linear_system(dyn, *state, config, bias=True)
+    keep = np.r_[0:nx + 6, nx + 9:system.n]
+    np.testing.assert_array_equal(system.F[np.ix_(keep, keep)], off.F)
+    for group, rows in off.C.items():
+        np.testing.assert_array_equal(system.C[group][:, keep], rows)
+    np.testing.assert_array_equal(system.directions['world x'][ab], 0.0)
+    np.testing.assert_allclose(system.directions['world x'][keep], off.directions['world x'])
+    # Without the wrench bias it follows x directly.
+    alone = obs.linear_system(dyn, *state, config, accel_bias=True)
+    assert (alone.n_b, alone.n_ab, alone.n) == (0, 3, nx + 3 + 12)
+    np.testing.assert_allclose(alone.C['accel'][:, nx:nx + 3] * sd, np.eye(3), rtol=1e-12)
+
+
+def test_accel_bias_all_groups(toro):
+    """The filter's full state: still only world x, y, z and yaw; both biases observable."""
+    for method in ('lti', 'ltv'):
+        system, res = analyse_accel(toro, ALL, method=method)
+        assert system.n == 62 + 6 + 3 + 12 and res.rank == system.n - 4
+        assert res.unobservable == ['world x', 'world y', 'world z', 'yaw about gravity']
+        assert res.other == 0 and res.bias_unobservable == res.accel_bias_unobservable == 0
+        assert res.gap[0] > 1e6 * res.gap[1]
+    system, res = analyse_accel(toro, ALL, 'known')
+    assert system.n == 71 and res.rank == 71 and res.gap[0] > 1e6 * res.gap[1]
+
+
+def test_accel_bias_needs_the_accelerometer(toro):
+    """No other group reads b_a: without the accelerometer it is unobservable, alone."""
+    groups = tuple(g for g in ALL if g != 'accel')
+    system, res = analyse_accel(toro, groups)
+    _, without = analyse_bias(toro, groups, 'estimated')
+    assert res.rank == without.rank and res.accel_bias_unobservable == 3
+    assert [n for n in res.unobservable if n in ACCEL_BIAS] == list(ACCEL_BIAS)
+    assert all(text.endswith('alone)') for text in res.accel_bias_directions)
+
+
+def test_accel_bias_is_not_tilt(toro):
+    """Free floating, tilt is unobservable and the accelerometer bias is not.
+
+    The accelerometer is predicted from the measured wrenches: the specific force of a body
+    is its non-gravitational force per mass, whatever gravity's direction, so the
+    accelerometer rows do not read a tilt at all, and b_a is the residual's mean. The
+    classical tilt/bias ambiguity (f = -R^T g + b_a at rest) needs the accelerometer to read
+    gravity; here a tilt is read by the dynamics (the robot would accelerate by g per rad),
+    i.e. by the stance constraints, which then fix it.
+    """
+    system, res = analyse_accel(toro, IMU_ENCODERS, 'known')
+    assert res.rank == 71 - 9 and res.accel_bias_unobservable == 0
+    assert all(name in res.unobservable for name in TILT)
+    assert res.gap[0] > 1e6 * res.gap[1]
+    C = system.C['accel']
+    for tilt in TILT:
+        assert (np.linalg.norm(C @ system.directions[tilt])
+                < 1e-12 * np.linalg.norm(C @ system.directions[ACCEL_BIAS[0]]))
+    _, res = analyse_accel(toro, IMU_ENCODERS + ('foot_velocity',), 'known')
+    assert res.unobservable == ['world x', 'world y', 'world z', 'yaw about gravity']
+    assert res.accel_bias_unobservable == 0
+
+
+def test_accel_bias_against_the_force_bias(toro):
+    """The accelerometer reads f + J M^-1 b + b_a: b_a is separable from the force bias
+    only through a group that sees the force bias's motion (joint positions: the limbs lag;
+    the stance constraints: the robot would leave its feet)."""
+    groups = ('joint_velocity', 'accel')
+    system, res = analyse_accel(toro, groups)
+    assert res.accel_bias_unobservable == 1 and res.gap[0] > 1e6 * res.gap[1]
+    N, _ = obs.unobservable_subspace(system, groups)
+    nx = system.n_x
+    U, s, Wt = np.linalg.svd(N[nx + 6:nx + 9], full_matrices=False)
+    partner = N @ Wt[0] / s[0]          # the state direction whose b_a part is U[:, 0]
+    # What compensates 1 m/s^2 of b_a is a force bias of the order of the robot's weight
+    # per g (a torque bias of a fraction of a N m), with a posture the encoders do not fix.
+    mass = pin.computeTotalMass(toro[1].model)
+    assert 0.5 * mass < np.linalg.norm(partner[nx:nx + 3]) < 5.0 * mass
+    assert np.linalg.norm(partner[nx + 3:nx + 6]) < 0.01 * np.linalg.norm(partner[nx:nx + 3])
+    # Without the wrench bias in the state, or with a group that sees it, b_a is observable.
+    _, res = analyse_accel(toro, groups, bias=False)
+    assert res.accel_bias_unobservable == 0
+    for extra in ('joint_position', 'foot_velocity', 'foot_pose'):
+        _, res = analyse_accel(toro, groups + (extra,))
+        assert res.accel_bias_unobservable == 0 and res.gap[0] > 1e6 * res.gap[1], extra
