@@ -11,7 +11,7 @@ from humanoid_estimator.core.config import load_config
 from humanoid_estimator.core.dynamics import DynamicsModel
 from humanoid_estimator.core.robot import RobotModel
 
-from ..conftest import CONFIG_DIR
+from ..conftest import BAG_DIR, CONFIG_DIR, head_of_bag
 
 ALL = ('joint_position', 'joint_velocity', 'gyro', 'accel', 'foot_velocity', 'foot_pose')
 IMU_ENCODERS = ('joint_position', 'joint_velocity', 'gyro', 'accel')
@@ -80,22 +80,48 @@ def test_foot_velocity_makes_tilt_observable(toro):
 def test_cli_prints_the_table(toro, capsys, tmp_path):
     from humanoid_estimator.cli import main
     out = tmp_path / 'obs.json'
-    # toro_like.yaml sets dynamics.base_wrench_bias: the default analyses x and the bias.
+    # toro_like.yaml sets dynamics.base_wrench_bias and dynamics.accel_bias: the default
+    # analyses x and both biases, as the filter carries them.
     assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
                  '--anchors', 'known', '--json', str(out)]) == 0
     text = capsys.readouterr().out
-    assert 'x in R^62 + base wrench bias' in text
-    assert 'all groups: rank 68 of 68 (full rank)' in text
+    assert 'x in R^62 + base wrench bias b in R^6 + accelerometer bias b_a in R^3;' in text
+    assert 'all groups: rank 71 of 71 (full rank)' in text
     report = json.loads(out.read_text())
-    assert report['bias'] is True
-    assert all(row['bias_unobservable'] == 0 for row in report['tables']['known']
+    assert report['bias'] is True and report['accel_bias'] is True
+    rows = report['tables']['known']
+    assert all(row['bias_unobservable'] == 0 for row in rows
                if 'joint_position' in row['groups'])
+    assert all(row['accel_bias_unobservable'] == 0 for row in rows
+               if {'joint_position', 'accel'} <= set(row['groups']))
+    assert all(row['accel_bias_unobservable'] == 3 for row in rows
+               if 'accel' not in row['groups'])
     assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
                  '--anchors', 'known', '--no-bias']) == 0
+    text = capsys.readouterr().out
+    assert 'x in R^62 + accelerometer bias b_a in R^3;' in text
+    assert 'all groups: rank 65 of 65 (full rank)' in text
+    assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
+                 '--anchors', 'known', '--no-bias', '--no-accel-bias']) == 0
     text = capsys.readouterr().out
     assert 'x in R^62;' in text and 'all groups: rank 62 of 62 (full rank)' in text
     assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
                  '--state', 'from-bag']) == 2
+
+
+def test_cli_from_bag_carries_both_biases(tmp_path, capsys):
+    """The filter's snapshot: wrench bias (6) and accelerometer bias (3) kept apart."""
+    from humanoid_estimator.cli import main
+    bag, out = tmp_path / 'head', tmp_path / 'obs.json'
+    head_of_bag(BAG_DIR / 'walk', bag, 0.6)
+    assert main(['observability', '--config', str(CONFIG_DIR / 'toro_like.yaml'),
+                 '--state', 'from-bag', str(bag), '--at', '0.3', '--method', 'lti',
+                 '--anchors', 'known', '--json', str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert len(report['bias_value']) == 6 and len(report['accel_bias_value']) == 3
+    assert np.any(report['accel_bias_value']) and np.any(report['bias_value'])
+    assert report['tables']['known'][-1]['rank'] == 71
+    assert 'accelerometer bias of the filter there' in capsys.readouterr().out
 
 
 def test_time_varying_test_at_a_moving_state(toro):
