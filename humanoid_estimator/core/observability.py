@@ -14,7 +14,8 @@ the gap, so that a reader sees how clear-cut each rank decision was. The rank is
 
 Stance-foot anchors (the foot-pose constraint) are analysed in two ways:
 ``estimated`` -- the anchors are constant states of the model (what core/dynamics.py does; the
-state is x, the base wrench bias when ``bias`` is set, then 6 per stance foot), ``known`` --
+state is x, the base wrench bias when ``bias`` is set, the accelerometer bias when
+``accel_bias`` is, then 6 per stance foot), ``known`` --
 the anchors are treated as exact, known constants, which is what an EKF that stores the anchor
 without its uncertainty implicitly assumes.
 
@@ -22,15 +23,16 @@ Directions are named in words by projecting physical motions onto the unobservab
 moving the whole robot (and its anchors) along world x, y, z, turning it about the vertical
 through the base ("yaw about gravity") or about horizontal axes ("tilt"), changing the base's
 velocity along world axes, moving single joints, or offsetting one bias coordinate (a wrench
-in the root frame, unchanged by moving the whole robot).
+in the root frame, an accelerometer offset in the IMU frame: neither changes when the whole
+robot moves).
 
 At a moving state one frozen F breaks those symmetries by O(v dt) (the error coordinates
 follow the base), so ``trajectory_system`` also offers the time-varying test: the SVD of the
 stacked C_k Phi_k along the model's trajectory over a short window (the default of the CLI).
 
-Results without the bias (``humanoid-estimator observability --config config/toro_like.yaml
---no-bias``, standing on both feet, x in R^62; the walk bag in single support gives the same
-answer for Talos' R^76):
+Results without the biases (``humanoid-estimator observability --config config/toro_like.yaml
+--no-bias --no-accel-bias``, standing on both feet, x in R^62; the walk bag in single support
+gives the same answer for Talos' R^76):
 
 - Every group at once, anchors known: rank 62 of 62. The anchor fixes the stance sole's full
   pose in the world, and the leg kinematics carry it to the base.
@@ -49,8 +51,8 @@ answer for Talos' R^76):
   within the window: those rows show no clear singular-value gap (kept and dropped values within
   a factor of ten of each other), and their rank is not a sharp statement.
 
-With the base wrench bias (``dynamics.base_wrench_bias``, on in toro_like.yaml and talos.yaml,
-so the CLI's default; x in R^62 + b in R^6; time-varying test over 0.1 s; "bias k/6": how many
+With the base wrench bias (``dynamics.base_wrench_bias``, on in toro_like.yaml and talos.yaml;
+x in R^62 + b in R^6, ``--no-accel-bias``; time-varying test over 0.1 s; "bias k/6": how many
 of the six bias directions are observable; gap: worst kept / worst dropped singular value over
 the subsets of the row):
 
@@ -84,6 +86,42 @@ the subsets of the row):
   are a large unit next to metres and radians: 1 N moves the 90 kg robot by 56 um in the 0.1 s
   window), still 10 decades above the dropped ones.
   Talos (talos.yaml, R^76 + 6) at 2 s: 84/88 estimated, 82/82 known, bias 6/6.
+
+With the accelerometer bias as well (``dynamics.accel_bias``, on in both configs: the filter's
+state and the CLI's default; x in R^62 + b in R^6 + b_a in R^3, IMU frame; "acc-b k/3";
+compared row by row with the table above; the encoder rows, 48 of the 63 subsets):
+
+    groups                  standing, both feet           walk bag at 2 s, left foot only
+    all six                 79/83 est., 71/71 known;      73/77 est., 71/71 known;
+                            acc-b 3/3; 2.8e-6 / 1.8e-16   acc-b 3/3; 7.7e-7 / 1.5e-16
+    encoders + acc (24)     rank + 3, acc-b 3/3, bias as  rank + 3, acc-b 3/3, bias as
+                            before; 1.8e-8 / 4.4e-16;     before; 1.2e-7 / 4.4e-16
+                            except vj+acc: rank + 2,
+                            acc-b 2/3, bias 3/6 (was 4/6)
+    encoders, no acc (24)   rank + 0, acc-b 0/3           the same
+    no encoders (15)        no sharp decision, as before
+
+- The accelerometer bias is read by the accelerometer alone (f_pred + b_a), so without it the
+  three directions are unobservable and compensated by nothing ("alone").
+- It is not confused with tilt, with or without contacts: the model predicts the specific force
+  from the measured wrenches (non-gravitational force per mass), which a tilt does not change
+  (|C_acc d_tilt| / |C_acc d_b_a| < 1e-14 at standing; equivalence principle again). The
+  classical tilt/bias ambiguity (f = -R^T g + b_a at rest, the accelerometer as inclinometer)
+  needs an accelerometer that reads gravity; here the dynamics read the tilt (a tilted robot
+  accelerates by g = 9.81 m/s^2 per rad against its measured wrenches), so the stance
+  constraints fix it, and in free fall it stays unobservable while b_a does not
+  (qj+vj+gyro+acc: 62/71, b_a 3/3). With the window's measurements alone (standing, anchors
+  known) b_a has a standard deviation of 0.081 m/s^2 per axis with all six groups, with
+  qj+vj+gyro+acc, vj+gyro+acc, qj+acc and qj+acc+fvel alike: the accelerometer's 0.81 m/s^2
+  per sample / sqrt(100), the other states cost it nothing.
+- Its only double among the states is the wrench bias, chiefly its force: the accelerometer
+  reads J_imu M^-1 b + b_a. Any group that sees the force bias's motion separates them: the
+  joint positions (the limbs lag), the stance constraints (the robot would leave its feet),
+  or the gyro besides the joint velocities. At rest with only joint velocities and the
+  accelerometer one combination remains, b_a along IMU z with a root force of 160 N per
+  m/s^2 (the robot weighs 90 kg): the wrench-bias direction the accelerometer resolved
+  before. The bag's motion removes it.
+  Talos (R^76 + 6 + 3) at 2 s: 87/91 estimated, 85/85 known, bias 6/6, acc-b 3/3.
 """
 
 from __future__ import annotations
