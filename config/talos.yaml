@@ -228,8 +228,8 @@ humanoid_estimator:
       nis_window: 0.5
       # The filter is divergent when at least this fraction of its updates in health.nis_window exceeded the chi-square gate [-] (range [0.05, 1.0]; default 0.9)
       max_gated_fraction: 0.9
-      # The filter is divergent when at least this fraction of the encoder channels offered in health.nis_window were dropped by the channel isolation of a failing encoder group (dynamics): its joint states have left their encoders, which a gate never lets back [-] (range [0.01, 1.0]; default 0.2)
-      max_isolated_fraction: 0.2
+      # The filter is divergent when at least this fraction of the encoder channels offered in health.nis_window were dropped by the channel isolation of a failing encoder group (dynamics): its joint states have left their encoders. Joints locked out for longer than dynamics.encoder_gap are re-seeded from them, so a torque noise a tenth of the true one still walks with half of the channels dropped [-] (range [0.01, 1.0]; default 0.6)
+      max_isolated_fraction: 0.6
       # Covariance blow-up: base position standard deviation beyond which the filter is divergent [m] (range [0.001, 1000000.0]; default 100.0)
       max_position_std: 100.0
       # Covariance blow-up: roll or pitch standard deviation beyond which the filter is divergent [rad] (range [0.001, 3.2]; default 1.5)

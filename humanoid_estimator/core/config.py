@@ -380,10 +380,12 @@ SCHEMA: tuple[Param, ...] = (
     Param('health.max_gated_fraction', 0.9, 'The filter is divergent when at least this '
           'fraction of its updates in health.nis_window exceeded the chi-square gate [-]',
           0.05, 1.0),
-    Param('health.max_isolated_fraction', 0.2, 'The filter is divergent when at least this '
+    Param('health.max_isolated_fraction', 0.6, 'The filter is divergent when at least this '
           'fraction of the encoder channels offered in health.nis_window were dropped by the '
           'channel isolation of a failing encoder group (dynamics): its joint states have left '
-          'their encoders, which a gate never lets back [-]', 0.01, 1.0),
+          'their encoders. Joints locked out for longer than dynamics.encoder_gap are re-seeded '
+          'from them, so a torque noise a tenth of the true one still walks with half of the '
+          'channels dropped [-]', 0.01, 1.0),
     Param('health.max_position_std', 100.0, 'Covariance blow-up: base position standard '
           'deviation beyond which the filter is divergent [m]', 1.0e-3, 1.0e6),
     Param('health.max_tilt_std', 1.5, 'Covariance blow-up: roll or pitch standard deviation '

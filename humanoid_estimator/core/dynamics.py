@@ -743,6 +743,7 @@ class DynamicsEstimator(Estimator):
         # Clock of the per-phase timings: wall time; time.thread_time gives CPU time (useful
         # on a machine shared with other work).
         self.clock = time.perf_counter
+        self.reseeded = 0        # joints re-seeded after a lock-out (_locked_out), ever
         self.reset()
 
     # --- Estimator interface ---
@@ -777,6 +778,9 @@ class DynamicsEstimator(Estimator):
         self._lin: Linearisation | None = None
         self._q_in: np.ndarray | None = None
         self._warned_tau = False
+        # Since when each joint's encoder rows have been dropped by the isolation (NaN: not).
+        self._isolated_since = np.full(self.robot.nj, np.nan)
+        self._any_isolated = False
         self._phases = dict.fromkeys(TIMING_PHASES, 0.0)
         self.contacts.reset()
         self.compliance.reset()
@@ -1300,12 +1304,59 @@ class DynamicsEstimator(Estimator):
         t3 = self.clock()
         if status == STATUS_UPDATED or status == STATUS_NON_FINITE:
             self._apply(dx[:lay.idx.size], active, status == STATUS_UPDATED)
+        if joints is not None and self.q is not None and rows_l != lay.sizes:
+            self._locked_out(lay, r, S_out, rows_l, joints)
+        elif self._any_isolated:
+            self._isolated_since[:] = np.nan
+            self._any_isolated = False
         if self.anchor_at_rest and self.q is not None:
             self._check_rest(ev.foot_v_dq, ev.foot_jac)
         phases['dynamics_derivatives'] += t1 - t0
         phases['measurement_jacobians'] += t2 - t1
         phases['linear_algebra'] += t3 - t2
         self._lin = ev
+
+    def _locked_out(self, lay: _Layout, r: np.ndarray, S_out: np.ndarray, rows: list[int],
+                    joints: JointSample) -> None:
+        """Re-seed the joints whose encoder rows the isolation has dropped for encoder_gap.
+
+        A row dropped because its encoder glitched passes again when the glitch ends; a row
+        dropped because the joint's state has left the encoder (a process noise set too
+        small) never does: its residual keeps growing, its variance only by the process
+        noise. Such a joint runs open loop on the forward dynamics, as during an encoder
+        outage, and is restarted from its encoder as after one (``_reseed_joints``, this
+        joint only): position and velocity set to the readings, their covariance the encoder
+        noise, uncorrelated.
+        """
+        nj = self.robot.nj
+        out = np.zeros(nj, dtype=np.bool_)
+        for g in range(2):       # the encoder groups lead the layout
+            _, ro, re, so, se, _, m = lay.spans[g]
+            if rows[g] < m:
+                prior = S_out[so:se].reshape(m, m).diagonal()
+                out |= r[ro:re] * r[ro:re] > self._row_gate * prior
+        since = self._isolated_since
+        since[~out] = np.nan
+        since[out & np.isnan(since)] = joints.t
+        self._any_isolated = bool(out.any())
+        due = np.flatnonzero(out & (joints.t - since > self.encoder_gap))
+        if due.size == 0:
+            return
+        nv, P = self.nv, self.P
+        self.q[7 + due] = joints.q[due]
+        self.v[6 + due] = joints.v[due]
+        for cols, var in ((6 + due, self.jq_sigma ** 2), (nv + 6 + due, self.jv_sigma ** 2)):
+            P[cols, :] = 0.0
+            P[:, cols] = 0.0
+            P[cols, cols] = var
+        since[due] = np.nan
+        if not self.reseeded:
+            names = [self.robot.joint_names[i] for i in due.tolist()]
+            self.stats.events.append((joints.t, f'joints {names} locked out of their encoders '
+                                      '(rows isolated for longer than dynamics.encoder_gap): '
+                                      're-seeded from them (a process noise set too small, '
+                                      'e.g. joints.torque_noise?); counted in reseeded'))
+        self.reseeded += due.size
 
     def _layout(self, joints: bool, imu: bool, stance: list[str], active: list[str],
                 pose_feet: list[str]) -> _Layout:

@@ -160,8 +160,13 @@ def test_dynamics_with_torque_noise_far_too_low_is_stopped_before_it_emits_garba
     and every estimate emitted before it is as good as with the right noise.
     """
     t0 = walk_head.samples[0].t
-    config = talos_config.replace(**{'joints.torque_noise': 0.1})
-    r = Run('dynamics', talos, config).feed(walk_head.samples)
+    # Without the re-seeding of locked-out joints (dynamics._locked_out), which keeps this
+    # filter walking with a third of its channels dropped: the criterion at 0.2.
+    config = talos_config.replace(**{'joints.torque_noise': 0.1,
+                                     'health.max_isolated_fraction': 0.2})
+    r = Run('dynamics', talos, config)
+    r.estimator._locked_out = lambda *args: None
+    r.feed(walk_head.samples)
     t_div, why = _first_divergence(r)
     assert 'of the encoder channels' in why and 'joints.torque_noise' in why, why
     assert t_div < t0 + 1.0                          # at the first full window, still at rest
@@ -170,6 +175,27 @@ def test_dynamics_with_torque_noise_far_too_low_is_stopped_before_it_emits_garba
     assert_finite(r.states)
     assert len(r.states) > 400 and all(s.t < t_div for s in r.states)
     assert max(float(np.linalg.norm(s.linear_velocity)) for s in r.states) < 0.02
+    assert position_error(walk_head, r.states) < 1e-3
+    assert max(tilt_error_deg(walk_head, s) for s in r.states) < 0.05
+
+
+@pytest.mark.parametrize('torque_noise', [0.1, 0.05])
+def test_locked_out_joints_are_reseeded_and_the_filter_walks_on(walk_head, talos, talos_config,
+                                                               torque_noise):
+    """A fifth and a tenth of the simulated torque noise: no divergence, no garbage.
+
+    Joints whose encoder rows stay isolated for dynamics.encoder_gap are re-seeded from their
+    encoders. On the whole walk at 0.1: ATE 0.067 mm, velocity 1.22 mm/s, pose NEES 6.89 in
+    its band (32 % of the rows dropped); at 0.05: 0.125 mm, 2.0 mm/s, NEES 10.0 (45 %);
+    without the re-seeding the base velocity reached metres per second ~1 s into the walk.
+    """
+    config = talos_config.replace(**{'joints.torque_noise': torque_noise})
+    r = Run('dynamics', talos, config).feed(walk_head.samples)
+    assert r.pipe.stats.health.divergences == 0, r.events
+    assert r.estimator.reseeded > 0
+    assert any('locked out of their encoders' in m for _, m in r.estimator.stats.events)
+    assert_finite(r.states)
+    assert len(r.states) > 2700
     assert position_error(walk_head, r.states) < 1e-3
     assert max(tilt_error_deg(walk_head, s) for s in r.states) < 0.05
 
@@ -195,7 +221,7 @@ def test_isolated_window_judges_the_fraction_of_encoder_channels():
     from humanoid_estimator.core.estimator import EstimatorStats
 
     def feed(fraction_from_1s, seconds=2.0):
-        mon = HealthMonitor(Config(), 9.81)
+        mon = HealthMonitor(Config().replace(**{'health.max_isolated_fraction': 0.2}), 9.81)
         stats = EstimatorStats()
         out = []
         dropped = 0.0
@@ -218,7 +244,7 @@ def test_isolated_window_judges_the_fraction_of_encoder_channels():
     assert '25 % of the encoder channels' in out[first] and 'joint_position' in out[first]
     # The window starts at the first isolation (1 s): judged once it is 0.5 s long.
     assert 1000 + 490 <= first < 1000 + 520
-    assert not any(feed(0.15))          # below the 0.2 default
+    assert not any(feed(0.15))          # below the threshold
 
 
 def _state(P=None, T=None, v=(0.0, 0.0, 0.0)):
