@@ -743,7 +743,7 @@ class DynamicsEstimator(Estimator):
         # Clock of the per-phase timings: wall time; time.thread_time gives CPU time (useful
         # on a machine shared with other work).
         self.clock = time.perf_counter
-        self.reseeded = 0        # joints re-seeded after a lock-out (_locked_out), ever
+        self.reseeded = 0        # joints re-seeded after a lock-out (_reseed_locked_out), ever
         self.reset()
 
     # --- Estimator interface ---
@@ -1305,7 +1305,7 @@ class DynamicsEstimator(Estimator):
         if status == STATUS_UPDATED or status == STATUS_NON_FINITE:
             self._apply(dx[:lay.idx.size], active, status == STATUS_UPDATED)
         if joints is not None and self.q is not None and rows_l != lay.sizes:
-            self._locked_out(lay, r, S_out, rows_l, joints)
+            self._reseed_locked_out(self._isolated_joints(lay, r, S_out, rows_l), joints)
         elif self._any_isolated:
             self._isolated_since[:] = np.nan
             self._any_isolated = False
@@ -1316,8 +1316,18 @@ class DynamicsEstimator(Estimator):
         phases['linear_algebra'] += t3 - t2
         self._lin = ev
 
-    def _locked_out(self, lay: _Layout, r: np.ndarray, S_out: np.ndarray, rows: list[int],
-                    joints: JointSample) -> None:
+    def _isolated_joints(self, lay: _Layout, r: np.ndarray, S_out: np.ndarray,
+                         rows: list[int]) -> np.ndarray:
+        """Return which joints had an encoder row dropped by the isolation this update (nj,)."""
+        out = np.zeros(self.robot.nj, dtype=np.bool_)
+        for g in range(2):       # the encoder groups lead the layout
+            _, ro, re, so, se, _, m = lay.spans[g]
+            if rows[g] < m:
+                prior = S_out[so:se].reshape(m, m).diagonal()
+                out |= r[ro:re] * r[ro:re] > self._row_gate * prior
+        return out
+
+    def _reseed_locked_out(self, out: np.ndarray, joints: JointSample) -> None:
         """Re-seed the joints whose encoder rows the isolation has dropped for encoder_gap.
 
         A row dropped because its encoder glitched passes again when the glitch ends; a row
@@ -1327,14 +1337,12 @@ class DynamicsEstimator(Estimator):
         outage, and is restarted from its encoder as after one (``_reseed_joints``, this
         joint only): position and velocity set to the readings, their covariance the encoder
         noise, uncorrelated.
+
+        Args:
+            out: Which joints had an encoder row dropped in this update (nj,).
+            joints: The encoder sample of this update.
+
         """
-        nj = self.robot.nj
-        out = np.zeros(nj, dtype=np.bool_)
-        for g in range(2):       # the encoder groups lead the layout
-            _, ro, re, so, se, _, m = lay.spans[g]
-            if rows[g] < m:
-                prior = S_out[so:se].reshape(m, m).diagonal()
-                out |= r[ro:re] * r[ro:re] > self._row_gate * prior
         since = self._isolated_since
         since[~out] = np.nan
         since[out & np.isnan(since)] = joints.t

@@ -177,6 +177,11 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
         t3 = self.clock()
         if dx is not None:
             self._apply(dx, active)
+        if joints is not None and self.q is not None and self._partial:
+            self._reseed_locked_out(self._dropped_joints, joints)
+        elif self._any_isolated:
+            self._isolated_since[:] = np.nan
+            self._any_isolated = False
         if self.anchor_at_rest and self.q is not None:
             self._check_rest(np.vstack([lin.foot_v_dq[f] for f in FEET]),
                              np.vstack([lin.foot_jac[f] for f in FEET]))
@@ -226,6 +231,10 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             The correction of the active error state, or None when nothing was accepted.
 
         """
+        # Joints whose encoder rows the isolation dropped, and whether any group was not applied
+        # whole (for the re-seeding of locked-out joints, DynamicsEstimator._reseed_locked_out).
+        self._dropped_joints = np.zeros(self.robot.nj, dtype=bool)
+        self._partial = False
         if not groups:
             return None
         full = idx.size == self.n
@@ -264,11 +273,13 @@ class ReferenceDynamicsEstimator(DynamicsEstimator):
             if g.sel is not None and not ok and math.isfinite(nis):
                 # An encoder group failing its gate keeps the channels that pass theirs.
                 rows = g.residual ** 2 <= chi2_gate(self.gate, 1) * np.diag(Sg)
+                self._dropped_joints |= ~rows
                 ok = bool(rows.any())
                 if ok:
                     self.stats.isolated[g.name] += int((~rows).sum())
             self.stats.record(UpdateInfo(g.name, g.residual, Sg, nis, ok))
             keep[o:e] = rows
+            self._partial |= not rows.all()
         if not keep.any():
             return None
         r = np.concatenate([g.residual for g in ordered])

@@ -160,12 +160,12 @@ def test_dynamics_with_torque_noise_far_too_low_is_stopped_before_it_emits_garba
     and every estimate emitted before it is as good as with the right noise.
     """
     t0 = walk_head.samples[0].t
-    # Without the re-seeding of locked-out joints (dynamics._locked_out), which keeps this
+    # Without the re-seeding of locked-out joints (_reseed_locked_out), which keeps this
     # filter walking with a third of its channels dropped: the criterion at 0.2.
     config = talos_config.replace(**{'joints.torque_noise': 0.1,
                                      'health.max_isolated_fraction': 0.2})
     r = Run('dynamics', talos, config)
-    r.estimator._locked_out = lambda *args: None
+    r.estimator._reseed_locked_out = lambda *args: None
     r.feed(walk_head.samples)
     t_div, why = _first_divergence(r)
     assert 'of the encoder channels' in why and 'joints.torque_noise' in why, why
