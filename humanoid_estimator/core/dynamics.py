@@ -616,7 +616,6 @@ class DynamicsEstimator(Estimator):
         self.nv = robot.nv
         self.nx = 2 * robot.nv
         c = config
-        # Base wrench bias (dynamics.base_wrench_bias): 6 states after x, before the anchors.
         # The biases (after x, before the anchors): the base wrench (nw = 6,
         # dynamics.base_wrench_bias), then the accelerometer's (3, dynamics.accel_bias).
         self.nw = 6 if bool(c['dynamics.base_wrench_bias']) else 0
@@ -644,13 +643,15 @@ class DynamicsEstimator(Estimator):
         # While the encoders are silent the soles come from bridged legs, not from encoders.
         self._outage_pose_var = np.maximum(self.foot_pose_var,
                                            float(c['dynamics.outage_pose_noise']) ** 2)
-        nab = self.nb - self.nw
-        self._bias_walk_var = np.array(([c['dynamics.base_force_walk'] ** 2] * 3
-                                        + [c['dynamics.base_torque_walk'] ** 2] * 3)[:self.nw]
-                                       + [c['imu.accel_bias_walk'] ** 2] * nab)
-        self._bias_var = np.array(([c['dynamics.base_force_sigma'] ** 2] * 3
-                                   + [c['dynamics.base_torque_sigma'] ** 2] * 3)[:self.nw]
-                                  + [c['imu.accel_bias_prior'] ** 2] * nab)
+        def bias_variances(force: str, torque: str, accel: str) -> np.ndarray:
+            """Per bias coordinate: the squares of these keys' values (force, torque, accel)."""
+            sd = [c[force]] * 3 + [c[torque]] * 3
+            return np.square(sd[:self.nw] + [c[accel]] * (self.nb - self.nw))
+
+        self._bias_walk_var = bias_variances('dynamics.base_force_walk',
+                                             'dynamics.base_torque_walk', 'imu.accel_bias_walk')
+        self._bias_var = bias_variances('dynamics.base_force_sigma', 'dynamics.base_torque_sigma',
+                                        'imu.accel_bias_prior')
         self.anchor_walk_var = np.array([c['dynamics.anchor_position_walk'] ** 2] * 2
                                         + [c['dynamics.anchor_height_walk'] ** 2]
                                         + [c['dynamics.anchor_orientation_walk'] ** 2] * 2
@@ -680,6 +681,7 @@ class DynamicsEstimator(Estimator):
         self._sole_to_joint = self.dyn._sole_to_joint
         # Sole-to-patch placement of each foot (SoleCompliance.patch_se3), reused per update.
         self._patch_X = {f: pin.SE3.Identity() for f in FEET}
+        self._all_joints = np.arange(robot.nj)
         self._jq_sel = np.arange(6, nv)
         self._jv_sel = np.arange(nv + 6, 2 * nv)
         self._jq_var = np.full(nj, self.jq_sigma ** 2)
@@ -759,8 +761,10 @@ class DynamicsEstimator(Estimator):
         self._at_rest = dict.fromkeys(FEET, False)
         self._rest_since: dict[str, float | None] = dict.fromkeys(FEET)
         self._tau_in[:] = 0.0
-        # The base wrench bias (nb,): written into the base coordinates of _tau_in.
+        # The biases (nb,): the base wrench (written into the base coordinates of _tau_in),
+        # then the accelerometer's (a view of it for the measurement kernel).
         self.bias = np.zeros(self.nb)
+        self._accel_bias = self.bias[self.nw:]
         # The last valid joint torques (nj,): a view of the dynamics input tau (updated in
         # place by process_joints).
         self.tau = self._tau_in[6:]
@@ -907,14 +911,9 @@ class DynamicsEstimator(Estimator):
         touch-down (flat-ground prior included). The base estimate is kept, its attitude and
         twist variances grow by their initial ones.
         """
-        nv, nx = self.nv, self.nx
-        self.q[7:] = joints.q
-        self.v[6:] = joints.v
+        nv = self.nv
+        self._reseed_joint_states(joints, self._all_joints)
         P = self.P
-        for block, var in ((slice(6, nv), self._jq_var), (slice(nv + 6, nx), self._jv_var)):
-            P[block, :] = 0.0
-            P[:, block] = 0.0
-            P[block, block] = np.diag(var)
         for i, foot in enumerate(FEET):
             if self.anchors[foot] is not None:
                 self.anchors[foot] = None
@@ -934,6 +933,16 @@ class DynamicsEstimator(Estimator):
         self.stats.events.append((joints.t, f'joint encoders back after {silence:.3f} s: '
                                   'joint positions and velocities re-seeded from them, feet '
                                   're-anchored'))
+
+    def _reseed_joint_states(self, joints: JointSample, idx: np.ndarray) -> None:
+        """Set joints ``idx`` to their encoder readings, with the encoder noise, uncorrelated."""
+        nv, P = self.nv, self.P
+        self.q[7 + idx] = joints.q[idx]
+        self.v[6 + idx] = joints.v[idx]
+        for cols, var in ((6 + idx, self.jq_sigma ** 2), (nv + 6 + idx, self.jv_sigma ** 2)):
+            P[cols, :] = 0.0
+            P[:, cols] = 0.0
+            P[cols, cols] = var
 
     def _fuse_pending(self, phases: dict[str, float]) -> None:
         """Fuse the pending measurements, then the flat-ground prior of new anchors."""
@@ -1269,7 +1278,7 @@ class DynamicsEstimator(Estimator):
         measure(self._Hd, r[ms:], var[ms:], self._Ra, self._q_in_buf, imu is not None,
                 gyro, accel, gyro_var, accel_var, self.v, ev.imu_a, ev.R_oi, self.dyn.gravity,
                 ev.imu_v_dq, ev.imu_a_dq, ev.imu_a_dv, ev.imu_jac, ev.a_dq, ev.a_dv, ev.minv,
-                ev.foot_v_dq, ev.foot_jac, self.nw, self.bias[self.nw:], lay.stance,
+                ev.foot_v_dq, ev.foot_jac, self.nw, self._accel_bias, lay.stance,
                 lay.pose_feet, lay.pose_col,
                 self._pose_h, self._pose_Jl, self._pose_Ad, self._foot_v_var,
                 self._outage_pose_var if self._outage else self.foot_pose_var,
@@ -1290,7 +1299,8 @@ class DynamicsEstimator(Estimator):
         # EstimatorStats.record, inlined: the Counters now, the groups' last updates (views of
         # this tick's r and S_out) when stats.last is read (DeferredStats).
         nis_l, ok_l, rows_l = nis.tolist(), ok.tolist(), rows.tolist()
-        if False not in ok_l and rows_l == lay.sizes:
+        whole = rows_l == lay.sizes              # every group applied with all its rows
+        if whole and False not in ok_l:
             stats.accepted.update(lay.names)      # every group applied whole
         else:
             accepted, rejected = stats.accepted, stats.rejected
@@ -1304,7 +1314,7 @@ class DynamicsEstimator(Estimator):
         t3 = self.clock()
         if status == STATUS_UPDATED or status == STATUS_NON_FINITE:
             self._apply(dx[:lay.idx.size], active, status == STATUS_UPDATED)
-        if joints is not None and self.q is not None and rows_l != lay.sizes:
+        if joints is not None and self.q is not None and not whole:
             self._reseed_locked_out(self._isolated_joints(lay, r, S_out, rows_l), joints)
         elif self._any_isolated:
             self._isolated_since[:] = np.nan
@@ -1350,13 +1360,7 @@ class DynamicsEstimator(Estimator):
         due = np.flatnonzero(out & (joints.t - since > self.encoder_gap))
         if due.size == 0:
             return
-        nv, P = self.nv, self.P
-        self.q[7 + due] = joints.q[due]
-        self.v[6 + due] = joints.v[due]
-        for cols, var in ((6 + due, self.jq_sigma ** 2), (nv + 6 + due, self.jv_sigma ** 2)):
-            P[cols, :] = 0.0
-            P[:, cols] = 0.0
-            P[cols, cols] = var
+        self._reseed_joint_states(joints, due)
         since[due] = np.nan
         if not self.reseeded:
             names = [self.robot.joint_names[i] for i in due.tolist()]

@@ -29,11 +29,12 @@ counts as accepted all along. With ``joints.torque_noise`` at a fifth of the sim
 arm, gripper and head joints of ``bags/walk`` are locked out within 0.1 s of the start (43 % of
 the 64 rows dropped over the first 0.5 s), then the legs, and 1 s into the walk the base
 estimate went to metres per second (402 m/s RMSE over the bag) before the covariance blow-up
-fired; at 0.3 of the true noise, 21 % over the first 0.5 s, and garbage 3 s in. The default
-0.2 leaves what runs well alone: 0 on the bundled and scenario bags with the right noise,
-2.8 % at most with half of it, 15 % at 0.4 of it (velocity RMSE 1.23 against 1.12 mm/s). The
-fraction is judged over windows that start after the first isolation of each group, whose
-size (rows) is read from its last update.
+fired; at 0.3 of the true noise, 21 % over the first 0.5 s, and garbage 3 s in. Since then
+the dynamics EKF re-seeds a joint locked out for ``dynamics.encoder_gap`` from its encoder, and
+such a filter walks on (32 % of the rows dropped at a fifth of the noise, 45 % at a tenth), so
+the default 0.6 is a backstop; the bundled and scenario bags with the right noise drop 0-3
+rows. The fraction is judged over windows that start after the first isolation of each group,
+whose size (rows) is read from its last update.
 
 Speed: the checks run on every emitted estimate, so their common outcome (healthy) is decided
 by two compiled kernels that only ever confirm it: :func:`_bounded` (every entry of the state

@@ -379,6 +379,7 @@ def _rows(hq: np.ndarray, hv: np.ndarray | None, n: int, nv: int) -> np.ndarray:
     return out
 
 
+_WRENCH_AXES = ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')   # short labels of the wrench bias
 BIAS_NAMES = tuple(f'base {kind} bias {axis} (root frame)'
                    for kind in ('force', 'torque') for axis in 'xyz')
 ACCEL_BIAS_NAMES = tuple(f'accelerometer bias {axis} (IMU frame)' for axis in 'xyz')
@@ -460,7 +461,7 @@ def coordinate_names(robot: RobotModel, anchor_feet: tuple[str, ...], n_b: int =
     names = base + [f'q {j}' for j in robot.joint_names]
     names += ['base vel ' + b.split(' ', 1)[1] for b in base]
     names += [f'v {j}' for j in robot.joint_names]
-    names += ['bias ' + c for c in ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')][:n_b]
+    names += ['bias ' + c for c in _WRENCH_AXES][:n_b]
     names += ['accel bias ' + c for c in 'xyz'][:n_ab]
     for foot in anchor_feet:
         names += [f'{foot} anchor {c}' for c in ('x', 'y', 'z', 'rx', 'ry', 'rz')]
@@ -591,8 +592,7 @@ def analyse(system: LinearSystem, groups: tuple[str, ...], coords: list[str],
     bias_dirs: list[str] = []
     accel_dirs: list[str] = []
     if k and system.n_b:
-        bias_dirs = _block_directions(N, system.n_x, ('fx', 'fy', 'fz', 'tx', 'ty', 'tz'),
-                                      coords)
+        bias_dirs = _block_directions(N, system.n_x, _WRENCH_AXES, coords)
     if k and system.n_ab:
         accel_dirs = _block_directions(N, system.n_x + system.n_b, ('ax', 'ay', 'az'), coords)
     named = []
