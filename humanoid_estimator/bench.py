@@ -23,11 +23,13 @@ For each estimator, on one bag (default: the bundled walk), in one run:
   Jacobians, linear algebra);
 - the Pinocchio kernels a tick cannot avoid, timed in the same process on the bag's own
   configurations right after each replay (each run's ticks over its own floor): forward
-  kinematics with the joint Jacobians and frame placements (both estimators) and
-  ``computeABADerivatives`` with the foot wrenches (the dynamics EKF). The ratio tick / floor
-  does not depend much on the machine;
+  kinematics with the joint Jacobians and frame placements (``ins``), and for the dynamics EKF
+  ``computeABADerivatives`` with the foot wrenches, ``computeForwardKinematicsDerivatives``
+  with the IMU's and the soles' frame derivatives, and the ``aba`` of the mean's step. The
+  ratio tick / floor does not depend much on the machine;
 - for the dynamics EKF, the linear algebra its covariance cannot avoid at the sizes of the bag's
-  own ticks (:func:`linear_algebra_floor`): the two dense products of the propagation and, per
+  own ticks (:func:`linear_algebra_floor`): the two dense products of the propagation, the
+  dense measurement rows' H P, H P H^T and H A over their nonzero columns, and, per
   sequential update stage, the Cholesky factor, the two triangular solves and the two
   rank-m products of the Joseph form, each one BLAS call timed alone in one compiled pass. With
   it, tick / (Pinocchio + linear-algebra floor) is the share of a tick spent on anything else.
@@ -99,7 +101,7 @@ class PhaseTimer(Estimator):
         self.wrenches: dict[str, WrenchSample] = {}
         self.floor_inputs: list[tuple[JointSample, dict[str, WrenchSample]]] = []
         # Sizes of the covariance work of every n-th tick, when the estimator tells them.
-        self.covariance_sizes: list[tuple[int, int, int, int, tuple[int, ...]]] = []
+        self.covariance_sizes: list[tuple[int, int, int, int, tuple[int, ...], int]] = []
         self._sizes = getattr(inner, 'covariance_sizes', None)
         self._keep_every = keep_every
         self._count = 0
@@ -231,8 +233,12 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
 
     Returns:
         'kinematics' (forwardKinematics with velocities, computeJointJacobians,
-        updateFramePlacements) and 'aba_derivatives' (computeABADerivatives with the foot
-        wrenches as external forces, on the full model) -> the time of each call [us].
+        updateFramePlacements: the ``ins`` tick's), 'aba_derivatives' (computeABADerivatives
+        with the foot wrenches as external forces, on the full model), and the dynamics
+        EKF's other two: 'kinematics_derivatives' (computeForwardKinematicsDerivatives, the
+        IMU frame's acceleration derivatives and each sole's velocity derivatives: its
+        measurement Jacobians) and 'aba' (the forward dynamics of the mean's step) -> the
+        time of each call [us].
 
     """
     model = robot.model
@@ -265,12 +271,32 @@ def pinocchio_floor(robot: RobotModel, inputs: list[tuple[JointSample, dict[str,
     def aba_derivatives(q, v, tau, fext) -> None:
         pin.computeABADerivatives(model, data, q, v, tau, fext)
 
+    zero_a = np.zeros(model.nv)
+    imu = robot.imu_frame_id
+    soles = [f.frame_id for f in robot.feet.values()]
+
+    def kinematics_derivatives(q, v, tau, fext) -> None:
+        pin.computeForwardKinematicsDerivatives(model, data, q, v, zero_a)
+        pin.getFrameAccelerationDerivatives(model, data, imu, pin.LOCAL)
+        for fid in soles:
+            pin.getFrameVelocityDerivatives(model, data, fid, pin.LOCAL)
+
+    def aba(q, v, tau, fext) -> None:
+        pin.aba(model, data, q, v, tau, fext)
+
     floor = {}
     if kin_args:
         floor['kinematics'] = _time_call(kinematics, kin_args, repeat)
     if aba_args:
         floor['aba_derivatives'] = _time_call(aba_derivatives, aba_args, repeat)
+        floor['kinematics_derivatives'] = _time_call(kinematics_derivatives, aba_args, repeat)
+        floor['aba'] = _time_call(aba, aba_args, repeat)
     return floor
+
+
+# The Pinocchio kernels each estimator's tick runs (its floor is their sum).
+FLOOR_KERNELS = {'ins': ('kinematics',),
+                 'dynamics': ('aba_derivatives', 'kinematics_derivatives', 'aba')}
 
 
 def _floors(robot: RobotModel, timer: PhaseTimer
@@ -283,19 +309,23 @@ def _floors(robot: RobotModel, timer: PhaseTimer
             linear_algebra_floor(timer.covariance_sizes) if timer.covariance_sizes else None)
 
 
-def covariance_multiply_adds(sizes: tuple[int, int, int, int, tuple[int, ...]]) -> int:
+def covariance_multiply_adds(sizes: tuple[int, int, int, int, tuple[int, ...], int]) -> int:
     """Return the multiply-adds of the linear-algebra floor of one tick of these sizes.
 
     Propagation (n, nv, nb; nz = 2 nv + nb, the coordinates the dynamics rows of F read):
-    Fv P[:nz] (nv x nz by nz x n) and Y Fv^T (2nv x nz by nz x nv). Each update stage of m
-    rows over the a active indices: the Cholesky factor of S (m^3 / 6), the two triangular
-    solves of the n x m gain (m^2 a in all), and the two rank-m products of the Joseph form
-    on the lower triangle of P (a (a + 1) m / 2 each).
+    Fv P[:nz] (nv x nz by nz x n) and Y Fv^T (2nv x nz by nz x nv). The dense rows (the first
+    stage, md rows, reading ``reads`` row-columns in all): H P and H A over the active
+    indices (reads x a each) and H P H^T (reads x md). Each update stage of m rows over the a
+    active indices: the Cholesky factor of S (m^3 / 6), the two triangular solves of the
+    n x m gain (m^2 a in all), and the two rank-m products of the Joseph form on the lower
+    triangle of P (a (a + 1) m / 2 each).
     """
-    n, nv, nb, a, stages = sizes
+    n, nv, nb, a, stages, reads = sizes
     nx = 2 * nv
     nz = nx + nb
     total = nv * nz * n + nx * nz * nv
+    if reads:
+        total += reads * (2 * a + stages[0])
     for m in stages:
         total += m ** 3 // 6 + m * m * a + a * (a + 1) * m
     return total
@@ -304,15 +334,22 @@ def covariance_multiply_adds(sizes: tuple[int, int, int, int, tuple[int, ...]]) 
 @njit(cache=True)
 def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarray,
                       M: np.ndarray, A: np.ndarray, WT0: np.ndarray, WT: np.ndarray,
-                      S0: np.ndarray, S: np.ndarray, stages: np.ndarray) -> None:
+                      S0: np.ndarray, S: np.ndarray, stages: np.ndarray, Hc: np.ndarray,
+                      Pc: np.ndarray, HP: np.ndarray, Sd: np.ndarray) -> None:
     """Run the BLAS calls of :func:`covariance_multiply_adds` once (the values are random).
 
     The solves' right-hand sides and S are copied from fixed ones first, so that repeated
     passes neither factor a factor nor drift into denormals; the rank-m products subtract
-    a tiny multiple from A, which stays positive definite for any number of passes.
+    a tiny multiple from A, which stays positive definite for any number of passes. The
+    dense rows' products are one dgemm each over their mean number of nonzero columns
+    (``Hc``: md x c, ``Pc``: c x a), the same multiply-adds as the filter's per-group ones.
     """
     gemm(1.0, Fv, False, P[:Fv.shape[1]], False, 0.0, G)
     gemm(1.0, Y, False, Fv, True, 0.0, M)
+    if Hc.shape[1] > 0:
+        gemm(1.0, Hc, False, Pc, False, 0.0, HP)             # H P
+        gemm(1.0, HP[:, :Hc.shape[1]], False, Hc, True, 0.0, Sd)   # H P H^T
+        gemm(1.0, Hc, False, Pc, False, 0.0, HP)             # H A (the Joseph form's)
     for m in stages:
         Sm = S[:m, :m]
         Sm[:] = S0[:m, :m]
@@ -327,14 +364,14 @@ def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarra
         syrk_t_lower(-1e-9, Wm, A)      # the Joseph product's lower triangle: same work
 
 
-def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...]]],
+def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...], int]],
                          repeat: int = 200
                          ) -> dict[str, Any]:
     """Time the linear algebra a dynamics tick cannot avoid, at the sizes of ``samples``.
 
-    What is left out is structure-dependent (the Jacobian products H P and H P H^T, over
-    each group's nonzero columns) or small (the 6 x 6 blocks of the root): the figure is a
-    lower bound of the covariance work of a tick, as BLAS does it on this machine.
+    What is left out is small (the 6 x 6 blocks of the root, the gathers, the residuals and
+    the corrections): the figure is a lower bound of the covariance work of a tick, as BLAS
+    does it on this machine.
 
     Args:
         samples: Sizes of sampled ticks (``DynamicsEstimator.covariance_sizes``).
@@ -342,16 +379,20 @@ def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...]
 
     Returns:
         'us' (percentiles over the sampled ticks of the floor at each tick's sizes),
-        'multiply_adds' (median per tick) and 'gflops' (2 multiply-adds / median time).
+        'multiply_adds' (median per tick), 'dense_reads' (median of the dense rows' reads,
+        see ``DynamicsEstimator.covariance_sizes``) and 'gflops' (2 multiply-adds / median
+        time).
 
     """
     rng = np.random.default_rng(0)
     clock = time.perf_counter_ns
-    per_size: dict[tuple[int, int, int, int, tuple[int, ...]], float] = {}
+    per_size: dict[tuple[int, int, int, int, tuple[int, ...], int], float] = {}
     for sizes in sorted(set(samples)):
-        n, nv, nb, a, stages = sizes
+        n, nv, nb, a, stages, reads = sizes
         nx, m_max = 2 * nv, max(stages, default=1)
         nz = nx + nb
+        md = stages[0] if reads else 0
+        c = round(reads / md) if md else 0      # mean nonzero columns of a dense row
         X = rng.standard_normal((n, n))
         P = X @ X.T + n * np.eye(n)
         A = P[:a, :a].copy()
@@ -359,7 +400,9 @@ def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...]
         WT0 = rng.standard_normal((m_max, a))
         args = (P, rng.standard_normal((nv, nz)), rng.standard_normal((nx, nz)),
                 np.empty((nv, n)), np.empty((nx, nv)), A, WT0, np.empty_like(WT0), S0,
-                np.empty_like(S0), np.array(stages, dtype=np.int64))
+                np.empty_like(S0), np.array(stages, dtype=np.int64),
+                rng.standard_normal((md, c)), rng.standard_normal((c, a)), np.empty((md, a)),
+                np.empty((md, md)))
         _covariance_floor(*args)
         times = np.empty(repeat)
         for k in range(repeat):
@@ -370,6 +413,7 @@ def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...]
     us = np.array([per_size[s] for s in samples])
     fma = np.array([covariance_multiply_adds(s) for s in samples], float)
     return {'us': _percentiles(us), 'multiply_adds': float(np.median(fma)),
+            'dense_reads': float(np.median([s[5] for s in samples])),
             'gflops': float(np.median(2e-3 * fma / us))}
 
 
@@ -513,8 +557,7 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     run_ticks = [float(np.median(r.timing.tick_ns)) * 1e-3 for r in runs]
     run_floor, run_full = [], []
     for samples, la in floors:
-        f = sum(float(np.median(samples[k])) for k in samples
-                if k == 'kinematics' or name == 'dynamics')
+        f = sum(float(np.median(samples[k])) for k in FLOOR_KERNELS.get(name, ('kinematics',)))
         run_floor.append(f)
         run_full.append(f + la['us']['median'] if la else None)
     floor = {k: _percentiles(np.concatenate([s[k] for s, _ in floors])) for k in floors[0][0]}
@@ -526,6 +569,7 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
         la_us = np.array([la['us']['median'] for _, la in floors])
         la_floor = {'us': _percentiles(la_us), 'runs': len(floors),
                     'multiply_adds': floors[0][1]['multiply_adds'],
+                    'dense_reads': floors[0][1]['dense_reads'],
                     'gflops': float(np.median([la['gflops'] for _, la in floors]))}
         full_floor_us = float(np.median(run_full))
         over_full = [t / f for t, f in zip(run_ticks, run_full, strict=True)]
@@ -605,8 +649,8 @@ def format_report(results: list[dict[str, Any]], harness: dict[str, float] | Non
         if la:
             lines.append(f"  linear-algebra floor {la['us']['median']:.1f} us median "
                          f"({la['multiply_adds'] / 1e6:.2f} M multiply-adds per tick at "
-                         f"{la['gflops']:.1f} GFLOP/s: propagation and Joseph-form stages, "
-                         'BLAS alone)')
+                         f"{la['gflops']:.1f} GFLOP/s: propagation, dense rows and "
+                         'Joseph-form stages, BLAS alone)')
             lines.append(f"  tick / full floor    {r['tick_over_full_floor']:.2f}x "
                          f"({_runs_text(r['tick_over_full_floor_runs'])}Pinocchio + linear "
                          f"algebra {r['full_floor_us']:.1f} us)")

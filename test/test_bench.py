@@ -11,6 +11,7 @@ from humanoid_estimator.bench import bench_estimator, format_report
 from humanoid_estimator.core.estimator import Estimator, make_estimator
 
 from .conftest import BAG_DIR, head_of_bag
+from .core.test_dynamics import Standing
 
 
 def test_bench_figures(tmp_path, talos_config, talos):
@@ -109,11 +110,20 @@ def test_dynamics_bench_times_its_linear_algebra_floor_at_the_ticks_sizes(tmp_pa
     # rows), then the two encoder groups of Talos' 32 joints.
     n, nv, a, stages = 97, 38, 97, (30, 32, 32)
     nx = 2 * nv
-    expected = nv * (nx + 9) * n + nx * (nx + 9) * nv + sum(
+    # The dense rows read the active columns where their Jacobian is nonzero (counted in
+    # test_covariance_sizes_count_the_dense_rows_nonzero_columns): 987 at rest on both feet.
+    reads = la['dense_reads']
+    assert reads == 3 * 7 + 3 * 82 + 2 * 12 * 30
+    expected = nv * (nx + 9) * n + nx * (nx + 9) * nv + reads * (2 * a + 30) + sum(
         m ** 3 // 6 + m * m * a + a * (a + 1) * m for m in stages)
     assert la['multiply_adds'] == expected
     assert la['gflops'] > 0
     assert result['full_floor_us'] > result['floor_us'] > 0
+    # The Pinocchio floor of a dynamics tick: the ABA derivatives, the kinematics and frame
+    # derivatives of its measurement rows and the mean's ABA (one run: its own medians).
+    kernels = result['pinocchio_floor']
+    assert result['floor_us'] == pytest.approx(sum(
+        kernels[k]['median'] for k in ('aba_derivatives', 'kinematics_derivatives', 'aba')))
     assert result['tick_over_full_floor'] == pytest.approx(
         result['ticks']['median'] / result['full_floor_us'])
     text = format_report([result])
@@ -124,6 +134,27 @@ def test_covariance_sizes_follow_the_stance(talos_config, talos):
     est = make_estimator('dynamics', talos, talos_config)
     assert est.covariance_sizes() is None           # before the first update
     est._last_layout = est._layout(True, True, ['left'], ['left'], ['left'])
-    assert est.covariance_sizes() == (97, 38, 9, 91, (18, 32, 32))
+    assert est.covariance_sizes()[:5] == (97, 38, 9, 91, (18, 32, 32))
     est._last_layout = est._layout(True, False, [], [], [])
-    assert est.covariance_sizes() == (97, 38, 9, 85, (32, 32))
+    assert est.covariance_sizes() == (97, 38, 9, 85, (32, 32), 0)   # no dense rows
+
+
+def test_covariance_sizes_count_the_dense_rows_nonzero_columns(talos_config, talos):
+    est = make_estimator('dynamics', talos, talos_config)
+    sim = Standing(talos, talos_config)
+    state = [sim.feed(est, k) for k in range(400)][-1]
+    n, nv, nb, a, stages, reads = est.covariance_sizes()
+    assert (n, a, stages) == (97, 97, (30, 32, 32))
+    # Per group, rows x the columns fuse multiplies over (its runs of nonzero columns).
+    Hd = est._Hd[:30, :a]
+    per_group = {name: (e - o) * int(np.count_nonzero(Hd[o - 64:e - 64].any(axis=0)))
+                 for name, o, e, *_ in est._last_layout.spans[2:]}
+    assert reads == sum(per_group.values())
+    # Talos' IMU is on its torso: the gyro reads the base's angular velocity and the two
+    # torso joints (angle and rate); the accelerometer reads every coordinate of x and the
+    # biases but the base position (85 - 3). Both soles' rows read the base and the legs,
+    # in position or velocity, and the pose rows the anchors (6 + 12 + 12 columns).
+    assert per_group['gyro'] == 3 * 7
+    assert per_group['accel'] == 3 * (2 * nv + nb - 3)
+    assert per_group['foot_velocity'] == per_group['foot_pose'] == 12 * 30
+    assert state is not None

@@ -877,14 +877,17 @@ class DynamicsEstimator(Estimator):
                 self._reseed_joints(joints, joints.t - last.t)
             self._pending_joints = joints
 
-    def covariance_sizes(self) -> tuple[int, int, int, int, tuple[int, ...]] | None:
+    def covariance_sizes(self) -> tuple[int, int, int, int, tuple[int, ...], int] | None:
         """Return the sizes of the last tick's covariance work (None before an update).
 
-        (n, nv, nb, active, stages): the error-state size that the propagation carries, nv,
-        the bias coordinates (which the dynamics rows of F read too), the active error-state
-        size of the update and the rows of each of its sequential stages
-        (the dense rows, then each encoder group), as ``fuse`` applies them when every group
-        passes its gate. The benchmark times its linear-algebra floor at these sizes.
+        (n, nv, nb, active, stages, dense_reads): the error-state size that the propagation
+        carries, nv, the bias coordinates (which the dynamics rows of F read too), the active
+        error-state size of the update, the rows of each of its sequential stages (the dense
+        rows, then each encoder group), as ``fuse`` applies them when every group passes its
+        gate, and the dense rows' reads: the sum over the dense groups of rows x the active
+        columns where the group's Jacobian is nonzero in the last update (``fuse`` multiplies
+        H P, H P H^T and H A over those columns only). The benchmark times the
+        linear-algebra floor at these sizes.
         """
         lay = self._last_layout
         if lay is None:
@@ -892,8 +895,12 @@ class DynamicsEstimator(Estimator):
         nsel = lay.sel_start.size
         sel = [int(lay.sel_off[g + 1] - lay.sel_off[g]) for g in range(nsel)]
         dense = lay.m - lay.ms
-        return (self.n, self.nv, self.nb, int(lay.idx.size),
-                tuple(([dense] if dense else []) + sel))
+        a = int(lay.idx.size)
+        off = lay.dense_off
+        reads = sum(int(off[g + 1] - off[g])
+                    * int(np.count_nonzero(self._Hd[off[g]:off[g + 1], :a].any(axis=0)))
+                    for g in range(off.size - 1))
+        return (self.n, self.nv, self.nb, a, tuple(([dense] if dense else []) + sel), reads)
 
     def _encoders_silent(self, t: float) -> bool:
         """Return whether the joint encoders have been silent at ``t`` for over encoder_gap."""
