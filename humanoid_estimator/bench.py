@@ -335,20 +335,22 @@ def covariance_multiply_adds(sizes: tuple[int, int, int, int, tuple[int, ...], i
 def _covariance_floor(P: np.ndarray, Fv: np.ndarray, Y: np.ndarray, G: np.ndarray,
                       M: np.ndarray, A: np.ndarray, WT0: np.ndarray, WT: np.ndarray,
                       S0: np.ndarray, S: np.ndarray, stages: np.ndarray, Hc: np.ndarray,
-                      Pc: np.ndarray, HP: np.ndarray, Sd: np.ndarray) -> None:
+                      Pc: np.ndarray, HP: np.ndarray, HPc: np.ndarray, Sd: np.ndarray
+                      ) -> None:
     """Run the BLAS calls of :func:`covariance_multiply_adds` once (the values are random).
 
     The solves' right-hand sides and S are copied from fixed ones first, so that repeated
     passes neither factor a factor nor drift into denormals; the rank-m products subtract
     a tiny multiple from A, which stays positive definite for any number of passes. The
     dense rows' products are one dgemm each over their mean number of nonzero columns
-    (``Hc``: md x c, ``Pc``: c x a), the same multiply-adds as the filter's per-group ones.
+    (``Hc``: md x c, ``Pc``: c x a; ``HPc``: md x c, H P's columns that H P H^T reads), the
+    same multiply-adds as the filter's per-group ones.
     """
     gemm(1.0, Fv, False, P[:Fv.shape[1]], False, 0.0, G)
     gemm(1.0, Y, False, Fv, True, 0.0, M)
     if Hc.shape[1] > 0:
         gemm(1.0, Hc, False, Pc, False, 0.0, HP)             # H P
-        gemm(1.0, HP[:, :Hc.shape[1]], False, Hc, True, 0.0, Sd)   # H P H^T
+        gemm(1.0, HPc, False, Hc, True, 0.0, Sd)              # H P H^T
         gemm(1.0, Hc, False, Pc, False, 0.0, HP)             # H A (the Joseph form's)
     for m in stages:
         Sm = S[:m, :m]
@@ -402,7 +404,7 @@ def linear_algebra_floor(samples: list[tuple[int, int, int, int, tuple[int, ...]
                 np.empty((nv, n)), np.empty((nx, nv)), A, WT0, np.empty_like(WT0), S0,
                 np.empty_like(S0), np.array(stages, dtype=np.int64),
                 rng.standard_normal((md, c)), rng.standard_normal((c, a)), np.empty((md, a)),
-                np.empty((md, md)))
+                rng.standard_normal((md, c)), np.empty((md, md)))
         _covariance_floor(*args)
         times = np.empty(repeat)
         for k in range(repeat):
@@ -531,6 +533,10 @@ def bench_estimator(bag: Path, config: Config, name: str, robot: RobotModel,
     # Warm-up: the first replay compiles the kernels or loads them from the cache.
     with event.install_recorder('numba:compile') as compiles:
         cold, cold_result, cold_made = phase_replay()
+        # The floors' own kernel too (compiled once per install), so that the count of
+        # compilations in the timed replays below, whose floors are timed, is the filter's.
+        if cold.covariance_sizes:
+            linear_algebra_floor(cold.covariance_sizes[:1], repeat=1)
     # Compiles in the timed replays (a code path the warm-up did not take) are counted too.
     # Timed right after each replay: the machine's speed drifts within minutes, so each run's
     # ticks are set against the floors of its own moment.
