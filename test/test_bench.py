@@ -142,13 +142,16 @@ def test_covariance_sizes_follow_the_stance(talos_config, talos):
 def test_covariance_sizes_count_the_dense_rows_nonzero_columns(talos_config, talos):
     est = make_estimator('dynamics', talos, talos_config)
     sim = Standing(talos, talos_config)
-    state = [sim.feed(est, k) for k in range(400)][-1]
+    states = [sim.feed(est, k) for k in range(400)]
+    assert states[-1] is not None
     n, nv, nb, a, stages, reads = est.covariance_sizes()
     assert (n, a, stages) == (97, 97, (30, 32, 32))
-    # Per group, rows x the columns fuse multiplies over (its runs of nonzero columns).
+    # Per group, rows x the columns fuse multiplies over (its runs of nonzero columns); the
+    # dense groups' rows of Hd start at 0, theirs in the residual after the encoders' (ms).
+    lay = est._last_layout
     Hd = est._Hd[:30, :a]
-    per_group = {name: (e - o) * int(np.count_nonzero(Hd[o - 64:e - 64].any(axis=0)))
-                 for name, o, e, *_ in est._last_layout.spans[2:]}
+    per_group = {name: (e - o) * int(np.count_nonzero(Hd[o - lay.ms:e - lay.ms].any(axis=0)))
+                 for name, o, e, *_ in lay.spans[2:]}
     assert reads == sum(per_group.values())
     # Talos' IMU is on its torso: the gyro reads the base's angular velocity and the two
     # torso joints (angle and rate); the accelerometer reads every coordinate of x and the
@@ -157,4 +160,3 @@ def test_covariance_sizes_count_the_dense_rows_nonzero_columns(talos_config, tal
     assert per_group['gyro'] == 3 * 7
     assert per_group['accel'] == 3 * (2 * nv + nb - 3)
     assert per_group['foot_velocity'] == per_group['foot_pose'] == 12 * 30
-    assert state is not None

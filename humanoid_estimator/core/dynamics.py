@@ -1146,12 +1146,11 @@ class DynamicsEstimator(Estimator):
         velocity_step(v, a, dt, v1, u)     # v + a dt and its step (v + a dt) dt
         if self._structured:
             root = self._root_model
-            mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
             # Both of the root's dIntegrate blocks (d/dq, d/du) from one call.
             dq_root, du_root = pin.dIntegrate(root, q[:7], u[:6])
             finite = propagate_covariance(self.P, self._a_dq, self._a_dv, self._a_db, q_in,
                                           dq_root, du_root, dt, self._model_var,
-                                          self._walk[mask])
+                                          self._walk_now())
         else:
             # Noise of v+ (inputs through M^-1 and J^T, plus model noise), mapped by L = [B; I].
             Qv = (dt * dt) * q_in
@@ -1210,11 +1209,16 @@ class DynamicsEstimator(Estimator):
         if self.compliance.creep_enabled:
             self._creep_anchors(dt)
 
+    def _walk_now(self) -> np.ndarray:
+        """Return the random-walk densities of the bias and anchors for the active anchors."""
+        # The mask of __init__'s table: bit i for FEET[i] = ('left', 'right')[i] anchored.
+        return self._walk[(self.anchors['left'] is not None)
+                          + 2 * (self.anchors['right'] is not None)]
+
     def _add_walk(self, dt: float) -> None:
         """Add the random walk of the bias and of the active anchors over ``dt`` to P."""
-        mask = (self.anchors['left'] is not None) + 2 * (self.anchors['right'] is not None)
         k = self.nx
-        self.P.reshape(-1)[k * (self.n + 1)::self.n + 1] += self._walk[mask] * dt
+        self.P.reshape(-1)[k * (self.n + 1)::self.n + 1] += self._walk_now() * dt
 
     def _creep_anchors(self, dt: float) -> None:
         """Move the stance anchors by their soles' creep over ``dt`` [s] (``SoleCompliance``).

@@ -351,10 +351,10 @@ class HealthMonitor:
         rows = self._rows
         if isolated and len(isolated) != len(rows):
             self._track(stats)
+        dropped = sum(isolated.values())
         offered = sum((stats.accepted[g] + stats.rejected[g]) * m for g, m in rows.items())
         history = self._history
-        history.append((t, accepted, gated, sum(isolated.values()), offered,
-                        self._rows_version))
+        history.append((t, accepted, gated, dropped, offered, self._rows_version))
         while len(history) > 1 and history[1][0] <= t - self.window:
             history.popleft()
         t0, a0, g0, i0, o0, version = history[0]
@@ -364,7 +364,7 @@ class HealthMonitor:
         if da + dg >= _MIN_UPDATES and dg >= self.max_gated * (da + dg):
             return (f'NIS above its gate in {dg} of {da + dg} updates over the last '
                     f'{t - t0:.2f} s')
-        di, do = sum(isolated.values()) - i0, offered - o0
+        di, do = dropped - i0, offered - o0
         if (version == self._rows_version and do >= _MIN_UPDATES * max(rows.values(), default=1)
                 and di >= self.max_isolated * do):
             return (f'{100.0 * di / do:.0f} % of the encoder channels ({di} of {do} rows of '
